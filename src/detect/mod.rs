@@ -1,0 +1,206 @@
+//! Stage 2 — find the hand in every frame.
+//!
+//! Two detectors, as in the paper, fused to the most probable location:
+//! a static one on the image ([`skin`] by default, or a Viola-Jones
+//! [`cascade`] from a user-given XML) and the [`motion`] detector on the
+//! frame-to-frame derivative. [`fusion`] scores their candidates; [`palm`]
+//! places a skin candidate on the palm centre rather than on the forearm.
+//!
+//! All work happens on a small copy of the frame (longer side
+//! [`DetectConfig::work_size`] pixels): the hand of a demonstration stays
+//! tens of pixels across there, and every per-pixel step costs a fraction of
+//! a millisecond, which is what lets a 720p replay run many times faster than
+//! real time. Results are reported in full-frame pixels.
+
+pub mod cascade;
+pub mod fusion;
+pub mod motion;
+pub mod palm;
+pub mod skin;
+
+use std::path::PathBuf;
+
+use opencv::core::{Mat, Size};
+use opencv::imgproc;
+use opencv::prelude::*;
+
+pub use fusion::{Candidate, Detection, Source};
+
+/// Why detection failed (not "no hand": that is a normal `None`).
+#[derive(Debug, thiserror::Error)]
+pub enum DetectError {
+    #[error("OpenCV failed in {0}: {1}")]
+    OpenCv(&'static str, opencv::Error),
+    #[error("cascade {path}: {reason}")]
+    Cascade { path: PathBuf, reason: String },
+    #[error("frame {index} is empty or not 8-bit BGR")]
+    BadFrame { index: u64 },
+}
+
+pub(crate) fn cv<T>(r: opencv::Result<T>, what: &'static str) -> Result<T, DetectError> {
+    r.map_err(|e| DetectError::OpenCv(what, e))
+}
+
+/// Detector settings.
+#[derive(Clone, Debug)]
+pub struct DetectConfig {
+    /// Longer side of the working image in pixels.
+    pub work_size: i32,
+    /// A Viola-Jones cascade XML replacing the skin detector as static detector.
+    pub cascade: Option<PathBuf>,
+}
+
+impl Default for DetectConfig {
+    fn default() -> Self {
+        Self {
+            work_size: 320,
+            cascade: None,
+        }
+    }
+}
+
+/// What the detectors saw in one frame.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct FrameDetections {
+    /// The fused hand location, if any.
+    pub hand: Option<Detection>,
+    /// Every candidate considered (for overlays and diagnosis).
+    pub candidates: Vec<Candidate>,
+}
+
+/// Skin-blob appearance: an arm entering from a border is the usual sight of
+/// a hand; an isolated skin blob is as often a face.
+const APPEARANCE_WITH_ARM: f64 = 1.0;
+const APPEARANCE_ISOLATED: f64 = 0.55;
+/// Confidence from which a skin detection teaches the colour model.
+const ADAPT_CONFIDENCE: f64 = 0.35;
+
+/// The stage-2 detector: static + derivative detectors and their fusion.
+pub struct HandDetector {
+    cfg: DetectConfig,
+    skin: skin::SkinDetector,
+    motion: motion::MotionDetector,
+    cascade: Option<cascade::CascadeDetector>,
+    fusion: Option<fusion::Fusion>,
+    small: Mat,
+    grey: Mat,
+    statics: Vec<Candidate>,
+    /// Radius of the last fused detection (full-frame pixels).
+    last_radius: f64,
+}
+
+impl HandDetector {
+    pub fn new(cfg: DetectConfig) -> Result<Self, DetectError> {
+        let cascade = match &cfg.cascade {
+            Some(p) => Some(cascade::CascadeDetector::load(p)?),
+            None => None,
+        };
+        Ok(Self {
+            cfg,
+            skin: skin::SkinDetector::new()?,
+            motion: motion::MotionDetector::new()?,
+            cascade,
+            fusion: None,
+            small: Mat::default(),
+            grey: Mat::default(),
+            statics: Vec::new(),
+            last_radius: 0.0,
+        })
+    }
+
+    /// The working image of the last frame (for overlays).
+    pub fn working_image(&self) -> &Mat {
+        &self.small
+    }
+
+    /// The cleaned skin mask of the last frame (working size; 255 = skin).
+    pub fn skin_mask(&self) -> &Mat {
+        self.skin.mask()
+    }
+
+    /// The skin model as adapted so far.
+    pub fn skin_model(&self) -> &skin::SkinModel {
+        &self.skin.model
+    }
+
+    /// Detects the hand in one BGR frame.
+    pub fn detect(&mut self, frame: &Mat, index: u64) -> Result<FrameDetections, DetectError> {
+        let (fw, fh) = (frame.cols(), frame.rows());
+        if fw <= 0 || fh <= 0 || frame.typ() != opencv::core::CV_8UC3 {
+            return Err(DetectError::BadFrame { index });
+        }
+        let s = self.cfg.work_size.max(32) as f64 / fw.max(fh) as f64;
+        let s = s.min(1.0);
+        let (w, h) = (((fw as f64 * s).round() as i32).max(1), ((fh as f64 * s).round() as i32).max(1));
+        cv(
+            imgproc::resize(frame, &mut self.small, Size::new(w, h), 0.0, 0.0, imgproc::INTER_AREA),
+            "resize",
+        )?;
+        cv(
+            imgproc::cvt_color(&self.small, &mut self.grey, imgproc::COLOR_BGR2GRAY, 0),
+            "grey",
+        )?;
+        let (sx, sy) = (fw as f64 / w as f64, fh as f64 / h as f64);
+        // Working coordinates count pixel edges from 0 (a pixel's centre is at
+        // +0.5); results use OpenCV's convention (centre of pixel c is c).
+        let to_full = |x: f64, y: f64| (x * sx - 0.5, y * sy - 0.5);
+
+        let moving = self.motion.update(&self.grey)?;
+        self.statics.clear();
+        let wu = w as usize;
+        if let Some(c) = self.cascade.as_mut() {
+            for hit in c.detect(&self.grey)? {
+                let (x, y) = to_full(hit.x, hit.y);
+                self.statics.push(Candidate {
+                    source: Source::Cascade,
+                    x,
+                    y,
+                    radius: hit.radius * sx,
+                    appearance: 1.0,
+                    motion: self.motion.motion_near(wu, hit.x, hit.y, 1.5 * hit.radius),
+                });
+            }
+        } else {
+            let area_ref = 0.01 * (w * h) as f64;
+            let protect = self.fusion.as_ref().and_then(|f| f.tracked()).map(|(_, x, y)| ((x + 0.5) / sx, (y + 0.5) / sy, self.last_radius * 1.5 / sx));
+            for blob in self.skin.detect(&self.small, self.motion.history(), protect)? {
+                let p = blob.palm;
+                let (x, y) = to_full(p.x, p.y);
+                let size = (blob.area as f64 / area_ref).min(1.0);
+                let shape = if p.has_entry { APPEARANCE_WITH_ARM } else { APPEARANCE_ISOLATED };
+                self.statics.push(Candidate {
+                    source: Source::Skin,
+                    x,
+                    y,
+                    radius: p.radius * sx,
+                    appearance: shape * (0.4 + 0.6 * size),
+                    motion: self.motion.motion_near(wu, p.x, p.y, 1.2 * p.radius),
+                });
+            }
+        }
+        let motion_candidate = moving.map(|m| {
+            let (x, y) = to_full(m.x, m.y);
+            Candidate {
+                source: Source::Motion,
+                x,
+                y,
+                radius: m.radius * sx,
+                appearance: 1.0,
+                motion: 1.0,
+            }
+        });
+        let fusion = self
+            .fusion
+            .get_or_insert_with(|| fusion::Fusion::new(fw as f64, fh as f64));
+        let hand = fusion.fuse(index, &self.statics, motion_candidate);
+        if let Some(d) = hand {
+            self.last_radius = d.radius;
+            if d.source == Source::Skin && d.confidence >= ADAPT_CONFIDENCE {
+                self.skin.adapt_at((d.x + 0.5) / sx, (d.y + 0.5) / sy, d.radius / sx)?;
+            }
+        }
+        let mut candidates = self.statics.clone();
+        candidates.extend(motion_candidate);
+        Ok(FrameDetections { hand, candidates })
+    }
+}

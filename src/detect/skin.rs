@@ -1,0 +1,392 @@
+//! The built-in static detector: skin colour with per-video adaptation.
+//!
+//! OpenCV ships no hand cascade and mimic ships no third-party model, so the
+//! default static detector needs no model file. Pixels are classified in the
+//! chroma plane (Cr, Cb) of YCrCb, where skin of every tone clusters tightly
+//! and brightness matters little. The classifier is a Gaussian in (Cr, Cb)
+//! that starts as a broad prior covering human skin and then *adapts to this
+//! video*: pixels inside each confident palm detection update its mean and
+//! covariance (with forgetting), so near-skin backgrounds that differ from
+//! this person's skin fall out of the mask as the clip goes on. The
+//! adaptation is bounded — the model can tighten and move within the prior,
+//! never grow past it — so one wrong detection cannot teach it a wall.
+//!
+//! Skin-coloured *background* (wooden furniture, a beige wall, mostly a still
+//! face) is removed by a per-pixel static-skin memory: a pixel that stays
+//! skin-coloured without motion for [`STATIC_FRAMES`] frames is masked until
+//! motion wears the memory down again (hysteresis, so an arm sweeping past a
+//! cabinet does not bring the cabinet back). The tracked palm's own
+//! neighbourhood is exempt, so a hand that pauses is not eaten.
+//!
+//! Skin pixels are cleaned morphologically and split into blobs; each blob's
+//! palm centre comes from [`super::palm::PalmFinder`].
+
+use opencv::core::{self, Mat, Point, Size};
+use opencv::imgproc;
+use opencv::prelude::*;
+
+use super::palm::{Palm, PalmFinder};
+use super::{cv, DetectError};
+
+/// Frames of motionless skin colour after which a pixel counts as background.
+pub const STATIC_FRAMES: u8 = 30;
+/// How much one frame with motion wears down the static-skin memory.
+const STATIC_WEAR: u8 = 3;
+
+/// A skin-colour model: Gaussian in (Cr, Cb), adapted per video.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SkinModel {
+    mean: [f64; 2],
+    cov: [[f64; 2]; 2],
+    inv: [[f64; 2]; 2],
+    /// Mahalanobis² below which a pixel is skin.
+    pub threshold: f64,
+    /// Weight of one update (exponential forgetting).
+    pub rate: f64,
+}
+
+/// Prior: centre and spread of human skin in (Cr, Cb) over tones and lighting
+/// (surveys of YCrCb skin models put the box near Cr 133–173, Cb 77–127).
+const PRIOR_MEAN: [f64; 2] = [150.0, 110.0];
+const PRIOR_SIGMA: [f64; 2] = [9.0, 10.0];
+/// Skin is *saturated* toward red: white walls, desks and shirts under warm
+/// light sit near neutral chroma (Cr ≈ Cb ≈ 128) and would otherwise pass the
+/// Gaussian's tail. Measured on the dev clips: hands and faces Cr − Cb ≈ 28–45;
+/// a white shirt ≈ 5, white walls 11–14, a cream ceiling ≈ 17.
+const MIN_CR_MINUS_CB: f64 = 20.0;
+const MIN_CR: f64 = 136.0;
+/// The adapted model never gets narrower than this (sensor noise, shading).
+const MIN_SIGMA: f64 = 3.5;
+/// Luma outside this range leaves chroma meaningless (shadow, blown highlights).
+const Y_MIN: u8 = 45;
+const Y_MAX: u8 = 250;
+
+impl Default for SkinModel {
+    fn default() -> Self {
+        let cov = [[PRIOR_SIGMA[0].powi(2), 0.0], [0.0, PRIOR_SIGMA[1].powi(2)]];
+        Self {
+            mean: PRIOR_MEAN,
+            cov,
+            inv: invert(cov),
+            threshold: 6.0,
+            rate: 0.1,
+        }
+    }
+}
+
+#[inline]
+fn in_gate(cr: f64, cb: f64) -> bool {
+    cr >= MIN_CR && cr - cb >= MIN_CR_MINUS_CB
+}
+
+fn invert(c: [[f64; 2]; 2]) -> [[f64; 2]; 2] {
+    let det = c[0][0] * c[1][1] - c[0][1] * c[1][0];
+    [[c[1][1] / det, -c[0][1] / det], [-c[1][0] / det, c[0][0] / det]]
+}
+
+impl SkinModel {
+    pub fn mean(&self) -> [f64; 2] {
+        self.mean
+    }
+
+    /// Squared Mahalanobis distance of a chroma pair from the model.
+    #[inline]
+    pub fn is_skin(&self, cr: f64, cb: f64) -> bool {
+        in_gate(cr, cb) && self.distance2(cr, cb) < self.threshold
+    }
+
+    #[inline]
+    pub fn distance2(&self, cr: f64, cb: f64) -> f64 {
+        let (a, b) = (cr - self.mean[0], cb - self.mean[1]);
+        a * a * self.inv[0][0] + 2.0 * a * b * self.inv[0][1] + b * b * self.inv[1][1]
+    }
+
+    /// Squared Mahalanobis distance under the fixed prior (the adaptation's fence).
+    #[inline]
+    fn prior_distance2(cr: f64, cb: f64) -> f64 {
+        ((cr - PRIOR_MEAN[0]) / PRIOR_SIGMA[0]).powi(2) + ((cb - PRIOR_MEAN[1]) / PRIOR_SIGMA[1]).powi(2)
+    }
+
+    /// Adapts the model toward the chroma samples of a confident palm.
+    /// Samples far from the prior are ignored; too few samples change nothing.
+    pub fn adapt(&mut self, samples: &[[u8; 2]]) {
+        let mut n = 0.0;
+        let (mut s0, mut s1) = (0.0, 0.0);
+        let (mut s00, mut s01, mut s11) = (0.0, 0.0, 0.0);
+        for &[cr, cb] in samples {
+            let (cr, cb) = (cr as f64, cb as f64);
+            if !in_gate(cr, cb) || Self::prior_distance2(cr, cb) > 6.0 {
+                continue;
+            }
+            n += 1.0;
+            s0 += cr;
+            s1 += cb;
+            s00 += cr * cr;
+            s01 += cr * cb;
+            s11 += cb * cb;
+        }
+        if n < 20.0 {
+            return;
+        }
+        let m = [s0 / n, s1 / n];
+        let c = [
+            [s00 / n - m[0] * m[0], s01 / n - m[0] * m[1]],
+            [s01 / n - m[0] * m[1], s11 / n - m[1] * m[1]],
+        ];
+        let r = self.rate;
+        for i in 0..2 {
+            self.mean[i] = (1.0 - r) * self.mean[i] + r * m[i];
+            for j in 0..2 {
+                self.cov[i][j] = (1.0 - r) * self.cov[i][j] + r * c[i][j];
+            }
+        }
+        // Bound the spread: not narrower than noise, not wider than the prior.
+        for (i, &prior_sigma) in PRIOR_SIGMA.iter().enumerate() {
+            self.cov[i][i] = self.cov[i][i].clamp(MIN_SIGMA * MIN_SIGMA, prior_sigma * prior_sigma);
+        }
+        let max_cross = 0.95 * (self.cov[0][0] * self.cov[1][1]).sqrt();
+        self.cov[0][1] = self.cov[0][1].clamp(-max_cross, max_cross);
+        self.cov[1][0] = self.cov[0][1];
+        self.inv = invert(self.cov);
+    }
+}
+
+/// One skin blob with its palm candidate, in working-image pixels.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SkinBlob {
+    pub label: i32,
+    pub area: i32,
+    pub palm: Palm,
+}
+
+/// Skin-colour hand detector on the small working image.
+pub struct SkinDetector {
+    pub model: SkinModel,
+    /// Blobs smaller than this fraction of the image are noise.
+    pub min_area_frac: f64,
+    /// At most this many (largest) blobs become candidates.
+    pub max_blobs: usize,
+    ycrcb: Mat,
+    mask: Mat,
+    cleaned: Mat,
+    labels: Mat,
+    stats: Mat,
+    centroids: Mat,
+    open_kernel: Mat,
+    close_kernel: Mat,
+    label_buf: Vec<i32>,
+    palm: PalmFinder,
+    blobs: Vec<SkinBlob>,
+    samples: Vec<[u8; 2]>,
+    static_count: Vec<u8>,
+    /// Pixels that may hold the palm: moved recently, or near the tracked hand.
+    allowed: Vec<u8>,
+}
+
+impl SkinDetector {
+    pub fn new() -> Result<Self, DetectError> {
+        let ellipse = |k| {
+            imgproc::get_structuring_element(imgproc::MORPH_ELLIPSE, Size::new(k, k), Point::new(-1, -1))
+        };
+        Ok(Self {
+            model: SkinModel::default(),
+            min_area_frac: 0.002,
+            max_blobs: 3,
+            ycrcb: Mat::default(),
+            mask: Mat::default(),
+            cleaned: Mat::default(),
+            labels: Mat::default(),
+            stats: Mat::default(),
+            centroids: Mat::default(),
+            open_kernel: cv(ellipse(3), "skin kernel")?,
+            close_kernel: cv(ellipse(3), "skin kernel")?,
+            label_buf: Vec::new(),
+            palm: PalmFinder::default(),
+            blobs: Vec::new(),
+            samples: Vec::new(),
+            static_count: Vec::new(),
+            allowed: Vec::new(),
+        })
+    }
+
+    /// The skin mask of the last call (255 = skin), for overlays and tests.
+    pub fn mask(&self) -> &Mat {
+        &self.cleaned
+    }
+
+    /// Labels of the last call's blobs (0 = background).
+    pub fn labels(&self) -> &[i32] {
+        &self.label_buf
+    }
+
+    /// Classifies the working image and returns its largest skin blobs with
+    /// palms. `motion` is the motion history of the same image (may be empty);
+    /// `protect` a disc (x, y, r in working pixels) exempt from static-skin
+    /// suppression: the tracked hand.
+    pub fn detect(&mut self, small_bgr: &Mat, motion: &[u8], protect: Option<(f64, f64, f64)>) -> Result<&[SkinBlob], DetectError> {
+        cv(
+            imgproc::cvt_color(small_bgr, &mut self.ycrcb, imgproc::COLOR_BGR2YCrCb, 0),
+            "skin: colour conversion",
+        )?;
+        let (w, h) = (self.ycrcb.cols(), self.ycrcb.rows());
+        if self.mask.rows() != h || self.mask.cols() != w {
+            self.mask = cv(
+                Mat::new_rows_cols_with_default(h, w, core::CV_8UC1, core::Scalar::all(0.0)),
+                "skin: mask",
+            )?;
+        }
+        {
+            let src = cv(self.ycrcb.data_bytes(), "skin: pixels")?;
+            let dst = cv(self.mask.data_bytes_mut(), "skin: mask")?;
+            let model = &self.model;
+            for (px, out) in src.chunks_exact(3).zip(dst.iter_mut()) {
+                let (y, cr, cb) = (px[0], px[1] as f64, px[2] as f64);
+                let skin = (Y_MIN..=Y_MAX).contains(&y) && model.is_skin(cr, cb);
+                *out = if skin { 255 } else { 0 };
+            }
+            let n = (w * h) as usize;
+            if self.static_count.len() != n {
+                self.static_count.clear();
+                self.static_count.resize(n, 0);
+            }
+            self.allowed.clear();
+            if motion.len() == n {
+                let (px, py, pr) = protect.unwrap_or((-1e9, -1e9, 0.0));
+                let wu = w as usize;
+                self.allowed.extend(motion.iter().enumerate().map(|(i, &m)| {
+                    let (dx, dy) = ((i % wu) as f64 + 0.5 - px, (i / wu) as f64 + 0.5 - py);
+                    u8::from(m != 0 || dx * dx + dy * dy <= pr * pr)
+                }));
+                for (i, (out, count)) in dst.iter_mut().zip(self.static_count.iter_mut()).enumerate() {
+                    if motion[i] != 0 {
+                        *count = count.saturating_sub(STATIC_WEAR);
+                    } else if *out != 0 {
+                        *count = count.saturating_add(1);
+                    }
+                    if *out != 0 && *count >= STATIC_FRAMES {
+                        let (dx, dy) = ((i % wu) as f64 + 0.5 - px, (i / wu) as f64 + 0.5 - py);
+                        if dx * dx + dy * dy > pr * pr {
+                            *out = 0;
+                        }
+                    }
+                }
+            }
+        }
+        let anchor = Point::new(-1, -1);
+        let border = core::BORDER_CONSTANT;
+        let bval = imgproc::morphology_default_border_value().unwrap_or_default();
+        let mut opened = Mat::default();
+        cv(
+            imgproc::morphology_ex(&self.mask, &mut opened, imgproc::MORPH_OPEN, &self.open_kernel, anchor, 1, border, bval),
+            "skin: opening",
+        )?;
+        cv(
+            imgproc::morphology_ex(&opened, &mut self.cleaned, imgproc::MORPH_CLOSE, &self.close_kernel, anchor, 1, border, bval),
+            "skin: closing",
+        )?;
+        let n = cv(
+            imgproc::connected_components_with_stats(
+                &self.cleaned,
+                &mut self.labels,
+                &mut self.stats,
+                &mut self.centroids,
+                8,
+                core::CV_32S,
+            ),
+            "skin: components",
+        )?;
+        self.label_buf.clear();
+        self.label_buf
+            .extend_from_slice(cv(self.labels.data_typed::<i32>(), "skin: labels")?);
+
+        let min_area = (self.min_area_frac * (w * h) as f64).max(4.0) as i32;
+        let mut by_area: Vec<(i32, i32)> = (1..n)
+            .filter_map(|l| {
+                let area = *self.stats.at_2d::<i32>(l, imgproc::CC_STAT_AREA).ok()?;
+                (area >= min_area).then_some((area, l))
+            })
+            .collect();
+        by_area.sort_unstable_by(|a, b| b.cmp(a));
+        self.blobs.clear();
+        for &(area, label) in by_area.iter().take(self.max_blobs) {
+            let allowed = (self.allowed.len() == self.label_buf.len()).then_some(&self.allowed[..]);
+            if let Some(palm) = self.palm.find(&self.label_buf, w as usize, h as usize, label, allowed) {
+                self.blobs.push(SkinBlob { label, area, palm });
+            }
+        }
+        Ok(&self.blobs)
+    }
+
+    /// Feeds the chroma of skin pixels around a confident palm back into the
+    /// model (per-video adaptation). Coordinates in working pixels.
+    pub fn adapt_at(&mut self, x: f64, y: f64, radius: f64) -> Result<(), DetectError> {
+        let (w, h) = (self.ycrcb.cols() as i64, self.ycrcb.rows() as i64);
+        if w == 0 || h == 0 {
+            return Ok(());
+        }
+        let src = cv(self.ycrcb.data_bytes(), "skin: pixels")?;
+        let mask = cv(self.cleaned.data_bytes(), "skin: mask")?;
+        self.samples.clear();
+        let r = radius.max(1.0);
+        let (x0, x1) = (((x - r).floor() as i64).max(0), ((x + r).ceil() as i64).min(w - 1));
+        let (y0, y1) = (((y - r).floor() as i64).max(0), ((y + r).ceil() as i64).min(h - 1));
+        for py in y0..=y1 {
+            for px in x0..=x1 {
+                let (dx, dy) = (px as f64 + 0.5 - x, py as f64 + 0.5 - y);
+                let i = (py * w + px) as usize;
+                if dx * dx + dy * dy <= r * r && mask[i] != 0 {
+                    self.samples.push([src[3 * i + 1], src[3 * i + 2]]);
+                }
+            }
+        }
+        let samples = std::mem::take(&mut self.samples);
+        self.model.adapt(&samples);
+        self.samples = samples;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn prior_accepts_typical_skin_and_rejects_blue_and_grey() {
+        let m = SkinModel::default();
+        // Light and darker skin tones (BGR → YCrCb computed offline).
+        assert!(m.is_skin(150.0, 110.0));
+        assert!(m.is_skin(156.0, 104.0));
+        assert!(m.is_skin(143.0, 114.0));
+        // A cream ceiling in daylight.
+        assert!(!m.is_skin(135.5, 118.8));
+        // Neutral grey (Cr = Cb = 128), a white shirt in warm light, sky blue.
+        assert!(!m.is_skin(128.0, 128.0));
+        assert!(!m.is_skin(132.0, 126.5));
+        assert!(!m.is_skin(110.0, 160.0));
+    }
+
+    #[test]
+    fn adaptation_moves_toward_this_skin_but_stays_in_the_prior() {
+        let mut m = SkinModel::default();
+        let skin: Vec<[u8; 2]> = (0..200).map(|i| [156 + (i % 3) as u8, 104 + (i % 2) as u8]).collect();
+        for _ in 0..100 {
+            m.adapt(&skin);
+        }
+        assert!((m.mean()[0] - 157.0).abs() < 1.0 && (m.mean()[1] - 104.5).abs() < 1.0);
+        // A beige wall a little off this person's skin is now outside the model.
+        assert!(!m.is_skin(144.0, 115.0));
+        // Samples far outside the prior (a blue shirt) are ignored.
+        let before = m.clone();
+        let blue: Vec<[u8; 2]> = vec![[100, 170]; 200];
+        m.adapt(&blue);
+        assert_eq!(m, before);
+    }
+
+    #[test]
+    fn too_few_samples_change_nothing() {
+        let mut m = SkinModel::default();
+        let before = m.clone();
+        m.adapt(&[[150, 110]; 5]);
+        assert_eq!(m, before);
+    }
+}

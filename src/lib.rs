@@ -1,0 +1,32 @@
+//! mimic: teach a 2-link servo arm a movement by showing it to a webcam.
+//!
+//! The module tree follows the paper's seven stages:
+//!
+//! | stage | module |
+//! |---|---|
+//! | 1 record / read the demonstration | [`source`], [`synth`] (built-in demonstrations with ground truth) |
+//! | 2 detect the hand per frame | [`detect`] (skin or cascade + frame derivative, fused) |
+//! | 3 reject outliers | [`outlier`] |
+//! | 4 smooth x(t), y(t) | [`spline`] |
+//! | 5 scale into the workspace | [`workspace`] |
+//! | 6 inverse kinematics | [`kinematics`] |
+//! | 7 servo commands | [`servo`] |
+//!
+//! [`arm`] reads the arm file, [`replay`] runs the batch job, [`trajectory`],
+//! [`figures`], [`render`] and [`output`] write its results.
+
+pub mod arm;
+pub mod detect;
+pub mod figures;
+pub mod kinematics;
+pub mod outlier;
+pub mod output;
+pub mod plot;
+pub mod render;
+pub mod replay;
+pub mod servo;
+pub mod source;
+pub mod spline;
+pub mod synth;
+pub mod trajectory;
+pub mod workspace;

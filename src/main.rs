@@ -1,0 +1,391 @@
+//! `mimic`: teach a 2-link servo arm a movement by showing it to a webcam.
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use mimic::arm::Arm;
+use mimic::detect::DetectConfig;
+use mimic::outlier::Statistic;
+use mimic::output::Staged;
+use mimic::replay::{self, PlanConfig, Stopwatch, Summary};
+use mimic::source::{quiet_opencv_logs, Trim};
+use mimic::spline::Lambda;
+use mimic::synth::{self, Motion, SynthConfig};
+use mimic::workspace::Workspace;
+use mimic::{figures, render, trajectory};
+
+#[derive(Parser)]
+#[command(name = "mimic", version, about = "Teach a 2-link servo arm a movement by showing it to a webcam")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Learn a movement from a recorded video: detections, smooth path, joint angles, servo pulses, figures
+    Replay(ReplayArgs),
+    /// Render a built-in synthetic demonstration, replay it and report accuracy against its ground truth
+    Demo(DemoArgs),
+    /// Render a synthetic demonstration video with exact ground truth (F.mp4 + F.truth.csv)
+    Synth(SynthArgs),
+    /// Print the effective arm (built-in default or --arm FILE) and its workspace
+    Arm {
+        /// Arm file (TOML); the built-in default when absent
+        #[arg(long)]
+        arm: Option<PathBuf>,
+    },
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum StatArg {
+    /// mean + k·σ of the link distances (the paper's literal rule)
+    MeanStd,
+    /// median + k·1.4826·MAD (robust)
+    MedianMad,
+}
+
+#[derive(Args, Clone)]
+struct PlanArgs {
+    /// Arm file (TOML); the built-in default when absent
+    #[arg(long)]
+    arm: Option<PathBuf>,
+    /// Viola-Jones cascade XML used as the static detector instead of skin colour
+    #[arg(long)]
+    cascade: Option<PathBuf>,
+    /// Outlier statistic of the link-distance rule
+    #[arg(long, value_enum, default_value = "mean-std")]
+    outliers: StatArg,
+    /// Threshold multiplier of the link-distance rule (the paper's 2)
+    #[arg(long, default_value_t = 2.0)]
+    k: f64,
+    /// Smoothing parameter λ of the splines (default: chosen by generalised cross-validation)
+    #[arg(long)]
+    lambda: Option<f64>,
+    /// Also write DIR/overlay.mp4 (video with detections, path and the drawn arm)
+    #[arg(long)]
+    render: bool,
+}
+
+#[derive(Args)]
+struct ReplayArgs {
+    /// The demonstration video (any file FFmpeg can read)
+    video: PathBuf,
+    /// Start of the demonstration in the video (seconds)
+    #[arg(long)]
+    from: Option<f64>,
+    /// End of the demonstration in the video (seconds)
+    #[arg(long)]
+    to: Option<f64>,
+    /// Output directory (default: runs/<video name>)
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[command(flatten)]
+    plan: PlanArgs,
+}
+
+#[derive(Args)]
+struct DemoArgs {
+    /// Motion of the built-in demonstration
+    #[arg(long, default_value = "wave")]
+    motion: Motion,
+    #[arg(long, default_value_t = 6.0)]
+    seconds: f64,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Output directory
+    #[arg(long, default_value = "runs/demo")]
+    out: PathBuf,
+    #[command(flatten)]
+    plan: PlanArgs,
+}
+
+#[derive(Args)]
+struct SynthArgs {
+    #[arg(long, default_value = "wave")]
+    motion: Motion,
+    #[arg(long, default_value_t = 6.0)]
+    seconds: f64,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    #[arg(long, default_value_t = 30.0)]
+    fps: f64,
+    /// Frame size WIDTHxHEIGHT
+    #[arg(long, default_value = "640x480")]
+    size: String,
+    /// Draw a face-like distractor near the top
+    #[arg(long)]
+    face: bool,
+    /// Output video (the truth goes to <name>.truth.csv beside it)
+    #[arg(long)]
+    out: PathBuf,
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_env("MIMIC_LOG").unwrap_or_else(|_| "warn".into()))
+        .with_writer(std::io::stderr)
+        .init();
+    quiet_opencv_logs();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Replay(a) => cmd_replay(a),
+        Command::Demo(a) => cmd_demo(a),
+        Command::Synth(a) => cmd_synth(a),
+        Command::Arm { arm } => cmd_arm(arm.as_deref()),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("mimic: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn load_arm(path: Option<&Path>) -> Result<Arm> {
+    match path {
+        Some(p) => Arm::load(p).map_err(anyhow::Error::new),
+        None => Ok(Arm::default_arm()),
+    }
+}
+
+fn plan_config(a: &PlanArgs) -> Result<PlanConfig> {
+    if !(a.k.is_finite() && a.k > 0.0) {
+        bail!("--k must be a positive number, got {}", a.k);
+    }
+    let lambda = match a.lambda {
+        None => Lambda::Gcv,
+        Some(l) if l.is_finite() && l > 0.0 => Lambda::Fixed(l),
+        Some(l) => bail!("--lambda must be a positive number, got {l}"),
+    };
+    Ok(PlanConfig {
+        statistic: match a.outliers {
+            StatArg::MeanStd => Statistic::MeanStd,
+            StatArg::MedianMad => Statistic::MedianMad,
+        },
+        k: a.k,
+        lambda,
+    })
+}
+
+fn progress_bar(len: u64, what: &str) -> ProgressBar {
+    if !std::io::stdout().is_terminal() || len == 0 {
+        return ProgressBar::hidden();
+    }
+    let pb = ProgressBar::new(len);
+    pb.set_style(
+        ProgressStyle::with_template("{msg:>8} [{bar:40}] {pos}/{len} frames {per_sec} eta {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    pb.set_message(what.to_string());
+    pb
+}
+
+/// The replay job into a staged output directory (committed by the caller).
+fn replay_into(staged: &Staged, video: &Path, trim: Trim, a: &PlanArgs) -> Result<Summary> {
+    let arm = load_arm(a.arm.as_deref())?;
+    let cfg = plan_config(a)?;
+    let detect = DetectConfig {
+        cascade: a.cascade.clone(),
+        ..DetectConfig::default()
+    };
+    let clock = Stopwatch::start();
+    let expected = mimic::source::VideoSource::open(video, trim)?.info().frame_count;
+    let pb = progress_bar(expected, "detect");
+    let (info, obs) = replay::detect_video(video, trim, &detect, &mut |n| pb.set_position(n))?;
+    pb.finish_and_clear();
+    let detect_s = clock.seconds();
+    let plan = replay::plan(&obs, &arm, &cfg)?;
+
+    let csv = trajectory::to_csv(&plan.rows);
+    std::fs::write(staged.path("trajectory.csv"), csv).context("writing trajectory.csv")?;
+    let ws = Workspace::new(&arm.kin)?;
+    figures::detections(&staged.path("detections.png"), &plan, &info).context("drawing detections.png")?;
+    figures::workspace(&staged.path("workspace.png"), &plan, &ws).context("drawing workspace.png")?;
+    figures::arm_path(&staged.path("arm_path.png"), &plan).context("drawing arm_path.png")?;
+    let wall_s = clock.seconds();
+    if a.render {
+        let pb = progress_bar(obs.len() as u64, "render");
+        render::render_overlay(video, trim, &plan.rows, &arm, &ws, &staged.path("overlay.mp4"), &mut |n| pb.inc(n))?;
+        pb.finish_and_clear();
+    }
+    Ok(Summary {
+        video: info,
+        frames: obs.len(),
+        plan,
+        wall_s,
+        detect_s,
+        out_dir: staged.target().to_path_buf(),
+    })
+}
+
+fn print_summary(s: &Summary) {
+    let p = &s.plan;
+    println!("video            {} ({}x{}, {:.2} fps)", s.video.path.display(), s.video.width, s.video.height, s.video.fps);
+    println!("frames           {}", s.frames);
+    println!(
+        "with detection   {} ({:.1} %)",
+        p.detected,
+        100.0 * p.detected as f64 / s.frames.max(1) as f64
+    );
+    println!("outliers         {} rejected", p.rejected);
+    println!("lambda           {:.3e}", p.lambda);
+    println!(
+        "scale            {:.3} mm/px (shrink x{:.3} after {} steps)",
+        1000.0 * p.scaling.map.scale_m_per_px,
+        p.scaling.shrink,
+        p.scaling.iterations
+    );
+    println!(
+        "arm-path error   max {:.3} %, mean {:.3} % of path extent ({:.1} mm)",
+        p.error_max_pct(),
+        p.error_mean_pct(),
+        1000.0 * p.extent_m
+    );
+    println!(
+        "wall time        {:.2} s ({:.0} frames/s, {:.1}x real time)",
+        s.wall_s,
+        s.fps(),
+        s.realtime_factor()
+    );
+    println!("output           {}", s.out_dir.display());
+}
+
+fn cmd_replay(a: ReplayArgs) -> Result<()> {
+    let out = match a.out {
+        Some(o) => o,
+        None => {
+            let stem = a
+                .video
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_else(|| "replay".into());
+            PathBuf::from("runs").join(stem)
+        }
+    };
+    let trim = Trim {
+        from_s: a.from,
+        to_s: a.to,
+    };
+    // Fail on an unwritable output before decoding anything.
+    let staged = Staged::new(&out)?;
+    let summary = replay_into(&staged, &a.video, trim, &a.plan)?;
+    staged.commit()?;
+    print_summary(&summary);
+    Ok(())
+}
+
+fn cmd_demo(a: DemoArgs) -> Result<()> {
+    let staged = Staged::new(&a.out)?;
+    let cfg = SynthConfig {
+        motion: a.motion,
+        seconds: a.seconds,
+        seed: a.seed,
+        ..SynthConfig::default()
+    };
+    let video = staged.path("demo.mp4");
+    println!("rendering a {:.0} s {} demonstration (seed {}) ...", a.seconds, a.motion.name(), a.seed);
+    let truth = synth::write_demo(&cfg, &video)?;
+    let summary = replay_into(&staged, &video, Trim::default(), &a.plan)?;
+    let acc = accuracy(&summary.plan, &truth, cfg.width as f64, cfg.height as f64);
+    staged.commit()?;
+    let video = a.out.join("demo.mp4");
+    let summary = Summary {
+        video: mimic::source::VideoInfo { path: video, ..summary.video },
+        ..summary
+    };
+    print_summary(&summary);
+    println!(
+        "accuracy         smooth path RMSE {:.2} px = {:.3} % of the frame diagonal (raw detections: {:.2} px)",
+        acc.smooth_rmse_px, acc.smooth_rmse_pct, acc.raw_rmse_px
+    );
+    Ok(())
+}
+
+struct Accuracy {
+    smooth_rmse_px: f64,
+    smooth_rmse_pct: f64,
+    raw_rmse_px: f64,
+}
+
+fn accuracy(plan: &replay::Plan, truth: &[synth::TruthRow], w: f64, h: f64) -> Accuracy {
+    let (mut s2, mut ns, mut r2, mut nr) = (0.0, 0usize, 0.0, 0usize);
+    for row in &plan.rows {
+        let Some(t) = truth.iter().find(|t| t.frame == row.frame) else {
+            continue;
+        };
+        if let Some(s) = row.smooth {
+            s2 += (s[0] - t.x_px).powi(2) + (s[1] - t.y_px).powi(2);
+            ns += 1;
+        }
+        if let Some(r) = row.raw {
+            r2 += (r[0] - t.x_px).powi(2) + (r[1] - t.y_px).powi(2);
+            nr += 1;
+        }
+    }
+    let rmse = |s: f64, n: usize| if n > 0 { (s / n as f64).sqrt() } else { f64::NAN };
+    let smooth = rmse(s2, ns);
+    Accuracy {
+        smooth_rmse_px: smooth,
+        smooth_rmse_pct: 100.0 * smooth / (w * w + h * h).sqrt(),
+        raw_rmse_px: rmse(r2, nr),
+    }
+}
+
+fn parse_size(s: &str) -> Result<(i32, i32)> {
+    let (w, h) = s
+        .split_once(['x', 'X'])
+        .with_context(|| format!("--size must be WIDTHxHEIGHT, got {s:?}"))?;
+    let w: i32 = w.trim().parse().with_context(|| format!("--size width {w:?} is not a number"))?;
+    let h: i32 = h.trim().parse().with_context(|| format!("--size height {h:?} is not a number"))?;
+    Ok((w, h))
+}
+
+fn cmd_synth(a: SynthArgs) -> Result<()> {
+    let (width, height) = parse_size(&a.size)?;
+    let cfg = SynthConfig {
+        motion: a.motion,
+        seconds: a.seconds,
+        fps: a.fps,
+        seed: a.seed,
+        width,
+        height,
+        face: a.face,
+        ..SynthConfig::default()
+    };
+    let rows = synth::write_demo(&cfg, &a.out)?;
+    println!(
+        "wrote {} ({} frames) and {}",
+        a.out.display(),
+        rows.len(),
+        synth::truth_csv_path(&a.out).display()
+    );
+    Ok(())
+}
+
+fn cmd_arm(path: Option<&Path>) -> Result<()> {
+    let arm = load_arm(path)?;
+    let ws = Workspace::new(&arm.kin)?;
+    print!("{}", arm.to_toml());
+    let bb = ws.bounding_box();
+    println!();
+    println!("# workspace: area {:.1} cm^2, bounding box x {:.3}..{:.3} m, y {:.3}..{:.3} m", ws.area_m2() * 1e4, bb.x0, bb.x1, bb.y0, bb.y1);
+    for (name, aspect) in [("4:3", 4.0 / 3.0), ("16:9", 16.0 / 9.0)] {
+        let r = ws.inscribed_rect(aspect)?;
+        println!(
+            "# inscribed {name} rectangle: {:.1} x {:.1} cm centred at ({:.3}, {:.3}) m",
+            100.0 * r.width(),
+            100.0 * r.height(),
+            r.center()[0],
+            r.center()[1]
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,384 @@
+//! The batch job: the paper's seven stages over a recorded video.
+//!
+//! [`detect_video`] runs stages 1–2 (decode and detect) with decoding on one
+//! thread and detection on another, connected by a small bounded channel that
+//! recycles frame buffers — on two cores this overlaps the two costs instead
+//! of adding them. [`plan`] runs stages 3–7 (outliers, spline, workspace, IK,
+//! servo commands) as a pure function of the detections, so it is tested
+//! without any video. [`run`] ties them together and writes the results.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use crossbeam_channel::{bounded, Receiver, Sender};
+use opencv::core::Mat;
+
+use crate::arm::Arm;
+use crate::detect::{DetectConfig, DetectError, Detection, HandDetector};
+use crate::kinematics::{Joints, KinematicsError};
+use crate::outlier::{LinkDistanceFilter, OutlierError, Statistic};
+use crate::source::{FrameMeta, SourceError, Trim, VideoInfo, VideoSource};
+use crate::spline::{Lambda, PathSpline, SplineError};
+use crate::trajectory::Row;
+use crate::workspace::{scale_path, PathScaling, Workspace, WorkspaceError};
+
+/// Why a replay failed.
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    #[error(transparent)]
+    Source(#[from] SourceError),
+    #[error(transparent)]
+    Detect(#[from] DetectError),
+    #[error("no hand detected in any of {frames} frames")]
+    NoHand { frames: usize },
+    #[error("no frames between --from and --to")]
+    EmptyWindow,
+    #[error("outlier rejection: {0}")]
+    Outlier(#[from] OutlierError),
+    #[error("smoothing: {0}")]
+    Spline(#[from] SplineError),
+    #[error("workspace scaling: {0}")]
+    Workspace(#[from] WorkspaceError),
+    #[error("frame {frame}: inverse kinematics: {source}")]
+    Ik { frame: u64, source: KinematicsError },
+    #[error("frame {frame}: servo command: {reason}")]
+    Servo { frame: u64, reason: String },
+    #[error("the decoder thread stopped unexpectedly")]
+    DecoderLost,
+}
+
+/// One frame's observation from stages 1–2.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Observation {
+    pub meta: FrameMeta,
+    pub hand: Option<Detection>,
+}
+
+/// Settings of stages 3–4.
+#[derive(Clone, Debug)]
+pub struct PlanConfig {
+    pub statistic: Statistic,
+    /// Threshold multiplier of the link-distance rule.
+    pub k: f64,
+    pub lambda: Lambda,
+}
+
+impl Default for PlanConfig {
+    fn default() -> Self {
+        Self {
+            statistic: Statistic::MeanStd,
+            k: 2.0,
+            lambda: Lambda::Gcv,
+        }
+    }
+}
+
+/// Stages 3–7 applied to a clip's observations.
+#[derive(Clone, Debug)]
+pub struct Plan {
+    pub rows: Vec<Row>,
+    pub detected: usize,
+    pub rejected: usize,
+    pub lambda: f64,
+    pub scaling: PathScaling,
+    /// Diagonal of the planned arm path's bounding box (m).
+    pub extent_m: f64,
+    pub error_max_m: f64,
+    pub error_mean_m: f64,
+}
+
+impl Plan {
+    pub fn error_max_pct(&self) -> f64 {
+        pct(self.error_max_m, self.extent_m)
+    }
+    pub fn error_mean_pct(&self) -> f64 {
+        pct(self.error_mean_m, self.extent_m)
+    }
+}
+
+fn pct(e: f64, extent: f64) -> f64 {
+    if extent > 0.0 {
+        100.0 * e / extent
+    } else {
+        0.0
+    }
+}
+
+/// Decoder → detector hand-off: a frame and where it came from.
+type Decoded = Result<(FrameMeta, Mat), SourceError>;
+
+/// Stages 1–2 over a whole clip: every frame decoded and searched for the hand.
+/// `progress` is called with the number of frames done.
+pub fn detect_video(
+    path: &Path,
+    trim: Trim,
+    detect: &DetectConfig,
+    progress: &mut dyn FnMut(u64),
+) -> Result<(VideoInfo, Vec<Observation>), ReplayError> {
+    let mut source = VideoSource::open(path, trim)?;
+    let info = source.info().clone();
+    let mut detector = HandDetector::new(detect.clone())?;
+    // A few buffers in flight: enough to hide decode jitter, small in memory.
+    const IN_FLIGHT: usize = 4;
+    let (tx, rx): (Sender<Decoded>, Receiver<Decoded>) = bounded(IN_FLIGHT);
+    let (back_tx, back_rx) = bounded::<Mat>(IN_FLIGHT + 1);
+    for _ in 0..IN_FLIGHT {
+        let _ = back_tx.send(Mat::default());
+    }
+    let mut observations = Vec::with_capacity(info.frame_count as usize);
+    let result = std::thread::scope(|s| {
+        // Owned here so that an early error drops both channel ends before the
+        // scope joins the decoder: it then sees closed channels and returns.
+        let (rx, back_tx) = (rx, back_tx);
+        s.spawn(move || {
+            while let Ok(mut frame) = back_rx.recv() {
+                match source.read(&mut frame) {
+                    Ok(Some(meta)) => {
+                        if tx.send(Ok((meta, frame))).is_err() {
+                            return;
+                        }
+                    }
+                    Ok(None) => return,
+                    Err(e) => {
+                        let _ = tx.send(Err(e));
+                        return;
+                    }
+                }
+            }
+        });
+        for item in rx.iter() {
+            let (meta, frame) = item?;
+            let found = detector.detect(&frame, meta.index)?;
+            observations.push(Observation {
+                meta,
+                hand: found.hand,
+            });
+            progress(observations.len() as u64);
+            // The decoder may already have finished; a closed channel is fine.
+            let _ = back_tx.send(frame);
+        }
+        Ok::<(), ReplayError>(())
+    });
+    result?;
+    if observations.is_empty() {
+        return Err(if trim == Trim::default() {
+            SourceError::ZeroFrames(path.to_path_buf()).into()
+        } else {
+            ReplayError::EmptyWindow
+        });
+    }
+    Ok((info, observations))
+}
+
+/// Stages 3–7: outlier rejection, smoothing, workspace scaling, inverse
+/// kinematics and servo commands, for every frame of the clip.
+pub fn plan(obs: &[Observation], arm: &Arm, cfg: &PlanConfig) -> Result<Plan, ReplayError> {
+    let found: Vec<(usize, Detection)> = obs
+        .iter()
+        .enumerate()
+        .filter_map(|(i, o)| o.hand.map(|h| (i, h)))
+        .collect();
+    if found.is_empty() {
+        return Err(ReplayError::NoHand { frames: obs.len() });
+    }
+    // Stage 3: the paper's link-distance rule.
+    let frames: Vec<u64> = found.iter().map(|(i, _)| obs[*i].meta.index).collect();
+    let points: Vec<[f64; 2]> = found.iter().map(|(_, h)| [h.x, h.y]).collect();
+    let filter = LinkDistanceFilter {
+        k: cfg.k,
+        statistic: cfg.statistic,
+        ..LinkDistanceFilter::default()
+    };
+    let kept = filter.reject(&frames, &points)?;
+    let rejected = kept.iter().filter(|k| !**k).count();
+
+    // Stage 4: smoothing splines x(t), y(t) through the kept detections,
+    // evaluated at every frame time.
+    let (mut t, mut x, mut y) = (Vec::new(), Vec::new(), Vec::new());
+    for ((i, h), &k) in found.iter().zip(&kept) {
+        if k {
+            t.push(obs[*i].meta.t_s);
+            x.push(h.x);
+            y.push(h.y);
+        }
+    }
+    let spline = PathSpline::fit(&t, &x, &y, cfg.lambda)?;
+    let smooth: Vec<[f64; 2]> = obs
+        .iter()
+        .map(|o| {
+            let (sx, sy) = spline.eval(o.meta.t_s);
+            [sx, sy]
+        })
+        .collect();
+
+    // Stage 5: scale into the workspace until every point is reachable.
+    let workspace = Workspace::new(&arm.kin)?;
+    let scaling = scale_path(&smooth, &workspace, &arm.kin)?;
+    let arm_pts: Vec<[f64; 2]> = smooth.iter().map(|&p| scaling.map.apply(p)).collect();
+
+    // Stages 6–7: IK with branch continuity, then pulses; the executed path is
+    // the forward kinematics of what the integer pulses actually command.
+    let mut rows = Vec::with_capacity(obs.len());
+    let mut prev: Option<Joints> = None;
+    let (mut err_max, mut err_sum) = (0.0f64, 0.0f64);
+    let mut kept_iter = found.iter().zip(&kept).peekable();
+    for (k, o) in obs.iter().enumerate() {
+        let frame = o.meta.index;
+        let target = arm_pts[k];
+        let j = arm.kin.ik(target, prev).map_err(|source| ReplayError::Ik { frame, source })?;
+        prev = Some(j);
+        let deg = j.to_deg();
+        let servo_err = |e: crate::servo::ServoError| ReplayError::Servo {
+            frame,
+            reason: e.to_string(),
+        };
+        let p1 = arm.shoulder_servo.pulse_us(deg[0]).map_err(servo_err)?;
+        let p2 = arm.elbow_servo.pulse_us(deg[1]).map_err(servo_err)?;
+        let executed = Joints::from_deg(arm.shoulder_servo.angle_deg(p1), arm.elbow_servo.angle_deg(p2));
+        let fk = arm.kin.fk(executed);
+        let e = ((fk[0] - target[0]).powi(2) + (fk[1] - target[1]).powi(2)).sqrt();
+        err_max = err_max.max(e);
+        err_sum += e;
+
+        let mut kept_here = false;
+        if let Some(((i, _), &kk)) = kept_iter.peek() {
+            if *i == k {
+                kept_here = kk;
+                kept_iter.next();
+            }
+        }
+        rows.push(Row {
+            frame,
+            t_s: o.meta.t_s,
+            raw: o.hand.map(|h| [h.x, h.y]),
+            kept: kept_here,
+            smooth: Some(smooth[k]),
+            arm: Some(target),
+            theta_deg: Some(deg),
+            pulse_us: Some([p1, p2]),
+            confidence: o.hand.map(|h| h.confidence),
+            detector: o.hand.map(|h| h.source.as_str()),
+            fk: Some(fk),
+            error_m: Some(e),
+        });
+    }
+    let extent_m = bbox_diagonal(&arm_pts);
+    Ok(Plan {
+        rows,
+        detected: found.len(),
+        rejected,
+        lambda: spline.lambda(),
+        scaling,
+        extent_m,
+        error_max_m: err_max,
+        error_mean_m: err_sum / obs.len() as f64,
+    })
+}
+
+/// Diagonal of the bounding box of a point set.
+pub fn bbox_diagonal(pts: &[[f64; 2]]) -> f64 {
+    let (mut x0, mut y0, mut x1, mut y1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+    for p in pts {
+        x0 = x0.min(p[0]);
+        x1 = x1.max(p[0]);
+        y0 = y0.min(p[1]);
+        y1 = y1.max(p[1]);
+    }
+    if pts.is_empty() {
+        0.0
+    } else {
+        ((x1 - x0).powi(2) + (y1 - y0).powi(2)).sqrt()
+    }
+}
+
+/// What a replay produced, for the summary.
+#[derive(Clone, Debug)]
+pub struct Summary {
+    pub video: VideoInfo,
+    pub frames: usize,
+    pub plan: Plan,
+    pub wall_s: f64,
+    pub detect_s: f64,
+    pub out_dir: PathBuf,
+}
+
+impl Summary {
+    pub fn fps(&self) -> f64 {
+        self.frames as f64 / self.wall_s.max(1e-9)
+    }
+    /// Speed relative to real time (clip duration / wall time).
+    pub fn realtime_factor(&self) -> f64 {
+        self.frames as f64 / self.video.fps / self.wall_s.max(1e-9)
+    }
+}
+
+/// A timer for the summary.
+pub struct Stopwatch(Instant);
+
+impl Stopwatch {
+    pub fn start() -> Self {
+        Self(Instant::now())
+    }
+    pub fn seconds(&self) -> f64 {
+        self.0.elapsed().as_secs_f64()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::detect::Source;
+
+    fn obs_on_circle(n: usize, outliers: &[usize], gaps: &[usize]) -> Vec<Observation> {
+        (0..n)
+            .map(|i| {
+                let t = i as f64 / 30.0;
+                let a = std::f64::consts::TAU * t / 2.0;
+                let mut p = [320.0 + 100.0 * a.cos(), 240.0 + 80.0 * a.sin()];
+                if outliers.contains(&i) {
+                    p = [600.0, 20.0];
+                }
+                let hand = (!gaps.contains(&i)).then_some(Detection {
+                    x: p[0],
+                    y: p[1],
+                    radius: 10.0,
+                    confidence: 0.9,
+                    source: Source::Skin,
+                });
+                Observation {
+                    meta: FrameMeta { index: i as u64, t_s: t },
+                    hand,
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn plan_rejects_spikes_fills_gaps_and_keeps_the_arm_error_tiny() {
+        let obs = obs_on_circle(120, &[30, 71], &[10, 11, 12, 90]);
+        let arm = Arm::default_arm();
+        let p = plan(&obs, &arm, &PlanConfig::default()).unwrap();
+        assert_eq!(p.rows.len(), 120);
+        assert_eq!(p.detected, 116);
+        assert!(!p.rows[30].kept && !p.rows[71].kept, "spikes kept");
+        assert_eq!(p.rejected, 2);
+        // Gap frames still get a smooth position and a command.
+        assert!(p.rows[11].smooth.is_some() && p.rows[11].pulse_us.is_some());
+        assert!(p.rows[11].raw.is_none());
+        // The smooth path follows the circle, not the spikes.
+        let s = p.rows[30].smooth.unwrap();
+        assert!((s[0] - (320.0 + 100.0 * (std::f64::consts::TAU * 0.5).cos())).abs() < 3.0, "{s:?}");
+        // Quantisation to whole microseconds costs far less than 1 % of the path.
+        assert!(p.error_max_pct() < 1.0, "{}", p.error_max_pct());
+        for r in &p.rows {
+            assert!(arm.kin.reachable(r.arm.unwrap()));
+        }
+    }
+
+    #[test]
+    fn no_detection_at_all_is_a_clear_error() {
+        let obs = obs_on_circle(20, &[], &(0..20).collect::<Vec<_>>());
+        let e = plan(&obs, &Arm::default_arm(), &PlanConfig::default()).unwrap_err();
+        assert_eq!(e.to_string(), "no hand detected in any of 20 frames");
+    }
+}

@@ -1,0 +1,350 @@
+//! Stage 1 — the recorded demonstration as a stream of frames.
+//!
+//! A video file is opened through OpenCV's FFmpeg back end (other back ends such
+//! as GStreamer only add noise on stderr for files). Frame rate and frame count
+//! come from the container; every frame gets a timestamp, taken from the
+//! decoder's presentation time when the file has one that increases, else
+//! `index / fps` (variable-rate phone clips need the former, some raw streams
+//! only have the latter). Trimming by `from`/`to` seconds decodes and drops the
+//! leading frames instead of seeking, because seeking in long-GOP H.264 is only
+//! keyframe-accurate and would silently shift the demonstration.
+//!
+//! Rotation flags are honoured. OpenCV 4.6 applies a file's rotation flag by
+//! default, but turns a clip tagged 90° the wrong way (clockwise; players and
+//! FFmpeg turn it counter-clockwise), so a phone selfie would decode upside
+//! down and every path would come out mirrored. mimic therefore reads the flag
+//! itself (`CAP_PROP_ORIENTATION_META`), switches OpenCV's own rotation off and
+//! turns the frame as FFmpeg does; `width`/`height` are the upright ones.
+
+use std::path::{Path, PathBuf};
+
+use opencv::core::{self, Mat};
+use opencv::prelude::*;
+use opencv::videoio::{self, VideoCapture};
+
+/// Why a video could not be used.
+#[derive(Debug, thiserror::Error)]
+pub enum SourceError {
+    #[error("video file not found: {0}")]
+    NotFound(PathBuf),
+    #[error("{path}: not a readable video ({reason})")]
+    NotAVideo { path: PathBuf, reason: String },
+    #[error("{0}: the video has no frames")]
+    ZeroFrames(PathBuf),
+    #[error("{path}: --from {from_s} s is not before --to {to_s} s")]
+    EmptyTrim { path: PathBuf, from_s: f64, to_s: f64 },
+    #[error("{path}: {which} {value_s} s is outside the clip (0 to {duration_s:.3} s)")]
+    TrimOutside {
+        path: PathBuf,
+        which: &'static str,
+        value_s: f64,
+        duration_s: f64,
+    },
+    #[error("{path}: decoding frame {index} failed: {source}")]
+    Decode {
+        path: PathBuf,
+        index: u64,
+        source: opencv::Error,
+    },
+}
+
+/// Trim window in seconds of the source clip; `None` means the clip's start or end.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Trim {
+    pub from_s: Option<f64>,
+    pub to_s: Option<f64>,
+}
+
+/// What the container says about the clip.
+#[derive(Clone, Debug, PartialEq)]
+pub struct VideoInfo {
+    pub path: PathBuf,
+    pub width: i32,
+    pub height: i32,
+    /// Nominal frame rate (frames per second).
+    pub fps: f64,
+    /// Frame count the container reports (may be approximate for some files).
+    pub frame_count: u64,
+}
+
+impl VideoInfo {
+    /// Nominal duration in seconds.
+    pub fn duration_s(&self) -> f64 {
+        self.frame_count as f64 / self.fps
+    }
+}
+
+/// Index and timestamp of one decoded frame, in the source clip's own terms
+/// (so a trimmed run can still be matched to the original video).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FrameMeta {
+    pub index: u64,
+    pub t_s: f64,
+}
+
+/// A video file read frame by frame.
+pub struct VideoSource {
+    cap: VideoCapture,
+    /// `core::rotate` code that makes decoded frames upright, if any.
+    rotate: Option<i32>,
+    raw: Mat,
+    info: VideoInfo,
+    trim: Trim,
+    next_index: u64,
+    last_t: f64,
+    finished: bool,
+}
+
+/// Fallback rate for containers that report none (OpenCV returns 0 or NaN).
+const FALLBACK_FPS: f64 = 30.0;
+
+impl VideoSource {
+    /// Opens `path` and checks the trim window against the clip's duration.
+    pub fn open(path: &Path, trim: Trim) -> Result<Self, SourceError> {
+        if !path.exists() {
+            return Err(SourceError::NotFound(path.to_path_buf()));
+        }
+        let not_video = |reason: String| SourceError::NotAVideo {
+            path: path.to_path_buf(),
+            reason,
+        };
+        let cap = VideoCapture::from_file(path.as_os_str(), videoio::CAP_FFMPEG)
+            .map_err(|e| not_video(e.message))?;
+        if !cap.is_opened().unwrap_or(false) {
+            return Err(not_video("no decoder could open it".into()));
+        }
+        let mut cap = cap;
+        let rotation = cap.get(videoio::CAP_PROP_ORIENTATION_META).unwrap_or(0.0);
+        let rotate = rotation_code(rotation);
+        if rotate.is_some() {
+            let _ = cap.set(videoio::CAP_PROP_ORIENTATION_AUTO, 0.0);
+        }
+        let get = |prop| cap.get(prop).unwrap_or(0.0);
+        let (mut width, mut height) = (get(videoio::CAP_PROP_FRAME_WIDTH) as i32, get(videoio::CAP_PROP_FRAME_HEIGHT) as i32);
+        if cap.get(videoio::CAP_PROP_ORIENTATION_AUTO).unwrap_or(0.0) == 0.0 {
+            // Properties now describe the stored (unturned) frame.
+            if matches!(rotate, Some(core::ROTATE_90_CLOCKWISE | core::ROTATE_90_COUNTERCLOCKWISE)) {
+                std::mem::swap(&mut width, &mut height);
+            }
+        }
+        let mut fps = get(videoio::CAP_PROP_FPS);
+        if !(fps.is_finite() && fps > 0.0 && fps < 1000.0) {
+            fps = FALLBACK_FPS;
+        }
+        let count = get(videoio::CAP_PROP_FRAME_COUNT);
+        let frame_count = if count.is_finite() && count > 0.0 {
+            count.round() as u64
+        } else {
+            0
+        };
+        if width <= 0 || height <= 0 {
+            return Err(not_video("it has no video stream".into()));
+        }
+        let info = VideoInfo {
+            path: path.to_path_buf(),
+            width,
+            height,
+            fps,
+            frame_count,
+        };
+        check_trim(&info, trim)?;
+        Ok(Self {
+            cap,
+            rotate,
+            raw: Mat::default(),
+            info,
+            trim,
+            next_index: 0,
+            last_t: f64::NEG_INFINITY,
+            finished: false,
+        })
+    }
+
+    pub fn info(&self) -> &VideoInfo {
+        &self.info
+    }
+
+    pub fn trim(&self) -> Trim {
+        self.trim
+    }
+
+    /// Decodes the next frame inside the trim window into `frame` (its buffer is
+    /// reused). Returns `None` at the end of the clip or of the window.
+    pub fn read(&mut self, frame: &mut Mat) -> Result<Option<FrameMeta>, SourceError> {
+        loop {
+            if self.finished {
+                return Ok(None);
+            }
+            let index = self.next_index;
+            let decode_err = |source| SourceError::Decode {
+                path: self.info.path.clone(),
+                index,
+                source,
+            };
+            let ok = match self.rotate {
+                None => self.cap.read(frame).map_err(decode_err)?,
+                Some(code) => {
+                    let ok = self.cap.read(&mut self.raw).map_err(decode_err)?;
+                    if ok && !self.raw.empty() {
+                        core::rotate(&self.raw, frame, code).map_err(decode_err)?;
+                    }
+                    ok
+                }
+            };
+            if !ok || frame.empty() {
+                self.finished = true;
+                return Ok(None);
+            }
+            self.next_index += 1;
+            let t_s = self.timestamp(index);
+            self.last_t = t_s;
+            if let Some(from) = self.trim.from_s {
+                // Half a frame of slack so `--from 2` keeps the frame stamped 2.000 s.
+                if t_s < from - 0.5 / self.info.fps {
+                    continue;
+                }
+            }
+            if let Some(to) = self.trim.to_s {
+                if t_s > to + 0.5 / self.info.fps {
+                    self.finished = true;
+                    return Ok(None);
+                }
+            }
+            return Ok(Some(FrameMeta { index, t_s }));
+        }
+    }
+
+    /// The decoder's presentation time when it increases, else the nominal time.
+    fn timestamp(&self, index: u64) -> f64 {
+        let nominal = index as f64 / self.info.fps;
+        let pos_ms = self.cap.get(videoio::CAP_PROP_POS_MSEC).unwrap_or(f64::NAN);
+        let t = pos_ms / 1000.0;
+        // A presentation time is trusted only if it is finite, increases, and
+        // stays near the nominal clock (broken containers report 0 or jumps).
+        if t.is_finite() && t > self.last_t && (index == 0 || t > 0.0) {
+            t
+        } else {
+            nominal.max(self.last_t + 1e-6)
+        }
+    }
+}
+
+/// The turn that shows a frame tagged with `degrees` upright, as FFmpeg does.
+fn rotation_code(degrees: f64) -> Option<i32> {
+    match (degrees.round() as i64).rem_euclid(360) {
+        90 => Some(core::ROTATE_90_COUNTERCLOCKWISE),
+        180 => Some(core::ROTATE_180),
+        270 => Some(core::ROTATE_90_CLOCKWISE),
+        _ => None,
+    }
+}
+
+fn check_trim(info: &VideoInfo, trim: Trim) -> Result<(), SourceError> {
+    let duration_s = info.duration_s();
+    let outside = |which, value_s| SourceError::TrimOutside {
+        path: info.path.clone(),
+        which,
+        value_s,
+        duration_s,
+    };
+    for (which, value) in [("--from", trim.from_s), ("--to", trim.to_s)] {
+        if let Some(v) = value {
+            // With an unknown frame count the end can only be found by decoding.
+            let beyond = info.frame_count > 0 && v > duration_s;
+            if !v.is_finite() || v < 0.0 || beyond {
+                return Err(outside(which, v));
+            }
+        }
+    }
+    if let (Some(from_s), Some(to_s)) = (trim.from_s, trim.to_s) {
+        if from_s >= to_s {
+            return Err(SourceError::EmptyTrim {
+                path: info.path.clone(),
+                from_s,
+                to_s,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Quiets OpenCV's own logging (FFmpeg probing chatter on bad files); our
+/// errors say what went wrong.
+pub fn quiet_opencv_logs() {
+    let _ = opencv::core::set_log_level(opencv::core::LogLevel::LOG_LEVEL_SILENT);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn info(frames: u64) -> VideoInfo {
+        VideoInfo {
+            path: PathBuf::from("clip.mp4"),
+            width: 640,
+            height: 480,
+            fps: 30.0,
+            frame_count: frames,
+        }
+    }
+
+    #[test]
+    fn trim_inside_is_accepted() {
+        let t = Trim {
+            from_s: Some(1.0),
+            to_s: Some(2.0),
+        };
+        assert!(check_trim(&info(90), t).is_ok());
+    }
+
+    #[test]
+    fn trim_outside_or_inverted_is_refused() {
+        let beyond = Trim {
+            from_s: Some(4.0),
+            to_s: None,
+        };
+        let err = check_trim(&info(90), beyond).unwrap_err().to_string();
+        assert!(err.contains("--from 4 s is outside the clip"), "{err}");
+        let neg = Trim {
+            from_s: None,
+            to_s: Some(-1.0),
+        };
+        assert!(check_trim(&info(90), neg).is_err());
+        let inverted = Trim {
+            from_s: Some(2.0),
+            to_s: Some(1.0),
+        };
+        let err = check_trim(&info(90), inverted).unwrap_err().to_string();
+        assert!(err.contains("not before"), "{err}");
+    }
+
+    #[test]
+    fn rotation_codes_turn_like_ffmpeg() {
+        assert_eq!(rotation_code(90.0), Some(core::ROTATE_90_COUNTERCLOCKWISE));
+        assert_eq!(rotation_code(-90.0), Some(core::ROTATE_90_CLOCKWISE));
+        assert_eq!(rotation_code(180.0), Some(core::ROTATE_180));
+        assert_eq!(rotation_code(0.0), None);
+        assert_eq!(rotation_code(360.0), None);
+    }
+
+    #[test]
+    fn missing_file_is_named() {
+        let err = VideoSource::open(Path::new("/nonexistent/x.mp4"), Trim::default())
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(err.contains("not found: /nonexistent/x.mp4"), "{err}");
+    }
+
+    #[test]
+    fn text_file_is_not_a_video() {
+        let dir = std::env::temp_dir().join(format!("mimic-src-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("notes.mp4");
+        std::fs::write(&p, "this is not a video\n").unwrap();
+        quiet_opencv_logs();
+        let err = VideoSource::open(&p, Trim::default()).err().map(|e| e.to_string());
+        std::fs::remove_dir_all(&dir).ok();
+        assert!(err.unwrap_or_default().contains("not a readable video"));
+    }
+}
