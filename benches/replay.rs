@@ -28,7 +28,13 @@ fn replay_720p(c: &mut Criterion) {
     let duration = truth.len() as f64 / cfg.fps;
     let arm = Arm::default_arm();
     let run = || {
-        let (_, obs) = detect_video(&video, Trim::default(), &DetectConfig::default(), &mut |_| {}).unwrap();
+        let (_, obs) = detect_video(
+            &video,
+            Trim::default(),
+            &DetectConfig::default(),
+            &mut |_| {},
+        )
+        .unwrap();
         plan(&obs, &arm, &PlanConfig::default()).unwrap()
     };
     // One timed pass for a plain real-time factor next to criterion's statistics.

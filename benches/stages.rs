@@ -17,7 +17,10 @@ fn path(n: usize) -> (Vec<f64>, Vec<[f64; 2]>) {
         .enumerate()
         .map(|(i, &t)| {
             let noise = ((i * 7919) % 13) as f64 - 6.0;
-            [320.0 + 150.0 * (6.0 * t).sin() + noise, 240.0 + 40.0 * (3.0 * t).cos() - noise]
+            [
+                320.0 + 150.0 * (6.0 * t).sin() + noise,
+                240.0 + 40.0 * (3.0 * t).cos() - noise,
+            ]
         })
         .collect();
     (t, p)
@@ -61,14 +64,20 @@ fn algorithms(c: &mut Criterion) {
     });
     let x: Vec<f64> = p.iter().map(|q| q[0]).collect();
     let y: Vec<f64> = p.iter().map(|q| q[1]).collect();
-    c.bench_function("spline/batch_gcv_600", |b| b.iter(|| PathSpline::fit(&t, &x, &y, Lambda::Gcv).unwrap()));
+    c.bench_function("spline/batch_gcv_600", |b| {
+        b.iter(|| PathSpline::fit(&t, &x, &y, Lambda::Gcv).unwrap())
+    });
     c.bench_function("spline/window_30_fixed", |b| {
         b.iter(|| PathSpline::fit(&t[..30], &x[..30], &y[..30], Lambda::Fixed(1e-3)).unwrap())
     });
     let arm = Arm::default_arm();
     let ws = Workspace::new(&arm.kin).unwrap();
-    c.bench_function("workspace/new", |b| b.iter(|| Workspace::new(&arm.kin).unwrap()));
-    c.bench_function("workspace/scale_path_600", |b| b.iter(|| scale_path(&p, &ws, &arm.kin).unwrap()));
+    c.bench_function("workspace/new", |b| {
+        b.iter(|| Workspace::new(&arm.kin).unwrap())
+    });
+    c.bench_function("workspace/scale_path_600", |b| {
+        b.iter(|| scale_path(&p, &ws, &arm.kin).unwrap())
+    });
     let s = scale_path(&p, &ws, &arm.kin).unwrap();
     let targets: Vec<[f64; 2]> = p.iter().map(|&q| s.map.apply(q)).collect();
     c.bench_function("ik/per_point", |b| {

@@ -16,7 +16,10 @@ use crate::replay::Plan;
 use crate::source::VideoInfo;
 use crate::workspace::Workspace;
 
-fn split(rows: &Plan) -> (Vec<[f64; 2]>, Vec<[f64; 2]>, Vec<[f64; 2]>) {
+type Points = Vec<[f64; 2]>;
+
+/// Kept detections, rejected detections and the smooth path.
+fn split(rows: &Plan) -> (Points, Points, Points) {
     let (mut kept, mut rejected, mut smooth) = (Vec::new(), Vec::new(), Vec::new());
     for r in &rows.rows {
         if let Some(p) = r.raw {
@@ -39,16 +42,34 @@ pub fn detections(path: &Path, plan: &Plan, video: &VideoInfo) -> Result<()> {
     let (kept, rejected, smooth) = split(plan);
     let (w, h) = (video.width as f64, video.height as f64);
     let plane = Chart::new(Rect::new(70, 50, 560, 500), (0.0, w), (0.0, h), false, true);
-    plane.axes(&mut img, "detections in the image (o kept, x rejected) and smooth path", "x (px)", "y (px)")?;
+    plane.axes(
+        &mut img,
+        "detections in the image (o kept, x rejected) and smooth path",
+        "x (px)",
+        "y (px)",
+    )?;
     plane.circles(&mut img, &kept, 3, colour::red())?;
     plane.crosses(&mut img, &rejected, 4, colour::dark())?;
     plane.line(&mut img, &smooth, colour::blue(), 2)?;
-    plane.legend(&mut img, &[("detection, kept", colour::red()), ("rejected outlier", colour::dark()), ("smooth path", colour::blue())])?;
+    plane.legend(
+        &mut img,
+        &[
+            ("detection, kept", colour::red()),
+            ("rejected outlier", colour::dark()),
+            ("smooth path", colour::blue()),
+        ],
+    )?;
 
     let t_end = plan.rows.last().map(|r| r.t_s).unwrap_or(1.0);
     let t0 = plan.rows.first().map(|r| r.t_s).unwrap_or(0.0);
     for (k, (axis, extent)) in [("x (px)", w), ("y (px)", h)].into_iter().enumerate() {
-        let chart = Chart::new(Rect::new(760, 50 + 270 * k as i32, 600, 220), (t0, t_end), (0.0, extent), false, false);
+        let chart = Chart::new(
+            Rect::new(760, 50 + 270 * k as i32, 600, 220),
+            (t0, t_end),
+            (0.0, extent),
+            false,
+            false,
+        );
         let title = if k == 0 { "x(t)" } else { "y(t)" };
         chart.axes(&mut img, title, "t (s)", axis)?;
         let pick = |p: &[f64; 2]| p[k];
@@ -66,7 +87,11 @@ pub fn detections(path: &Path, plan: &Plan, video: &VideoInfo) -> Result<()> {
         };
         chart.circles(&mut img, &series(Some(true)), 2, colour::red())?;
         chart.crosses(&mut img, &series(Some(false)), 3, colour::dark())?;
-        let s: Vec<[f64; 2]> = plan.rows.iter().filter_map(|r| Some([r.t_s, pick(&r.smooth?)])).collect();
+        let s: Vec<[f64; 2]> = plan
+            .rows
+            .iter()
+            .filter_map(|r| Some([r.t_s, pick(&r.smooth?)]))
+            .collect();
         chart.line(&mut img, &s, colour::blue(), 2)?;
     }
     save_png(path, &img)
@@ -76,19 +101,43 @@ pub fn detections(path: &Path, plan: &Plan, video: &VideoInfo) -> Result<()> {
 pub fn workspace(path: &Path, plan: &Plan, ws: &Workspace) -> Result<()> {
     let mut img = canvas(900, 760)?;
     let bb = ws.bounding_box();
-    let chart = Chart::new(Rect::new(80, 50, 780, 640), (bb.x0.min(0.0), bb.x1.max(0.0)), (bb.y0.min(0.0), bb.y1.max(0.0)), true, true);
+    let chart = Chart::new(
+        Rect::new(80, 50, 780, 640),
+        (bb.x0.min(0.0), bb.x1.max(0.0)),
+        (bb.y0.min(0.0), bb.y1.max(0.0)),
+        true,
+        true,
+    );
     chart.fill(&mut img, ws.polygon(), colour::shade())?;
     for hole in ws.holes() {
         chart.fill(&mut img, hole, colour::white())?;
     }
-    chart.axes(&mut img, "workspace (shaded), rectangular approximation, scaled path", "x (m)", "y (m)")?;
+    chart.axes(
+        &mut img,
+        "workspace (shaded), rectangular approximation, scaled path",
+        "x (m)",
+        "y (m)",
+    )?;
     let r = plan.scaling.rect;
-    let rect = [[r.x0, r.y0], [r.x1, r.y0], [r.x1, r.y1], [r.x0, r.y1], [r.x0, r.y0]];
+    let rect = [
+        [r.x0, r.y0],
+        [r.x1, r.y0],
+        [r.x1, r.y1],
+        [r.x0, r.y1],
+        [r.x0, r.y0],
+    ];
     chart.line(&mut img, &rect, colour::green(), 2)?;
     let arm: Vec<[f64; 2]> = plan.rows.iter().filter_map(|row| row.arm).collect();
     chart.line(&mut img, &arm, colour::blue(), 2)?;
     chart.circles(&mut img, &[[0.0, 0.0]], 5, colour::dark())?;
-    chart.legend(&mut img, &[("inscribed rectangle", colour::green()), ("scaled path", colour::blue()), ("shoulder", colour::dark())])?;
+    chart.legend(
+        &mut img,
+        &[
+            ("inscribed rectangle", colour::green()),
+            ("scaled path", colour::blue()),
+            ("shoulder", colour::dark()),
+        ],
+    )?;
     save_png(path, &img)
 }
 
@@ -113,6 +162,12 @@ pub fn arm_path(path: &Path, plan: &Plan) -> Result<()> {
     chart.axes(&mut img, &title, "x (m)", "y (m)")?;
     chart.line(&mut img, &planned, colour::blue(), 3)?;
     chart.line(&mut img, &executed, colour::red(), 1)?;
-    chart.legend(&mut img, &[("planned", colour::blue()), ("executed (FK of pulses)", colour::red())])?;
+    chart.legend(
+        &mut img,
+        &[
+            ("planned", colour::blue()),
+            ("executed (FK of pulses)", colour::red()),
+        ],
+    )?;
     save_png(path, &img)
 }

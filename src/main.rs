@@ -20,7 +20,11 @@ use mimic::workspace::Workspace;
 use mimic::{figures, render, trajectory};
 
 #[derive(Parser)]
-#[command(name = "mimic", version, about = "Teach a 2-link servo arm a movement by showing it to a webcam")]
+#[command(
+    name = "mimic",
+    version,
+    about = "Teach a 2-link servo arm a movement by showing it to a webcam"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -77,10 +81,10 @@ struct ReplayArgs {
     /// The demonstration video (any file FFmpeg can read)
     video: PathBuf,
     /// Start of the demonstration in the video (seconds)
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     from: Option<f64>,
     /// End of the demonstration in the video (seconds)
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     to: Option<f64>,
     /// Output directory (default: runs/<video name>)
     #[arg(long)]
@@ -128,7 +132,10 @@ struct SynthArgs {
 
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_env("MIMIC_LOG").unwrap_or_else(|_| "warn".into()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_env("MIMIC_LOG")
+                .unwrap_or_else(|_| "warn".into()),
+        )
         .with_writer(std::io::stderr)
         .init();
     quiet_opencv_logs();
@@ -197,23 +204,43 @@ fn replay_into(staged: &Staged, video: &Path, trim: Trim, a: &PlanArgs) -> Resul
         ..DetectConfig::default()
     };
     let clock = Stopwatch::start();
-    let expected = mimic::source::VideoSource::open(video, trim)?.info().frame_count;
+    let expected = mimic::source::VideoSource::open(video, trim)?
+        .info()
+        .frame_count;
     let pb = progress_bar(expected, "detect");
     let (info, obs) = replay::detect_video(video, trim, &detect, &mut |n| pb.set_position(n))?;
     pb.finish_and_clear();
     let detect_s = clock.seconds();
     let plan = replay::plan(&obs, &arm, &cfg)?;
+    let plan_s = clock.seconds() - detect_s;
 
     let csv = trajectory::to_csv(&plan.rows);
     std::fs::write(staged.path("trajectory.csv"), csv).context("writing trajectory.csv")?;
     let ws = Workspace::new(&arm.kin)?;
-    figures::detections(&staged.path("detections.png"), &plan, &info).context("drawing detections.png")?;
-    figures::workspace(&staged.path("workspace.png"), &plan, &ws).context("drawing workspace.png")?;
+    figures::detections(&staged.path("detections.png"), &plan, &info)
+        .context("drawing detections.png")?;
+    figures::workspace(&staged.path("workspace.png"), &plan, &ws)
+        .context("drawing workspace.png")?;
     figures::arm_path(&staged.path("arm_path.png"), &plan).context("drawing arm_path.png")?;
     let wall_s = clock.seconds();
+    tracing::info!(
+        detect_s,
+        plan_s,
+        write_s = wall_s - detect_s - plan_s,
+        frames = obs.len(),
+        "replay timing"
+    );
     if a.render {
         let pb = progress_bar(obs.len() as u64, "render");
-        render::render_overlay(video, trim, &plan.rows, &arm, &ws, &staged.path("overlay.mp4"), &mut |n| pb.inc(n))?;
+        render::render_overlay(
+            video,
+            trim,
+            &plan.rows,
+            &arm,
+            &ws,
+            &staged.path("overlay.mp4"),
+            &mut |n| pb.inc(n),
+        )?;
         pb.finish_and_clear();
     }
     Ok(Summary {
@@ -228,7 +255,13 @@ fn replay_into(staged: &Staged, video: &Path, trim: Trim, a: &PlanArgs) -> Resul
 
 fn print_summary(s: &Summary) {
     let p = &s.plan;
-    println!("video            {} ({}x{}, {:.2} fps)", s.video.path.display(), s.video.width, s.video.height, s.video.fps);
+    println!(
+        "video            {} ({}x{}, {:.2} fps)",
+        s.video.path.display(),
+        s.video.width,
+        s.video.height,
+        s.video.fps
+    );
     println!("frames           {}", s.frames);
     println!(
         "with detection   {} ({:.1} %)",
@@ -291,14 +324,22 @@ fn cmd_demo(a: DemoArgs) -> Result<()> {
         ..SynthConfig::default()
     };
     let video = staged.path("demo.mp4");
-    println!("rendering a {:.0} s {} demonstration (seed {}) ...", a.seconds, a.motion.name(), a.seed);
+    println!(
+        "rendering a {:.0} s {} demonstration (seed {}) ...",
+        a.seconds,
+        a.motion.name(),
+        a.seed
+    );
     let truth = synth::write_demo(&cfg, &video)?;
     let summary = replay_into(&staged, &video, Trim::default(), &a.plan)?;
     let acc = accuracy(&summary.plan, &truth, cfg.width as f64, cfg.height as f64);
     staged.commit()?;
     let video = a.out.join("demo.mp4");
     let summary = Summary {
-        video: mimic::source::VideoInfo { path: video, ..summary.video },
+        video: mimic::source::VideoInfo {
+            path: video,
+            ..summary.video
+        },
         ..summary
     };
     print_summary(&summary);
@@ -330,7 +371,13 @@ fn accuracy(plan: &replay::Plan, truth: &[synth::TruthRow], w: f64, h: f64) -> A
             nr += 1;
         }
     }
-    let rmse = |s: f64, n: usize| if n > 0 { (s / n as f64).sqrt() } else { f64::NAN };
+    let rmse = |s: f64, n: usize| {
+        if n > 0 {
+            (s / n as f64).sqrt()
+        } else {
+            f64::NAN
+        }
+    };
     let smooth = rmse(s2, ns);
     Accuracy {
         smooth_rmse_px: smooth,
@@ -343,8 +390,14 @@ fn parse_size(s: &str) -> Result<(i32, i32)> {
     let (w, h) = s
         .split_once(['x', 'X'])
         .with_context(|| format!("--size must be WIDTHxHEIGHT, got {s:?}"))?;
-    let w: i32 = w.trim().parse().with_context(|| format!("--size width {w:?} is not a number"))?;
-    let h: i32 = h.trim().parse().with_context(|| format!("--size height {h:?} is not a number"))?;
+    let w: i32 = w
+        .trim()
+        .parse()
+        .with_context(|| format!("--size width {w:?} is not a number"))?;
+    let h: i32 = h
+        .trim()
+        .parse()
+        .with_context(|| format!("--size height {h:?} is not a number"))?;
     Ok((w, h))
 }
 
@@ -376,7 +429,14 @@ fn cmd_arm(path: Option<&Path>) -> Result<()> {
     print!("{}", arm.to_toml());
     let bb = ws.bounding_box();
     println!();
-    println!("# workspace: area {:.1} cm^2, bounding box x {:.3}..{:.3} m, y {:.3}..{:.3} m", ws.area_m2() * 1e4, bb.x0, bb.x1, bb.y0, bb.y1);
+    println!(
+        "# workspace: area {:.1} cm^2, bounding box x {:.3}..{:.3} m, y {:.3}..{:.3} m",
+        ws.area_m2() * 1e4,
+        bb.x0,
+        bb.x1,
+        bb.y0,
+        bb.y1
+    );
     for (name, aspect) in [("4:3", 4.0 / 3.0), ("16:9", 16.0 / 9.0)] {
         let r = ws.inscribed_rect(aspect)?;
         println!(

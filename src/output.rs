@@ -152,7 +152,10 @@ mod tests {
         let d = scratch("file");
         let f = d.join("x");
         fs::write(&f, "").unwrap();
-        assert!(matches!(Staged::new(&f), Err(OutputError::NotADirectory { .. })));
+        assert!(matches!(
+            Staged::new(&f),
+            Err(OutputError::NotADirectory { .. })
+        ));
         fs::remove_dir_all(&d).ok();
     }
 }

@@ -67,7 +67,11 @@ fn nice_step(span: f64) -> f64 {
 }
 
 fn fmt_tick(v: f64, step: f64) -> String {
-    let decimals = if step >= 1.0 { 0 } else { (-step.log10()).ceil() as usize };
+    let decimals = if step >= 1.0 {
+        0
+    } else {
+        (-step.log10()).ceil() as usize
+    };
     format!("{v:.decimals$}")
 }
 
@@ -85,8 +89,14 @@ impl Chart {
             let sy = (y.1 - y.0) / area.height as f64;
             let s = sx.max(sy);
             let (cx, cy) = ((x.0 + x.1) / 2.0, (y.0 + y.1) / 2.0);
-            x = (cx - s * area.width as f64 / 2.0, cx + s * area.width as f64 / 2.0);
-            y = (cy - s * area.height as f64 / 2.0, cy + s * area.height as f64 / 2.0);
+            x = (
+                cx - s * area.width as f64 / 2.0,
+                cx + s * area.width as f64 / 2.0,
+            );
+            y = (
+                cy - s * area.height as f64 / 2.0,
+                cy + s * area.height as f64 / 2.0,
+            );
         }
         Self { area, x, y, y_up }
     }
@@ -108,28 +118,64 @@ impl Chart {
         imgproc::rectangle(img, a, colour::dark(), 1, imgproc::LINE_8, 0)?;
         let font = imgproc::FONT_HERSHEY_SIMPLEX;
         let text = |img: &mut Mat, s: &str, p: Point, scale: f64| {
-            imgproc::put_text(img, s, p, font, scale, colour::dark(), 1, imgproc::LINE_AA, false)
+            imgproc::put_text(
+                img,
+                s,
+                p,
+                font,
+                scale,
+                colour::dark(),
+                1,
+                imgproc::LINE_AA,
+                false,
+            )
         };
         let sx = nice_step(self.x.1 - self.x.0);
         let mut v = (self.x.0 / sx).ceil() * sx;
         while v <= self.x.1 {
             let p = self.px([v, if self.y_up { self.y.0 } else { self.y.1 }]);
             let x = p.x / 16;
-            imgproc::line(img, Point::new(x, a.y + a.height), Point::new(x, a.y + a.height - 5), colour::dark(), 1, imgproc::LINE_8, 0)?;
-            text(img, &fmt_tick(v, sx), Point::new(x - 12, a.y + a.height + 16), 0.4)?;
+            imgproc::line(
+                img,
+                Point::new(x, a.y + a.height),
+                Point::new(x, a.y + a.height - 5),
+                colour::dark(),
+                1,
+                imgproc::LINE_8,
+                0,
+            )?;
+            text(
+                img,
+                &fmt_tick(v, sx),
+                Point::new(x - 12, a.y + a.height + 16),
+                0.4,
+            )?;
             v += sx;
         }
         let sy = nice_step(self.y.1 - self.y.0);
         let mut v = (self.y.0 / sy).ceil() * sy;
         while v <= self.y.1 {
             let y = self.px([self.x.0, v]).y / 16;
-            imgproc::line(img, Point::new(a.x, y), Point::new(a.x + 5, y), colour::dark(), 1, imgproc::LINE_8, 0)?;
+            imgproc::line(
+                img,
+                Point::new(a.x, y),
+                Point::new(a.x + 5, y),
+                colour::dark(),
+                1,
+                imgproc::LINE_8,
+                0,
+            )?;
             text(img, &fmt_tick(v, sy), Point::new(a.x - 42, y + 4), 0.4)?;
             v += sy;
         }
         text(img, title, Point::new(a.x, a.y - 10), 0.5)?;
-        text(img, xlabel, Point::new(a.x + a.width / 2 - 20, a.y + a.height + 34), 0.45)?;
-        text(img, ylabel, Point::new(a.x - 42, a.y - 10 + 0 * a.height), 0.4)?;
+        text(
+            img,
+            xlabel,
+            Point::new(a.x + a.width / 2 - 20, a.y + a.height + 34),
+            0.45,
+        )?;
+        text(img, ylabel, Point::new(a.x - 42, a.y - 10), 0.4)?;
         Ok(())
     }
 
@@ -168,8 +214,24 @@ impl Chart {
         let s = size * 16;
         for &p in pts {
             let q = self.px(p);
-            imgproc::line(img, Point::new(q.x - s, q.y - s), Point::new(q.x + s, q.y + s), c, 2, imgproc::LINE_AA, 4)?;
-            imgproc::line(img, Point::new(q.x - s, q.y + s), Point::new(q.x + s, q.y - s), c, 2, imgproc::LINE_AA, 4)?;
+            imgproc::line(
+                img,
+                Point::new(q.x - s, q.y - s),
+                Point::new(q.x + s, q.y + s),
+                c,
+                2,
+                imgproc::LINE_AA,
+                4,
+            )?;
+            imgproc::line(
+                img,
+                Point::new(q.x - s, q.y + s),
+                Point::new(q.x + s, q.y - s),
+                c,
+                2,
+                imgproc::LINE_AA,
+                4,
+            )?;
         }
         Ok(())
     }
@@ -180,12 +242,44 @@ impl Chart {
         let (w, h) = (190, 8 + 18 * entries.len() as i32);
         let x0 = a.x + a.width - w - 6;
         let y0 = a.y + 6;
-        imgproc::rectangle(img, Rect::new(x0, y0, w, h), colour::white(), -1, imgproc::LINE_8, 0)?;
-        imgproc::rectangle(img, Rect::new(x0, y0, w, h), colour::grey(), 1, imgproc::LINE_8, 0)?;
+        imgproc::rectangle(
+            img,
+            Rect::new(x0, y0, w, h),
+            colour::white(),
+            -1,
+            imgproc::LINE_8,
+            0,
+        )?;
+        imgproc::rectangle(
+            img,
+            Rect::new(x0, y0, w, h),
+            colour::grey(),
+            1,
+            imgproc::LINE_8,
+            0,
+        )?;
         for (i, (label, c)) in entries.iter().enumerate() {
             let y = y0 + 16 + 18 * i as i32;
-            imgproc::line(img, Point::new(x0 + 8, y - 4), Point::new(x0 + 30, y - 4), *c, 2, imgproc::LINE_AA, 0)?;
-            imgproc::put_text(img, label, Point::new(x0 + 36, y), imgproc::FONT_HERSHEY_SIMPLEX, 0.4, colour::dark(), 1, imgproc::LINE_AA, false)?;
+            imgproc::line(
+                img,
+                Point::new(x0 + 8, y - 4),
+                Point::new(x0 + 30, y - 4),
+                *c,
+                2,
+                imgproc::LINE_AA,
+                0,
+            )?;
+            imgproc::put_text(
+                img,
+                label,
+                Point::new(x0 + 36, y),
+                imgproc::FONT_HERSHEY_SIMPLEX,
+                0.4,
+                colour::dark(),
+                1,
+                imgproc::LINE_AA,
+                false,
+            )?;
         }
         Ok(())
     }
@@ -197,7 +291,10 @@ pub fn save_png(path: &std::path::Path, img: &Mat) -> Result<()> {
     if ok {
         Ok(())
     } else {
-        Err(opencv::Error::new(core::StsError, format!("could not write {}", path.display())))
+        Err(opencv::Error::new(
+            core::StsError,
+            format!("could not write {}", path.display()),
+        ))
     }
 }
 

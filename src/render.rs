@@ -52,7 +52,13 @@ pub fn render_overlay(
     let (w, h) = (info.width, info.height);
     let panel = h;
     let fourcc = VideoWriter::fourcc('m', 'p', '4', 'v')?;
-    let mut writer = VideoWriter::new(out.as_os_str(), fourcc, info.fps, Size::new(w + panel, h), true)?;
+    let mut writer = VideoWriter::new(
+        out.as_os_str(),
+        fourcc,
+        info.fps,
+        Size::new(w + panel, h),
+        true,
+    )?;
     if !writer.is_opened()? {
         return Err(RenderError::Writer(out.display().to_string()));
     }
@@ -65,7 +71,8 @@ pub fn render_overlay(
         true,
     );
     // The static part of the arm panel is drawn once.
-    let mut background = Mat::new_rows_cols_with_default(h, w + panel, core::CV_8UC3, colour::white())?;
+    let mut background =
+        Mat::new_rows_cols_with_default(h, w + panel, core::CV_8UC3, colour::white())?;
     chart.fill(&mut background, workspace.polygon(), colour::shade())?;
     let planned: Vec<[f64; 2]> = rows.iter().filter_map(|r| r.arm).collect();
     chart.line(&mut background, &planned, colour::blue(), 1)?;
@@ -95,21 +102,53 @@ pub fn render_overlay(
         if smooth_px.len() >= 2 {
             let mut all = core::Vector::<core::Vector<Point>>::new();
             all.push(smooth_px.iter().copied().collect());
-            imgproc::polylines(&mut canvas, &all, false, colour::blue(), thick, imgproc::LINE_AA, 4)?;
+            imgproc::polylines(
+                &mut canvas,
+                &all,
+                false,
+                colour::blue(),
+                thick,
+                imgproc::LINE_AA,
+                4,
+            )?;
         }
         if let Some(raw) = row.raw {
             let c = p(raw[0], raw[1]);
             if row.kept {
-                imgproc::circle(&mut canvas, c, 16 * 3 * thick, Scalar::new(60.0, 200.0, 60.0, 0.0), thick, imgproc::LINE_AA, 4)?;
+                imgproc::circle(
+                    &mut canvas,
+                    c,
+                    16 * 3 * thick,
+                    Scalar::new(60.0, 200.0, 60.0, 0.0),
+                    thick,
+                    imgproc::LINE_AA,
+                    4,
+                )?;
             } else {
                 let s = 16 * 4 * thick;
                 for (a, b) in [((-s, -s), (s, s)), ((-s, s), (s, -s))] {
-                    imgproc::line(&mut canvas, Point::new(c.x + a.0, c.y + a.1), Point::new(c.x + b.0, c.y + b.1), colour::red(), thick, imgproc::LINE_AA, 4)?;
+                    imgproc::line(
+                        &mut canvas,
+                        Point::new(c.x + a.0, c.y + a.1),
+                        Point::new(c.x + b.0, c.y + b.1),
+                        colour::red(),
+                        thick,
+                        imgproc::LINE_AA,
+                        4,
+                    )?;
                 }
             }
         }
         if let Some(s) = row.smooth {
-            imgproc::circle(&mut canvas, p(s[0], s[1]), 16 * 2 * thick, colour::blue(), -1, imgproc::LINE_AA, 4)?;
+            imgproc::circle(
+                &mut canvas,
+                p(s[0], s[1]),
+                16 * 2 * thick,
+                colour::blue(),
+                -1,
+                imgproc::LINE_AA,
+                4,
+            )?;
         }
         if let (Some(deg), Some(fk)) = (row.theta_deg, row.fk) {
             executed.push(fk);
@@ -121,12 +160,38 @@ pub fn render_overlay(
             imgproc::line(&mut canvas, b, e, colour::dark(), 6, imgproc::LINE_AA, 4)?;
             imgproc::line(&mut canvas, e, t, colour::dark(), 5, imgproc::LINE_AA, 4)?;
             for q in [b, e] {
-                imgproc::circle(&mut canvas, q, 16 * 6, colour::grey(), -1, imgproc::LINE_AA, 4)?;
+                imgproc::circle(
+                    &mut canvas,
+                    q,
+                    16 * 6,
+                    colour::grey(),
+                    -1,
+                    imgproc::LINE_AA,
+                    4,
+                )?;
             }
-            imgproc::circle(&mut canvas, t, 16 * 4, colour::red(), -1, imgproc::LINE_AA, 4)?;
+            imgproc::circle(
+                &mut canvas,
+                t,
+                16 * 4,
+                colour::red(),
+                -1,
+                imgproc::LINE_AA,
+                4,
+            )?;
         }
         let label = format!("frame {}  t {:.2} s", meta.index, meta.t_s);
-        imgproc::put_text(&mut canvas, &label, Point::new(w + 24, h - 12), imgproc::FONT_HERSHEY_SIMPLEX, 0.5, colour::dark(), 1, imgproc::LINE_AA, false)?;
+        imgproc::put_text(
+            &mut canvas,
+            &label,
+            Point::new(w + 24, h - 12),
+            imgproc::FONT_HERSHEY_SIMPLEX,
+            0.5,
+            colour::dark(),
+            1,
+            imgproc::LINE_AA,
+            false,
+        )?;
         writer.write(&canvas)?;
         progress(1);
     }

@@ -225,7 +225,10 @@ pub fn plan(obs: &[Observation], arm: &Arm, cfg: &PlanConfig) -> Result<Plan, Re
     for (k, o) in obs.iter().enumerate() {
         let frame = o.meta.index;
         let target = arm_pts[k];
-        let j = arm.kin.ik(target, prev).map_err(|source| ReplayError::Ik { frame, source })?;
+        let j = arm
+            .kin
+            .ik(target, prev)
+            .map_err(|source| ReplayError::Ik { frame, source })?;
         prev = Some(j);
         let deg = j.to_deg();
         let servo_err = |e: crate::servo::ServoError| ReplayError::Servo {
@@ -234,7 +237,10 @@ pub fn plan(obs: &[Observation], arm: &Arm, cfg: &PlanConfig) -> Result<Plan, Re
         };
         let p1 = arm.shoulder_servo.pulse_us(deg[0]).map_err(servo_err)?;
         let p2 = arm.elbow_servo.pulse_us(deg[1]).map_err(servo_err)?;
-        let executed = Joints::from_deg(arm.shoulder_servo.angle_deg(p1), arm.elbow_servo.angle_deg(p2));
+        let executed = Joints::from_deg(
+            arm.shoulder_servo.angle_deg(p1),
+            arm.elbow_servo.angle_deg(p2),
+        );
         let fk = arm.kin.fk(executed);
         let e = ((fk[0] - target[0]).powi(2) + (fk[1] - target[1]).powi(2)).sqrt();
         err_max = err_max.max(e);
@@ -346,7 +352,10 @@ mod tests {
                     source: Source::Skin,
                 });
                 Observation {
-                    meta: FrameMeta { index: i as u64, t_s: t },
+                    meta: FrameMeta {
+                        index: i as u64,
+                        t_s: t,
+                    },
                     hand,
                 }
             })
@@ -367,7 +376,10 @@ mod tests {
         assert!(p.rows[11].raw.is_none());
         // The smooth path follows the circle, not the spikes.
         let s = p.rows[30].smooth.unwrap();
-        assert!((s[0] - (320.0 + 100.0 * (std::f64::consts::TAU * 0.5).cos())).abs() < 3.0, "{s:?}");
+        assert!(
+            (s[0] - (320.0 + 100.0 * (std::f64::consts::TAU * 0.5).cos())).abs() < 3.0,
+            "{s:?}"
+        );
         // Quantisation to whole microseconds costs far less than 1 % of the path.
         assert!(p.error_max_pct() < 1.0, "{}", p.error_max_pct());
         for r in &p.rows {

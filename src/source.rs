@@ -32,7 +32,11 @@ pub enum SourceError {
     #[error("{0}: the video has no frames")]
     ZeroFrames(PathBuf),
     #[error("{path}: --from {from_s} s is not before --to {to_s} s")]
-    EmptyTrim { path: PathBuf, from_s: f64, to_s: f64 },
+    EmptyTrim {
+        path: PathBuf,
+        from_s: f64,
+        to_s: f64,
+    },
     #[error("{path}: {which} {value_s} s is outside the clip (0 to {duration_s:.3} s)")]
     TrimOutside {
         path: PathBuf,
@@ -120,10 +124,16 @@ impl VideoSource {
             let _ = cap.set(videoio::CAP_PROP_ORIENTATION_AUTO, 0.0);
         }
         let get = |prop| cap.get(prop).unwrap_or(0.0);
-        let (mut width, mut height) = (get(videoio::CAP_PROP_FRAME_WIDTH) as i32, get(videoio::CAP_PROP_FRAME_HEIGHT) as i32);
+        let (mut width, mut height) = (
+            get(videoio::CAP_PROP_FRAME_WIDTH) as i32,
+            get(videoio::CAP_PROP_FRAME_HEIGHT) as i32,
+        );
         if cap.get(videoio::CAP_PROP_ORIENTATION_AUTO).unwrap_or(0.0) == 0.0 {
             // Properties now describe the stored (unturned) frame.
-            if matches!(rotate, Some(core::ROTATE_90_CLOCKWISE | core::ROTATE_90_COUNTERCLOCKWISE)) {
+            if matches!(
+                rotate,
+                Some(core::ROTATE_90_CLOCKWISE | core::ROTATE_90_COUNTERCLOCKWISE)
+            ) {
                 std::mem::swap(&mut width, &mut height);
             }
         }
@@ -271,6 +281,13 @@ fn check_trim(info: &VideoInfo, trim: Trim) -> Result<(), SourceError> {
 /// Quiets OpenCV's own logging (FFmpeg probing chatter on bad files); our
 /// errors say what went wrong.
 pub fn quiet_opencv_logs() {
+    // FFmpeg logs through its own channel ("moov atom not found" and the
+    // like); OpenCV's FFmpeg back end reads its level from this variable when
+    // the first capture opens, so it must be set before that.
+    if std::env::var_os("OPENCV_FFMPEG_LOGLEVEL").is_none() {
+        // AV_LOG_QUIET
+        std::env::set_var("OPENCV_FFMPEG_LOGLEVEL", "-8");
+    }
     let _ = opencv::core::set_log_level(opencv::core::LogLevel::LOG_LEVEL_SILENT);
 }
 
@@ -343,7 +360,9 @@ mod tests {
         let p = dir.join("notes.mp4");
         std::fs::write(&p, "this is not a video\n").unwrap();
         quiet_opencv_logs();
-        let err = VideoSource::open(&p, Trim::default()).err().map(|e| e.to_string());
+        let err = VideoSource::open(&p, Trim::default())
+            .err()
+            .map(|e| e.to_string());
         std::fs::remove_dir_all(&dir).ok();
         assert!(err.unwrap_or_default().contains("not a readable video"));
     }

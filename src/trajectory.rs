@@ -37,9 +37,15 @@ pub struct Row {
 #[derive(Debug, thiserror::Error)]
 pub enum TrajectoryError {
     #[error("{path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
     #[error("{path}: the header must begin with {expected:?}")]
-    Header { path: String, expected: &'static str },
+    Header {
+        path: String,
+        expected: &'static str,
+    },
     #[error("{path}:{line}: column {column}: {reason}")]
     Cell {
         path: String,
@@ -134,12 +140,15 @@ pub fn read_commands(path: &Path) -> Result<Vec<Command>, TrajectoryError> {
         }
         let cells: Vec<&str> = line.split(',').collect();
         let cell = |idx: usize, column: &'static str| -> Result<&str, TrajectoryError> {
-            cells.get(idx).copied().ok_or_else(|| TrajectoryError::Cell {
-                path: p.clone(),
-                line: line_no,
-                column,
-                reason: "missing".into(),
-            })
+            cells
+                .get(idx)
+                .copied()
+                .ok_or_else(|| TrajectoryError::Cell {
+                    path: p.clone(),
+                    line: line_no,
+                    column,
+                    reason: "missing".into(),
+                })
         };
         let bad = |column: &'static str, v: &str| TrajectoryError::Cell {
             path: p.clone(),
@@ -217,7 +226,10 @@ mod tests {
         assert_eq!(cmds[0].frame, 1);
 
         std::fs::write(&p, "frame,t_s\n1,0.0\n").unwrap();
-        assert!(matches!(read_commands(&p), Err(TrajectoryError::Header { .. })));
+        assert!(matches!(
+            read_commands(&p),
+            Err(TrajectoryError::Header { .. })
+        ));
         std::fs::write(&p, format!("{HEADER}\n1,0.0,1,,,1,,,,,,,abc,1500\n")).unwrap();
         let e = read_commands(&p).unwrap_err().to_string();
         assert!(e.contains(":2: column pulse1_us"), "{e}");

@@ -409,15 +409,16 @@ impl Workspace {
             min_area_m2,
         };
         let (candidates, cell_h) = self.raster_squares(aspect);
-        let mut best: Option<Rect> = None;
-        for (c, h) in candidates {
-            if let Some(r) = self.refine(c, h, aspect, cell_h) {
-                if best.is_none_or(|b| r.area() > b.area()) {
-                    best = Some(r);
-                }
-            }
+        let mut grown: Vec<Rect> = candidates
+            .into_iter()
+            .filter_map(|(c, h)| self.grow(c, h, aspect, cell_h))
+            .collect();
+        grown.sort_by(|a, b| b.area().total_cmp(&a.area()));
+        if let Some(first) = grown.first_mut() {
+            *first = self.polish(*first, aspect, cell_h);
         }
-        match best {
+        // The best that also passes the IK samples.
+        match grown.iter().find_map(|r| self.verified(*r)) {
             Some(r) if r.area() >= min_area_m2 => Ok(r),
             Some(r) => Err(too_small(r.area())),
             None => Err(too_small(0.0)),
@@ -509,9 +510,8 @@ impl Workspace {
     }
 
     /// Grows or shrinks a raster candidate about its centre to the largest
-    /// height that is exactly clear of the boundary, then verifies it with
-    /// IK samples.
-    fn refine(&self, c: [f64; 2], h0: f64, aspect: f64, cell_h: f64) -> Option<Rect> {
+    /// height that is exactly clear of the boundary (to 40 bisection steps).
+    fn grow(&self, c: [f64; 2], h0: f64, aspect: f64, cell_h: f64) -> Option<Rect> {
         let rect = |h: f64| Rect::from_center(c, aspect * h, h);
         let mut lo = h0;
         let mut steps = 0;
@@ -523,12 +523,12 @@ impl Workspace {
             }
         }
         let mut hi = h0 + 2.0 * cell_h;
-        let mut grow = 0;
+        let mut doublings = 0;
         while self.rect_clear(&rect(hi)) {
             lo = hi;
             hi *= 2.0;
-            grow += 1;
-            if grow > 10 {
+            doublings += 1;
+            if doublings > 10 {
                 break;
             }
         }
@@ -540,12 +540,49 @@ impl Workspace {
                 hi = mid;
             }
         }
-        let mut h = lo * (1.0 - 1e-7);
-        for _ in 0..50 {
-            if self.rect_sampled_ok(&rect(h)) {
-                return Some(rect(h));
+        Some(rect(lo))
+    }
+
+    /// Pattern search on the centre: the raster places it only to within a
+    /// cell, and the rectangle grown about a slightly wrong centre is
+    /// limited by one side while the other has room. The optimum often sits
+    /// on a sharp ridge (two sides touching the boundary) that eight
+    /// directions cannot follow all the way, so the result can still be a
+    /// few tenths of a percent below the true optimum: about half a raster
+    /// cell in height.
+    fn polish(&self, mut best: Rect, aspect: f64, cell_h: f64) -> Rect {
+        let mut step = cell_h.max(0.05 * best.height());
+        for _ in 0..16 {
+            let c = best.center();
+            // Diagonals too: the optimum usually has two sides touching the
+            // boundary, so it lies on a ridge the axis moves cannot climb.
+            let improved = [-1.0, 0.0, 1.0]
+                .iter()
+                .flat_map(|&dx| [-1.0, 0.0, 1.0].map(|dy| [dx, dy]))
+                .filter(|d| *d != [0.0, 0.0])
+                .filter_map(|d: [f64; 2]| {
+                    let c = [c[0] + d[0] * step * aspect, c[1] + d[1] * step];
+                    self.grow(c, best.height(), aspect, cell_h)
+                })
+                .filter(|r| r.area() > best.area() * (1.0 + 1e-9))
+                .max_by(|a, b| a.area().total_cmp(&b.area()));
+            match improved {
+                Some(r) => best = r,
+                None => step *= 0.5,
             }
-            h *= 0.999;
+        }
+        best
+    }
+
+    /// Final check with IK samples, shrinking slightly if one fails (it
+    /// should not: [`rect_clear`](Self::rect_clear) is exact).
+    fn verified(&self, r: Rect) -> Option<Rect> {
+        let mut r = r.scaled(1.0 - 1e-7);
+        for _ in 0..50 {
+            if self.rect_sampled_ok(&r) {
+                return Some(r);
+            }
+            r = r.scaled(0.999);
         }
         None
     }

@@ -21,7 +21,13 @@ fn check(motion: Motion, seed: u64) {
     };
     let video = s.path("demo.mp4");
     let truth = write_demo(&cfg, &video).expect("render");
-    let (info, obs) = detect_video(&video, Trim::default(), &DetectConfig::default(), &mut |_| {}).expect("detect");
+    let (info, obs) = detect_video(
+        &video,
+        Trim::default(),
+        &DetectConfig::default(),
+        &mut |_| {},
+    )
+    .expect("detect");
     assert_eq!(obs.len(), truth.len(), "every frame decoded");
     let p = plan(&obs, &Arm::default_arm(), &PlanConfig::default()).expect("plan");
     let diag = ((info.width * info.width + info.height * info.height) as f64).sqrt();
@@ -42,9 +48,22 @@ fn check(motion: Motion, seed: u64) {
         100.0 * rmse / diag,
         p.error_max_pct()
     );
-    assert!(detected >= 0.9, "{}: detection rate {detected}", motion.name());
-    assert!(100.0 * rmse / diag <= 1.0, "{}: RMSE {rmse} px", motion.name());
-    assert!(p.error_max_pct() <= 1.0, "{}: arm error {}", motion.name(), p.error_max_pct());
+    assert!(
+        detected >= 0.9,
+        "{}: detection rate {detected}",
+        motion.name()
+    );
+    assert!(
+        100.0 * rmse / diag <= 1.0,
+        "{}: RMSE {rmse} px",
+        motion.name()
+    );
+    assert!(
+        p.error_max_pct() <= 1.0,
+        "{}: arm error {}",
+        motion.name(),
+        p.error_max_pct()
+    );
 }
 
 #[test]

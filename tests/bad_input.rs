@@ -9,7 +9,10 @@ use std::path::Path;
 /// Asserts a failed run with one error line containing `needle` and no panic.
 fn assert_clear_failure(o: &std::process::Output, needle: &str) {
     let err = stderr(o);
-    assert!(!o.status.success(), "expected failure, got success; stderr: {err}");
+    assert!(
+        !o.status.success(),
+        "expected failure, got success; stderr: {err}"
+    );
     assert_eq!(o.status.code(), Some(1), "exit code; stderr: {err}");
     assert!(!err.contains("panicked"), "panic: {err}");
     assert!(err.contains(needle), "expected {needle:?} in: {err}");
@@ -80,9 +83,17 @@ fn video_without_a_hand() {
 fn trim_outside_the_clip() {
     let s = Scratch::new("trim");
     moving_hand_clip(&s.path("hand.mp4"));
-    let o = mimic(&s.0, &["replay", "hand.mp4", "--from", "10", "--out", "out"]);
+    let o = mimic(
+        &s.0,
+        &["replay", "hand.mp4", "--from", "10", "--out", "out"],
+    );
     assert_clear_failure(&o, "--from 10 s is outside the clip");
-    let o = mimic(&s.0, &["replay", "hand.mp4", "--from", "1", "--to", "0.5", "--out", "out"]);
+    let o = mimic(
+        &s.0,
+        &[
+            "replay", "hand.mp4", "--from", "1", "--to", "0.5", "--out", "out",
+        ],
+    );
     assert_clear_failure(&o, "is not before --to");
     let o = mimic(&s.0, &["replay", "hand.mp4", "--to", "-1", "--out", "out"]);
     assert_clear_failure(&o, "--to -1 s is outside the clip");
@@ -95,17 +106,36 @@ fn bad_arm_files() {
     moving_hand_clip(&s.path("hand.mp4"));
     let default = mimic::arm::Arm::default_arm().to_toml();
     let cases: [(&str, String, &str); 4] = [
-        ("unknown.toml", format!("{default}\ncolour = \"red\"\n"), "colour"),
-        ("negative.toml", default.replacen("l1_m = 0.1", "l1_m = -0.1", 1), "l1_m"),
-        ("inverted.toml", default.replacen("max_deg = 125", "max_deg = -10", 1), "max_deg"),
+        (
+            "unknown.toml",
+            format!("{default}\ncolour = \"red\"\n"),
+            "colour",
+        ),
+        (
+            "negative.toml",
+            default.replacen("l1_m = 0.1", "l1_m = -0.1", 1),
+            "l1_m",
+        ),
+        (
+            "inverted.toml",
+            default.replacen("max_deg = 125", "max_deg = -10", 1),
+            "max_deg",
+        ),
         (
             "tiny.toml",
-            default.replacen("l1_m = 0.1", "l1_m = 0.0001", 1).replacen("l2_m = 0.1", "l2_m = 0.0001", 1),
+            default.replacen("l1_m = 0.1", "l1_m = 0.0001", 1).replacen(
+                "l2_m = 0.1",
+                "l2_m = 0.0001",
+                1,
+            ),
             "too small",
         ),
     ];
     for (name, text, needle) in cases {
-        assert_ne!(text, default, "{name}: the edit did not apply; default arm:\n{default}");
+        assert_ne!(
+            text, default,
+            "{name}: the edit did not apply; default arm:\n{default}"
+        );
         std::fs::write(s.path(name), text).unwrap();
         let o = mimic(&s.0, &["replay", "hand.mp4", "--arm", name, "--out", "out"]);
         assert_clear_failure(&o, needle);
@@ -120,10 +150,34 @@ fn bad_arm_files() {
 fn missing_or_unreadable_cascade() {
     let s = Scratch::new("cascade");
     moving_hand_clip(&s.path("hand.mp4"));
-    let o = mimic(&s.0, &["replay", "hand.mp4", "--cascade", "hand.xml", "--out", "out"]);
+    let o = mimic(
+        &s.0,
+        &[
+            "replay",
+            "hand.mp4",
+            "--cascade",
+            "hand.xml",
+            "--out",
+            "out",
+        ],
+    );
     assert_clear_failure(&o, "cascade hand.xml: no such file");
-    std::fs::write(s.path("junk.xml"), "<?xml version=\"1.0\"?><a>not a cascade</a>").unwrap();
-    let o = mimic(&s.0, &["replay", "hand.mp4", "--cascade", "junk.xml", "--out", "out"]);
+    std::fs::write(
+        s.path("junk.xml"),
+        "<?xml version=\"1.0\"?><a>not a cascade</a>",
+    )
+    .unwrap();
+    let o = mimic(
+        &s.0,
+        &[
+            "replay",
+            "hand.mp4",
+            "--cascade",
+            "junk.xml",
+            "--out",
+            "out",
+        ],
+    );
     assert_clear_failure(&o, "cascade junk.xml");
     assert_no_output(&s.0);
 }
@@ -149,7 +203,10 @@ fn failed_run_keeps_previous_results() {
     write_video(&s.path("wall.mp4"), 320, 240, 10, |_, _| {});
     let o = mimic(&s.0, &["replay", "wall.mp4", "--out", "run"]);
     assert!(!o.status.success());
-    assert_eq!(std::fs::read_to_string(s.path("run/trajectory.csv")).unwrap(), before);
+    assert_eq!(
+        std::fs::read_to_string(s.path("run/trajectory.csv")).unwrap(),
+        before
+    );
     let names: Vec<String> = std::fs::read_dir(&s.0)
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())

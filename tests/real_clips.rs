@@ -24,7 +24,13 @@ fn dev_clips_are_tracked_and_stay_in_the_workspace() {
     clips.sort();
     assert!(!clips.is_empty(), "no clips in {}", dir.display());
     for clip in clips {
-        let (info, obs) = detect_video(&clip, Trim::default(), &DetectConfig::default(), &mut |_| {}).expect("detect");
+        let (info, obs) = detect_video(
+            &clip,
+            Trim::default(),
+            &DetectConfig::default(),
+            &mut |_| {},
+        )
+        .expect("detect");
         let p = plan(&obs, &arm, &PlanConfig::default()).expect("plan");
         let rate = p.detected as f64 / obs.len() as f64;
         println!(
@@ -39,7 +45,12 @@ fn dev_clips_are_tracked_and_stay_in_the_workspace() {
         );
         assert!(rate >= 0.9, "{}: detection rate {rate}", clip.display());
         for r in &p.rows {
-            assert!(arm.kin.reachable(r.arm.unwrap()), "{}: frame {} out of reach", clip.display(), r.frame);
+            assert!(
+                arm.kin.reachable(r.arm.unwrap()),
+                "{}: frame {} out of reach",
+                clip.display(),
+                r.frame
+            );
         }
         assert!(p.error_max_pct() <= 1.0);
     }

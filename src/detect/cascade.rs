@@ -95,15 +95,28 @@ mod tests {
 
     #[test]
     fn missing_and_malformed_cascades_are_named() {
-        let err = CascadeDetector::load(Path::new("/nonexistent/hand.xml")).err().unwrap().to_string();
-        assert!(err.contains("/nonexistent/hand.xml") && err.contains("no such file"), "{err}");
+        let err = CascadeDetector::load(Path::new("/nonexistent/hand.xml"))
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            err.contains("/nonexistent/hand.xml") && err.contains("no such file"),
+            "{err}"
+        );
 
         let dir = std::env::temp_dir().join(format!("mimic-cascade-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let p = dir.join("bad.xml");
-        std::fs::write(&p, "<?xml version=\"1.0\"?>\n<opencv_storage></opencv_storage>\n").unwrap();
+        std::fs::write(
+            &p,
+            "<?xml version=\"1.0\"?>\n<opencv_storage></opencv_storage>\n",
+        )
+        .unwrap();
         crate::source::quiet_opencv_logs();
-        let err = CascadeDetector::load(&p).err().map(|e| e.to_string()).unwrap_or_default();
+        let err = CascadeDetector::load(&p)
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
         std::fs::remove_dir_all(&dir).ok();
         assert!(err.contains("bad.xml") && err.contains("cascade"), "{err}");
     }

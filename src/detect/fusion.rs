@@ -125,7 +125,11 @@ impl Fusion {
     }
 
     fn size_continuity(&self, c: &Candidate) -> f64 {
-        if self.last.is_none() || self.last_radius <= 0.0 || c.radius <= 0.0 || c.source == Source::Motion {
+        if self.last.is_none()
+            || self.last_radius <= 0.0
+            || c.radius <= 0.0
+            || c.source == Source::Motion
+        {
             return 1.0;
         }
         let l = (c.radius / self.last_radius).ln() / self.size_sigma;
@@ -139,11 +143,20 @@ impl Fusion {
         } else {
             1.0
         };
-        weight * c.appearance.clamp(0.0, 1.0) * motion * self.continuity(frame, c.x, c.y) * self.size_continuity(c)
+        weight
+            * c.appearance.clamp(0.0, 1.0)
+            * motion
+            * self.continuity(frame, c.x, c.y)
+            * self.size_continuity(c)
     }
 
     /// Picks the most probable hand among `statics`, falling back to `motion`.
-    pub fn fuse(&mut self, frame: u64, statics: &[Candidate], motion: Option<Candidate>) -> Option<Detection> {
+    pub fn fuse(
+        &mut self,
+        frame: u64,
+        statics: &[Candidate],
+        motion: Option<Candidate>,
+    ) -> Option<Detection> {
         // Acquisition needs motion: before anything is tracked, a static
         // candidate that has never moved is background (a wooden cabinet, a
         // portrait), however hand-coloured. Once tracking, a pausing hand stays.
@@ -161,13 +174,17 @@ impl Fusion {
             _ => None,
         };
         let (score, c) = pick?;
-        if !(score >= self.min_confidence) {
+        if score.is_nan() || score < self.min_confidence {
             return None;
         }
         self.last = Some((frame, c.x, c.y));
         if c.source != Source::Motion {
             // Smoothed, so one odd blob shape does not reset the expectation.
-            self.last_radius = if self.last_radius > 0.0 { 0.7 * self.last_radius + 0.3 * c.radius } else { c.radius };
+            self.last_radius = if self.last_radius > 0.0 {
+                0.7 * self.last_radius + 0.3 * c.radius
+            } else {
+                c.radius
+            };
         }
         Some(Detection {
             x: c.x,
@@ -217,9 +234,13 @@ mod tests {
     #[test]
     fn a_much_larger_blob_nearby_does_not_take_over() {
         let mut f = Fusion::new(640.0, 480.0);
-        f.fuse(0, &[cand(Source::Skin, 300.0, 300.0, 1.0, 0.8)], None).unwrap();
+        f.fuse(0, &[cand(Source::Skin, 300.0, 300.0, 1.0, 0.8)], None)
+            .unwrap();
         let hand = cand(Source::Skin, 310.0, 300.0, 0.9, 0.5);
-        let cabinet = Candidate { radius: 40.0, ..cand(Source::Skin, 340.0, 330.0, 1.0, 0.6) };
+        let cabinet = Candidate {
+            radius: 40.0,
+            ..cand(Source::Skin, 340.0, 330.0, 1.0, 0.6)
+        };
         assert_eq!(f.fuse(1, &[cabinet, hand], None).unwrap().x, 310.0);
     }
 
@@ -240,11 +261,14 @@ mod tests {
         let m = cand(Source::Motion, 300.0, 300.0, 1.0, 1.0);
         // Motion alone does not start a track...
         assert!(f.fuse(0, &[], Some(m)).is_none());
-        f.fuse(0, &[cand(Source::Skin, 290.0, 300.0, 1.0, 1.0)], None).unwrap();
+        f.fuse(0, &[cand(Source::Skin, 290.0, 300.0, 1.0, 1.0)], None)
+            .unwrap();
         // ...but carries one over a static miss.
         let d = f.fuse(1, &[], Some(m)).unwrap();
         assert_eq!(d.source, Source::Motion);
-        let s = f.fuse(2, &[cand(Source::Skin, 300.0, 300.0, 1.0, 1.0)], None).unwrap();
+        let s = f
+            .fuse(2, &[cand(Source::Skin, 300.0, 300.0, 1.0, 1.0)], None)
+            .unwrap();
         assert!(d.confidence < s.confidence);
     }
 
@@ -252,6 +276,8 @@ mod tests {
     fn nothing_gives_none_and_nan_is_not_a_hand() {
         let mut f = Fusion::new(640.0, 480.0);
         assert!(f.fuse(0, &[], None).is_none());
-        assert!(f.fuse(0, &[cand(Source::Skin, 1.0, 1.0, f64::NAN, 0.5)], None).is_none());
+        assert!(f
+            .fuse(0, &[cand(Source::Skin, 1.0, 1.0, f64::NAN, 0.5)], None)
+            .is_none());
     }
 }

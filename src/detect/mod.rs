@@ -115,7 +115,7 @@ impl HandDetector {
 
     /// The cleaned skin mask of the last frame (working size; 255 = skin).
     pub fn skin_mask(&self) -> &Mat {
-        self.skin.mask()
+        self.skin.cleaned_mask()
     }
 
     /// The skin model as adapted so far.
@@ -131,9 +131,19 @@ impl HandDetector {
         }
         let s = self.cfg.work_size.max(32) as f64 / fw.max(fh) as f64;
         let s = s.min(1.0);
-        let (w, h) = (((fw as f64 * s).round() as i32).max(1), ((fh as f64 * s).round() as i32).max(1));
+        let (w, h) = (
+            ((fw as f64 * s).round() as i32).max(1),
+            ((fh as f64 * s).round() as i32).max(1),
+        );
         cv(
-            imgproc::resize(frame, &mut self.small, Size::new(w, h), 0.0, 0.0, imgproc::INTER_AREA),
+            imgproc::resize(
+                frame,
+                &mut self.small,
+                Size::new(w, h),
+                0.0,
+                0.0,
+                imgproc::INTER_AREA,
+            ),
             "resize",
         )?;
         cv(
@@ -162,12 +172,23 @@ impl HandDetector {
             }
         } else {
             let area_ref = 0.01 * (w * h) as f64;
-            let protect = self.fusion.as_ref().and_then(|f| f.tracked()).map(|(_, x, y)| ((x + 0.5) / sx, (y + 0.5) / sy, self.last_radius * 1.5 / sx));
-            for blob in self.skin.detect(&self.small, self.motion.history(), protect)? {
+            let protect = self
+                .fusion
+                .as_ref()
+                .and_then(|f| f.tracked())
+                .map(|(_, x, y)| ((x + 0.5) / sx, (y + 0.5) / sy, self.last_radius * 1.5 / sx));
+            for blob in self
+                .skin
+                .detect(&self.small, self.motion.history(), protect)?
+            {
                 let p = blob.palm;
                 let (x, y) = to_full(p.x, p.y);
                 let size = (blob.area as f64 / area_ref).min(1.0);
-                let shape = if p.has_entry { APPEARANCE_WITH_ARM } else { APPEARANCE_ISOLATED };
+                let shape = if p.has_entry {
+                    APPEARANCE_WITH_ARM
+                } else {
+                    APPEARANCE_ISOLATED
+                };
                 self.statics.push(Candidate {
                     source: Source::Skin,
                     x,
@@ -196,7 +217,8 @@ impl HandDetector {
         if let Some(d) = hand {
             self.last_radius = d.radius;
             if d.source == Source::Skin && d.confidence >= ADAPT_CONFIDENCE {
-                self.skin.adapt_at((d.x + 0.5) / sx, (d.y + 0.5) / sy, d.radius / sx)?;
+                self.skin
+                    .adapt_at((d.x + 0.5) / sx, (d.y + 0.5) / sy, d.radius / sx)?;
             }
         }
         let mut candidates = self.statics.clone();

@@ -63,7 +63,11 @@ pub struct MotionDetector {
 impl MotionDetector {
     pub fn new() -> Result<Self, DetectError> {
         let kernel = cv(
-            imgproc::get_structuring_element(imgproc::MORPH_ELLIPSE, Size::new(3, 3), Point::new(-1, -1)),
+            imgproc::get_structuring_element(
+                imgproc::MORPH_ELLIPSE,
+                Size::new(3, 3),
+                Point::new(-1, -1),
+            ),
             "motion kernel",
         )?;
         Ok(Self {
@@ -112,8 +116,14 @@ fn disc_mean(map: &[u8], width: usize, x: f64, y: f64, radius: f64) -> f64 {
         }
         let height = map.len() / width;
         let r = radius.max(1.0);
-        let (x0, x1) = ((x - r).floor().max(0.0) as usize, ((x + r).ceil() as usize).min(width - 1));
-        let (y0, y1) = ((y - r).floor().max(0.0) as usize, ((y + r).ceil() as usize).min(height - 1));
+        let (x0, x1) = (
+            (x - r).floor().max(0.0) as usize,
+            ((x + r).ceil() as usize).min(width - 1),
+        );
+        let (y0, y1) = (
+            (y - r).floor().max(0.0) as usize,
+            ((y + r).ceil() as usize).min(height - 1),
+        );
         let (mut sum, mut n) = (0u64, 0u64);
         for py in y0..=y1 {
             for px in x0..=x1 {
@@ -133,7 +143,6 @@ fn disc_mean(map: &[u8], width: usize, x: f64, y: f64, radius: f64) -> f64 {
 }
 
 impl MotionDetector {
-
     /// Takes the next grey working frame; returns the largest moving region
     /// (none on the first frame or when nothing moves).
     pub fn update(&mut self, grey: &Mat) -> Result<Option<MotionBlob>, DetectError> {
@@ -144,14 +153,19 @@ impl MotionDetector {
         let (w, h) = (self.blurred.cols(), self.blurred.rows());
         let n = (w * h) as usize;
         if self.prev.rows() != h || self.prev.cols() != w {
-            self.blurred.copy_to(&mut self.prev).map_err(|e| DetectError::OpenCv("motion: copy", e))?;
+            self.blurred
+                .copy_to(&mut self.prev)
+                .map_err(|e| DetectError::OpenCv("motion: copy", e))?;
             self.history.clear();
             self.history.resize(n, 0);
             self.long.clear();
             self.long.resize(n, 0);
             return Ok(None);
         }
-        cv(core::absdiff(&self.blurred, &self.prev, &mut self.diff), "motion: difference")?;
+        cv(
+            core::absdiff(&self.blurred, &self.prev, &mut self.diff),
+            "motion: difference",
+        )?;
         std::mem::swap(&mut self.prev, &mut self.blurred);
 
         // Noise and flicker estimate: the median difference of a mostly static
@@ -162,7 +176,9 @@ impl MotionDetector {
             hist[v as usize] += 1;
         }
         let median = percentile(&hist, n as u32, 0.5);
-        let mad = percentile(&hist, n as u32, 0.75).saturating_sub(median).max(1);
+        let mad = percentile(&hist, n as u32, 0.75)
+            .saturating_sub(median)
+            .max(1);
         let thr = (median as f64 + self.noise_factor * 1.4826 * mad as f64)
             .max(self.min_threshold as f64)
             .min(80.0) as u8;
@@ -184,18 +200,43 @@ impl MotionDetector {
         let bval = imgproc::morphology_default_border_value().unwrap_or_default();
         let mut opened = Mat::default();
         cv(
-            imgproc::morphology_ex(&self.mask, &mut opened, imgproc::MORPH_OPEN, &self.kernel, anchor, 1, core::BORDER_CONSTANT, bval),
+            imgproc::morphology_ex(
+                &self.mask,
+                &mut opened,
+                imgproc::MORPH_OPEN,
+                &self.kernel,
+                anchor,
+                1,
+                core::BORDER_CONSTANT,
+                bval,
+            ),
             "motion: opening",
         )?;
         cv(
-            imgproc::dilate(&opened, &mut self.cleaned, &self.kernel, anchor, 2, core::BORDER_CONSTANT, bval),
+            imgproc::dilate(
+                &opened,
+                &mut self.cleaned,
+                &self.kernel,
+                anchor,
+                2,
+                core::BORDER_CONSTANT,
+                bval,
+            ),
             "motion: dilation",
         )?;
         {
             let c = cv(self.cleaned.data_bytes(), "motion: mask")?;
             for ((hv, lv), &m) in self.history.iter_mut().zip(self.long.iter_mut()).zip(c) {
-                *hv = if m != 0 { 255 } else { hv.saturating_sub(HISTORY_DECAY) };
-                *lv = if m != 0 { 255 } else { lv.saturating_sub(LONG_DECAY) };
+                *hv = if m != 0 {
+                    255
+                } else {
+                    hv.saturating_sub(HISTORY_DECAY)
+                };
+                *lv = if m != 0 {
+                    255
+                } else {
+                    lv.saturating_sub(LONG_DECAY)
+                };
             }
         }
         let count = cv(
@@ -212,14 +253,14 @@ impl MotionDetector {
         let min_area = (self.min_area_frac * n as f64).max(4.0) as i32;
         let mut best: Option<MotionBlob> = None;
         for l in 1..count {
-            let stat = |k| self.stats.at_2d::<i32>(l, k).map(|v| *v).unwrap_or(0);
+            let stat = |k| self.stats.at_2d::<i32>(l, k).copied().unwrap_or(0);
             let area = stat(imgproc::CC_STAT_AREA);
             if area < min_area || best.is_some_and(|b| b.area >= area) {
                 continue;
             }
             let (bw, bh) = (stat(imgproc::CC_STAT_WIDTH), stat(imgproc::CC_STAT_HEIGHT));
-            let cx = self.centroids.at_2d::<f64>(l, 0).map(|v| *v).unwrap_or(0.0);
-            let cy = self.centroids.at_2d::<f64>(l, 1).map(|v| *v).unwrap_or(0.0);
+            let cx = self.centroids.at_2d::<f64>(l, 0).copied().unwrap_or(0.0);
+            let cy = self.centroids.at_2d::<f64>(l, 1).copied().unwrap_or(0.0);
             best = Some(MotionBlob {
                 x: cx + 0.5,
                 y: cy + 0.5,
@@ -250,8 +291,17 @@ mod tests {
     use opencv::core::{Rect, Scalar};
 
     fn frame_with_square(x: i32) -> Mat {
-        let mut m = Mat::new_rows_cols_with_default(120, 160, core::CV_8UC1, Scalar::all(90.0)).unwrap();
-        imgproc::rectangle(&mut m, Rect::new(x, 40, 20, 20), Scalar::all(200.0), -1, imgproc::LINE_8, 0).unwrap();
+        let mut m =
+            Mat::new_rows_cols_with_default(120, 160, core::CV_8UC1, Scalar::all(90.0)).unwrap();
+        imgproc::rectangle(
+            &mut m,
+            Rect::new(x, 40, 20, 20),
+            Scalar::all(200.0),
+            -1,
+            imgproc::LINE_8,
+            0,
+        )
+        .unwrap();
         m
     }
 
@@ -261,7 +311,10 @@ mod tests {
         assert!(det.update(&frame_with_square(30)).unwrap().is_none());
         let b = det.update(&frame_with_square(36)).unwrap().expect("motion");
         // A flat square only changes at its leading and trailing edges.
-        assert!(b.x > 28.0 && b.x < 58.0 && (b.y - 50.0).abs() < 4.0, "{b:?}");
+        assert!(
+            b.x > 28.0 && b.x < 58.0 && (b.y - 50.0).abs() < 4.0,
+            "{b:?}"
+        );
         assert!(det.motion_near(160, b.x, b.y, 8.0) > 0.3);
         assert!(det.motion_near(160, 140.0, 100.0, 8.0) < 0.01);
         // Same frame again: no motion now, history decays.
@@ -272,8 +325,10 @@ mod tests {
     #[test]
     fn global_flicker_is_not_motion() {
         let mut det = MotionDetector::new().unwrap();
-        let a = Mat::new_rows_cols_with_default(120, 160, core::CV_8UC1, Scalar::all(100.0)).unwrap();
-        let b = Mat::new_rows_cols_with_default(120, 160, core::CV_8UC1, Scalar::all(106.0)).unwrap();
+        let a =
+            Mat::new_rows_cols_with_default(120, 160, core::CV_8UC1, Scalar::all(100.0)).unwrap();
+        let b =
+            Mat::new_rows_cols_with_default(120, 160, core::CV_8UC1, Scalar::all(106.0)).unwrap();
         det.update(&a).unwrap();
         assert!(det.update(&b).unwrap().is_none());
     }

@@ -54,6 +54,8 @@ pub struct PalmFinder {
     geo: Vec<f32>,
     queue: std::collections::VecDeque<u32>,
     level_best: Vec<(f32, usize)>,
+    crop_labels: Vec<i32>,
+    crop_allowed: Vec<u8>,
 }
 
 const INF: f32 = f32::MAX;
@@ -68,14 +70,75 @@ impl PalmFinder {
     /// static skin-coloured object merges with it into one blob, and the
     /// object must not become the palm. If too few blob pixels are allowed
     /// (a hand at rest), the restriction is dropped.
-    pub fn find(&mut self, labels: &[i32], width: usize, height: usize, label: i32, allowed: Option<&[u8]>) -> Option<Palm> {
+    pub fn find(
+        &mut self,
+        labels: &[i32],
+        width: usize,
+        height: usize,
+        label: i32,
+        allowed: Option<&[u8]>,
+    ) -> Option<Palm> {
+        self.find_window(labels, width, height, label, allowed, [true; 4])
+    }
+
+    /// [`find`](Self::find) restricted to the blob's bounding box `(x, y, w, h)`
+    /// of a `width`-wide label image: the cost then scales with the blob,
+    /// not the frame (three blobs of a 720p working image would otherwise
+    /// cost three full-frame passes).
+    pub fn find_in_box(
+        &mut self,
+        labels: &[i32],
+        width: usize,
+        height: usize,
+        label: i32,
+        allowed: Option<&[u8]>,
+        bbox: (usize, usize, usize, usize),
+    ) -> Option<Palm> {
+        let (x0, y0, bw, bh) = bbox;
+        if bw == 0 || bh == 0 || x0 + bw > width || y0 + bh > height {
+            return None;
+        }
+        let mut crop = std::mem::take(&mut self.crop_labels);
+        let mut crop_allowed = std::mem::take(&mut self.crop_allowed);
+        crop.clear();
+        crop_allowed.clear();
+        for y in y0..y0 + bh {
+            crop.extend_from_slice(&labels[y * width + x0..y * width + x0 + bw]);
+            if let Some(a) = allowed {
+                crop_allowed.extend_from_slice(&a[y * width + x0..y * width + x0 + bw]);
+            }
+        }
+        // Only box sides on the frame border can be where an arm enters.
+        let sides = [y0 == 0, y0 + bh == height, x0 == 0, x0 + bw == width];
+        let a = allowed.map(|_| &crop_allowed[..]);
+        let palm = self.find_window(&crop, bw, bh, label, a, sides);
+        self.crop_labels = crop;
+        self.crop_allowed = crop_allowed;
+        palm.map(|p| Palm {
+            x: p.x + x0 as f64,
+            y: p.y + y0 as f64,
+            ..p
+        })
+    }
+
+    /// The search on one window; `border` says which sides (top, bottom,
+    /// left, right) are the frame's border.
+    fn find_window(
+        &mut self,
+        labels: &[i32],
+        width: usize,
+        height: usize,
+        label: i32,
+        allowed: Option<&[u8]>,
+        border: [bool; 4],
+    ) -> Option<Palm> {
         let n = width * height;
         debug_assert_eq!(labels.len(), n);
         if n == 0 {
             return None;
         }
         self.distance_transform(labels, width, height, label);
-        let has_entry = self.geodesic_from_border(labels, width, height, label);
+        let has_entry = self.geodesic_from_border(labels, width, height, label, border);
         let allowed = allowed.filter(|a| {
             let (mut inside, mut ok) = (0usize, 0usize);
             for (i, &l) in labels.iter().enumerate() {
@@ -214,7 +277,14 @@ impl PalmFinder {
 
     /// Breadth-first geodesic distance inside the blob from its border pixels.
     /// Returns whether the blob touches the border at all.
-    fn geodesic_from_border(&mut self, labels: &[i32], w: usize, h: usize, label: i32) -> bool {
+    fn geodesic_from_border(
+        &mut self,
+        labels: &[i32],
+        w: usize,
+        h: usize,
+        label: i32,
+        border: [bool; 4],
+    ) -> bool {
         let g = &mut self.geo;
         g.clear();
         g.resize(w * h, INF);
@@ -226,14 +296,24 @@ impl PalmFinder {
             }
         };
         // Seed from the border side the blob touches most: the arm's entry.
-        let count = |it: &mut dyn Iterator<Item = usize>| it.filter(|&i| labels[i] == label).count();
-        let sides = [
+        let count =
+            |it: &mut dyn Iterator<Item = usize>| it.filter(|&i| labels[i] == label).count();
+        let mut sides = [
             count(&mut (0..w)),
             count(&mut (0..w).map(|x| (h - 1) * w + x)),
             count(&mut (0..h).map(|y| y * w)),
             count(&mut (0..h).map(|y| y * w + w - 1)),
         ];
-        let (side, &most) = sides.iter().enumerate().max_by_key(|(_, &c)| c).unwrap_or((0, &0));
+        for (c, &b) in sides.iter_mut().zip(&border) {
+            if !b {
+                *c = 0;
+            }
+        }
+        let (side, &most) = sides
+            .iter()
+            .enumerate()
+            .max_by_key(|(_, &c)| c)
+            .unwrap_or((0, &0));
         if most > 0 {
             match side {
                 0 => (0..w).for_each(|x| seed(x, g, &mut self.queue)),
@@ -275,7 +355,15 @@ impl PalmFinder {
     /// at least [`RIDGE_FRACTION`] as wide), weighted by how far they rise above
     /// that floor: the middle of the palm, at sub-pixel precision, moving
     /// smoothly instead of in whole-pixel steps.
-    fn refine(&self, labels: &[i32], w: usize, h: usize, label: i32, best: usize, r: f32) -> (f64, f64) {
+    fn refine(
+        &self,
+        labels: &[i32],
+        w: usize,
+        h: usize,
+        label: i32,
+        best: usize,
+        r: f32,
+    ) -> (f64, f64) {
         let (bx, by) = ((best % w) as i64, (best / w) as i64);
         let rr = (0.6 * r).max(1.0);
         let floor = RIDGE_FRACTION * r;
@@ -335,7 +423,10 @@ mod tests {
         let m = hand_mask(w, h, 70.0, 45.0, 12.0, 11.5);
         let p = PalmFinder::default().find(&m, w, h, 1, None).unwrap();
         assert!(p.has_entry);
-        assert!((p.x - 70.0).abs() < 2.0 && (p.y - 45.0).abs() < 3.0, "{p:?}");
+        assert!(
+            (p.x - 70.0).abs() < 2.0 && (p.y - 45.0).abs() < 3.0,
+            "{p:?}"
+        );
     }
 
     #[test]
@@ -344,7 +435,8 @@ mod tests {
         let mut m = vec![0i32; w * h];
         for y in 30..60 {
             for x in 20..80 {
-                let inside_disc = ((x as f64 - 40.0).powi(2) + (y as f64 - 45.0).powi(2)).sqrt() < 14.0;
+                let inside_disc =
+                    ((x as f64 - 40.0).powi(2) + (y as f64 - 45.0).powi(2)).sqrt() < 14.0;
                 if inside_disc || (y > 40 && y < 50) {
                     m[y * w + x] = 2;
                 }
@@ -352,7 +444,10 @@ mod tests {
         }
         let p = PalmFinder::default().find(&m, w, h, 2, None).unwrap();
         assert!(!p.has_entry);
-        assert!((p.x - 40.5).abs() < 2.0 && (p.y - 45.5).abs() < 2.0, "{p:?}");
+        assert!(
+            (p.x - 40.5).abs() < 2.0 && (p.y - 45.5).abs() < 2.0,
+            "{p:?}"
+        );
     }
 
     #[test]
@@ -368,8 +463,37 @@ mod tests {
         let moved: Vec<u8> = (0..w * h).map(|i| u8::from(i % w < 71)).collect();
         let free = PalmFinder::default().find(&m, w, h, 1, None).unwrap();
         assert!(free.x > 80.0, "without motion the block wins: {free:?}");
-        let p = PalmFinder::default().find(&m, w, h, 1, Some(&moved)).unwrap();
-        assert!((p.x - 60.0).abs() < 4.0 && (p.y - 50.0).abs() < 4.0, "{p:?}");
+        let p = PalmFinder::default()
+            .find(&m, w, h, 1, Some(&moved))
+            .unwrap();
+        assert!(
+            (p.x - 60.0).abs() < 4.0 && (p.y - 50.0).abs() < 4.0,
+            "{p:?}"
+        );
+    }
+
+    #[test]
+    fn bounding_box_search_equals_full_search() {
+        let (w, h) = (160, 120);
+        let m = hand_mask(w, h, 70.0, 45.0, 12.0, 8.0);
+        let full = PalmFinder::default().find(&m, w, h, 1, None).unwrap();
+        let (mut x0, mut y0, mut x1, mut y1) = (w, h, 0, 0);
+        for (i, &l) in m.iter().enumerate() {
+            if l == 1 {
+                x0 = x0.min(i % w);
+                x1 = x1.max(i % w);
+                y0 = y0.min(i / w);
+                y1 = y1.max(i / w);
+            }
+        }
+        let boxed = PalmFinder::default()
+            .find_in_box(&m, w, h, 1, None, (x0, y0, x1 - x0 + 1, y1 - y0 + 1))
+            .unwrap();
+        assert!(
+            (full.x - boxed.x).abs() < 1e-9 && (full.y - boxed.y).abs() < 1e-9,
+            "{full:?} vs {boxed:?}"
+        );
+        assert_eq!(full.has_entry, boxed.has_entry);
     }
 
     #[test]

@@ -81,7 +81,10 @@ fn in_gate(cr: f64, cb: f64) -> bool {
 
 fn invert(c: [[f64; 2]; 2]) -> [[f64; 2]; 2] {
     let det = c[0][0] * c[1][1] - c[0][1] * c[1][0];
-    [[c[1][1] / det, -c[0][1] / det], [-c[1][0] / det, c[0][0] / det]]
+    [
+        [c[1][1] / det, -c[0][1] / det],
+        [-c[1][0] / det, c[0][0] / det],
+    ]
 }
 
 impl SkinModel {
@@ -104,7 +107,8 @@ impl SkinModel {
     /// Squared Mahalanobis distance under the fixed prior (the adaptation's fence).
     #[inline]
     fn prior_distance2(cr: f64, cb: f64) -> f64 {
-        ((cr - PRIOR_MEAN[0]) / PRIOR_SIGMA[0]).powi(2) + ((cb - PRIOR_MEAN[1]) / PRIOR_SIGMA[1]).powi(2)
+        ((cr - PRIOR_MEAN[0]) / PRIOR_SIGMA[0]).powi(2)
+            + ((cb - PRIOR_MEAN[1]) / PRIOR_SIGMA[1]).powi(2)
     }
 
     /// Adapts the model toward the chroma samples of a confident palm.
@@ -134,10 +138,15 @@ impl SkinModel {
             [s01 / n - m[0] * m[1], s11 / n - m[1] * m[1]],
         ];
         let r = self.rate;
-        for i in 0..2 {
-            self.mean[i] = (1.0 - r) * self.mean[i] + r * m[i];
-            for j in 0..2 {
-                self.cov[i][j] = (1.0 - r) * self.cov[i][j] + r * c[i][j];
+        for ((mean, row), (mi, ci)) in self
+            .mean
+            .iter_mut()
+            .zip(self.cov.iter_mut())
+            .zip(m.iter().zip(&c))
+        {
+            *mean = (1.0 - r) * *mean + r * mi;
+            for (v, cv) in row.iter_mut().zip(ci) {
+                *v = (1.0 - r) * *v + r * cv;
             }
         }
         // Bound the spread: not narrower than noise, not wider than the prior.
@@ -186,7 +195,11 @@ pub struct SkinDetector {
 impl SkinDetector {
     pub fn new() -> Result<Self, DetectError> {
         let ellipse = |k| {
-            imgproc::get_structuring_element(imgproc::MORPH_ELLIPSE, Size::new(k, k), Point::new(-1, -1))
+            imgproc::get_structuring_element(
+                imgproc::MORPH_ELLIPSE,
+                Size::new(k, k),
+                Point::new(-1, -1),
+            )
         };
         Ok(Self {
             model: SkinModel::default(),
@@ -209,8 +222,8 @@ impl SkinDetector {
         })
     }
 
-    /// The skin mask of the last call (255 = skin), for overlays and tests.
-    pub fn mask(&self) -> &Mat {
+    /// The cleaned skin mask of the last call (255 = skin), for overlays and tests.
+    pub fn cleaned_mask(&self) -> &Mat {
         &self.cleaned
     }
 
@@ -223,7 +236,12 @@ impl SkinDetector {
     /// palms. `motion` is the motion history of the same image (may be empty);
     /// `protect` a disc (x, y, r in working pixels) exempt from static-skin
     /// suppression: the tracked hand.
-    pub fn detect(&mut self, small_bgr: &Mat, motion: &[u8], protect: Option<(f64, f64, f64)>) -> Result<&[SkinBlob], DetectError> {
+    pub fn detect(
+        &mut self,
+        small_bgr: &Mat,
+        motion: &[u8],
+        protect: Option<(f64, f64, f64)>,
+    ) -> Result<&[SkinBlob], DetectError> {
         cv(
             imgproc::cvt_color(small_bgr, &mut self.ycrcb, imgproc::COLOR_BGR2YCrCb, 0),
             "skin: colour conversion",
@@ -253,11 +271,14 @@ impl SkinDetector {
             if motion.len() == n {
                 let (px, py, pr) = protect.unwrap_or((-1e9, -1e9, 0.0));
                 let wu = w as usize;
-                self.allowed.extend(motion.iter().enumerate().map(|(i, &m)| {
-                    let (dx, dy) = ((i % wu) as f64 + 0.5 - px, (i / wu) as f64 + 0.5 - py);
-                    u8::from(m != 0 || dx * dx + dy * dy <= pr * pr)
-                }));
-                for (i, (out, count)) in dst.iter_mut().zip(self.static_count.iter_mut()).enumerate() {
+                self.allowed
+                    .extend(motion.iter().enumerate().map(|(i, &m)| {
+                        let (dx, dy) = ((i % wu) as f64 + 0.5 - px, (i / wu) as f64 + 0.5 - py);
+                        u8::from(m != 0 || dx * dx + dy * dy <= pr * pr)
+                    }));
+                for (i, (out, count)) in
+                    dst.iter_mut().zip(self.static_count.iter_mut()).enumerate()
+                {
                     if motion[i] != 0 {
                         *count = count.saturating_sub(STATIC_WEAR);
                     } else if *out != 0 {
@@ -277,11 +298,29 @@ impl SkinDetector {
         let bval = imgproc::morphology_default_border_value().unwrap_or_default();
         let mut opened = Mat::default();
         cv(
-            imgproc::morphology_ex(&self.mask, &mut opened, imgproc::MORPH_OPEN, &self.open_kernel, anchor, 1, border, bval),
+            imgproc::morphology_ex(
+                &self.mask,
+                &mut opened,
+                imgproc::MORPH_OPEN,
+                &self.open_kernel,
+                anchor,
+                1,
+                border,
+                bval,
+            ),
             "skin: opening",
         )?;
         cv(
-            imgproc::morphology_ex(&opened, &mut self.cleaned, imgproc::MORPH_CLOSE, &self.close_kernel, anchor, 1, border, bval),
+            imgproc::morphology_ex(
+                &opened,
+                &mut self.cleaned,
+                imgproc::MORPH_CLOSE,
+                &self.close_kernel,
+                anchor,
+                1,
+                border,
+                bval,
+            ),
             "skin: closing",
         )?;
         let n = cv(
@@ -310,7 +349,26 @@ impl SkinDetector {
         self.blobs.clear();
         for &(area, label) in by_area.iter().take(self.max_blobs) {
             let allowed = (self.allowed.len() == self.label_buf.len()).then_some(&self.allowed[..]);
-            if let Some(palm) = self.palm.find(&self.label_buf, w as usize, h as usize, label, allowed) {
+            let stat = |k| {
+                self.stats
+                    .at_2d::<i32>(label, k)
+                    .map(|v| (*v).max(0) as usize)
+                    .unwrap_or(0)
+            };
+            let bbox = (
+                stat(imgproc::CC_STAT_LEFT),
+                stat(imgproc::CC_STAT_TOP),
+                stat(imgproc::CC_STAT_WIDTH),
+                stat(imgproc::CC_STAT_HEIGHT),
+            );
+            if let Some(palm) = self.palm.find_in_box(
+                &self.label_buf,
+                w as usize,
+                h as usize,
+                label,
+                allowed,
+                bbox,
+            ) {
                 self.blobs.push(SkinBlob { label, area, palm });
             }
         }
@@ -328,8 +386,14 @@ impl SkinDetector {
         let mask = cv(self.cleaned.data_bytes(), "skin: mask")?;
         self.samples.clear();
         let r = radius.max(1.0);
-        let (x0, x1) = (((x - r).floor() as i64).max(0), ((x + r).ceil() as i64).min(w - 1));
-        let (y0, y1) = (((y - r).floor() as i64).max(0), ((y + r).ceil() as i64).min(h - 1));
+        let (x0, x1) = (
+            ((x - r).floor() as i64).max(0),
+            ((x + r).ceil() as i64).min(w - 1),
+        );
+        let (y0, y1) = (
+            ((y - r).floor() as i64).max(0),
+            ((y + r).ceil() as i64).min(h - 1),
+        );
         for py in y0..=y1 {
             for px in x0..=x1 {
                 let (dx, dy) = (px as f64 + 0.5 - x, py as f64 + 0.5 - y);
@@ -368,7 +432,9 @@ mod tests {
     #[test]
     fn adaptation_moves_toward_this_skin_but_stays_in_the_prior() {
         let mut m = SkinModel::default();
-        let skin: Vec<[u8; 2]> = (0..200).map(|i| [156 + (i % 3) as u8, 104 + (i % 2) as u8]).collect();
+        let skin: Vec<[u8; 2]> = (0..200)
+            .map(|i| [156 + (i % 3) as u8, 104 + (i % 2) as u8])
+            .collect();
         for _ in 0..100 {
             m.adapt(&skin);
         }

@@ -50,14 +50,33 @@ pub fn dev_clips() -> Option<PathBuf> {
 }
 
 /// Writes a video of `n` frames drawn by `draw` (BGR 8-bit) with OpenCV.
-pub fn write_video(path: &Path, w: i32, h: i32, n: usize, draw: impl Fn(usize, &mut opencv::core::Mat)) {
+pub fn write_video(
+    path: &Path,
+    w: i32,
+    h: i32,
+    n: usize,
+    draw: impl Fn(usize, &mut opencv::core::Mat),
+) {
     use opencv::prelude::*;
     use opencv::videoio::{VideoWriter, VideoWriterTrait};
     let fourcc = VideoWriter::fourcc('m', 'p', '4', 'v').unwrap();
-    let mut wr = VideoWriter::new(path.as_os_str(), fourcc, 30.0, opencv::core::Size::new(w, h), true).unwrap();
+    let mut wr = VideoWriter::new(
+        path.as_os_str(),
+        fourcc,
+        30.0,
+        opencv::core::Size::new(w, h),
+        true,
+    )
+    .unwrap();
     assert!(wr.is_opened().unwrap());
     for k in 0..n {
-        let mut m = opencv::core::Mat::new_rows_cols_with_default(h, w, opencv::core::CV_8UC3, opencv::core::Scalar::all(120.0)).unwrap();
+        let mut m = opencv::core::Mat::new_rows_cols_with_default(
+            h,
+            w,
+            opencv::core::CV_8UC3,
+            opencv::core::Scalar::all(120.0),
+        )
+        .unwrap();
         draw(k, &mut m);
         wr.write(&m).unwrap();
     }
