@@ -16,10 +16,14 @@
 //! [`figures`], [`render`] and [`output`] write its results.
 
 pub mod arm;
+pub mod camera;
+pub mod clock;
 pub mod detect;
 pub mod figures;
 pub mod kinematics;
+pub mod online;
 pub mod outlier;
+pub mod pipeline;
 pub mod output;
 pub mod plot;
 pub mod render;

@@ -1,0 +1,316 @@
+//! Online (live) versions of stages 4 and 6: a fixed-lag spline smoother and
+//! a joint-speed limiter.
+//!
+//! The batch replay fits one smoothing spline through the whole clip. Live,
+//! the future is unknown, so [`FixedLagSmoother`] fits the same cubic
+//! smoothing spline ([`crate::spline::PathSpline`], the same code) through
+//! the kept detections of the last `window` frames and reports the curve
+//! `lag` frames behind the newest frame. A spline's end is its least certain
+//! part (nothing constrains it from the future side); a few frames of lag buy
+//! most of the batch spline's smoothness for a delay of `lag / fps` — 100 ms
+//! at 30 fps with the default lag of 3. Every input frame yields one output
+//! point (for the frame `lag` before it), whether or not it had a detection,
+//! so the arm moves at the frame rate through gaps.
+//!
+//! [`JointSpeedLimiter`] bounds how far each joint may move per frame, so a
+//! late re-acquisition or a jump in the path becomes a fast but physically
+//! possible motion rather than a servo slamming across its range.
+
+use std::collections::VecDeque;
+
+use crate::kinematics::Joints;
+use crate::spline::{Lambda, PathSpline, SplineError, SplineWorkspace};
+
+/// Settings of the fixed-lag smoother.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SmootherConfig {
+    /// Frames of history the spline is fitted over.
+    pub window: usize,
+    /// Frames between the newest input and the point reported.
+    pub lag: usize,
+    /// Smoothing parameter (same units as the batch spline: px²·s³ per px²,
+    /// i.e. time in seconds).
+    pub lambda: f64,
+}
+
+impl Default for SmootherConfig {
+    fn default() -> Self {
+        Self {
+            window: 21,
+            lag: 3,
+            lambda: 1e-4,
+        }
+    }
+}
+
+/// Why a smoother could not be built.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum OnlineError {
+    #[error("smoother window must be at least 3 frames, got {0}")]
+    Window(usize),
+    #[error("smoother lag {lag} must be less than the window {window}")]
+    Lag { lag: usize, window: usize },
+    #[error("smoother lambda must be positive and finite, got {0}")]
+    Lambda(f64),
+    #[error("maximum joint speed must be positive, got {0} deg/s")]
+    Speed(f64),
+}
+
+/// One smoothed point.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SmoothPoint {
+    /// The frame the point is for (`lag` frames before the newest input).
+    pub frame: u64,
+    pub t_s: f64,
+    pub x: f64,
+    pub y: f64,
+}
+
+/// Fixed-lag smoothing spline over a sliding window.
+pub struct FixedLagSmoother {
+    cfg: SmootherConfig,
+    /// Recent frames: (frame, t, kept point).
+    frames: VecDeque<(u64, f64, Option<[f64; 2]>)>,
+    ws: SplineWorkspace,
+    spline: Option<PathSpline>,
+    t: Vec<f64>,
+    x: Vec<f64>,
+    y: Vec<f64>,
+    last: Option<SmoothPoint>,
+}
+
+impl FixedLagSmoother {
+    pub fn new(cfg: SmootherConfig) -> Result<Self, OnlineError> {
+        if cfg.window < 3 {
+            return Err(OnlineError::Window(cfg.window));
+        }
+        if cfg.lag >= cfg.window {
+            return Err(OnlineError::Lag {
+                lag: cfg.lag,
+                window: cfg.window,
+            });
+        }
+        if !(cfg.lambda.is_finite() && cfg.lambda > 0.0) {
+            return Err(OnlineError::Lambda(cfg.lambda));
+        }
+        Ok(Self {
+            cfg,
+            frames: VecDeque::with_capacity(cfg.window + 1),
+            ws: SplineWorkspace::new(),
+            spline: None,
+            t: Vec::with_capacity(cfg.window),
+            x: Vec::with_capacity(cfg.window),
+            y: Vec::with_capacity(cfg.window),
+            last: None,
+        })
+    }
+
+    pub fn config(&self) -> SmootherConfig {
+        self.cfg
+    }
+
+    /// Forgets everything (a new demonstration).
+    pub fn reset(&mut self) {
+        self.frames.clear();
+        self.last = None;
+    }
+
+    /// Takes frame `frame` at time `t_s` with its kept detection, if any, and
+    /// returns the smooth point for `frame − lag` — or `None` until the lag
+    /// has filled or while no detection has been seen yet.
+    pub fn push(&mut self, frame: u64, t_s: f64, point: Option<[f64; 2]>) -> Result<Option<SmoothPoint>, SplineError> {
+        if self.frames.len() == self.cfg.window {
+            self.frames.pop_front();
+        }
+        self.frames.push_back((frame, t_s, point));
+        if self.frames.len() <= self.cfg.lag {
+            return Ok(None);
+        }
+        let (target_frame, target_t, _) = self.frames[self.frames.len() - 1 - self.cfg.lag];
+        self.t.clear();
+        self.x.clear();
+        self.y.clear();
+        for &(_, t, p) in &self.frames {
+            if let Some([px, py]) = p {
+                self.t.push(t);
+                self.x.push(px);
+                self.y.push(py);
+            }
+        }
+        if self.t.is_empty() {
+            // A gap longer than the window: hold the last point.
+            return Ok(self.last.map(|l| SmoothPoint {
+                frame: target_frame,
+                t_s: target_t,
+                ..l
+            }));
+        }
+        let lambda = Lambda::Fixed(self.cfg.lambda);
+        match &mut self.spline {
+            Some(s) => s.refit(&mut self.ws, &self.t, &self.x, &self.y, None, lambda)?,
+            None => self.spline = Some(PathSpline::fit_with(&mut self.ws, &self.t, &self.x, &self.y, None, lambda)?),
+        }
+        let (x, y) = match &self.spline {
+            Some(s) => s.eval(target_t),
+            None => return Ok(None),
+        };
+        let p = SmoothPoint {
+            frame: target_frame,
+            t_s: target_t,
+            x,
+            y,
+        };
+        self.last = Some(p);
+        Ok(Some(p))
+    }
+}
+
+/// Limits each joint's change per frame to `max_deg_per_s × dt`.
+#[derive(Clone, Debug)]
+pub struct JointSpeedLimiter {
+    max_rad_per_s: f64,
+    last: Option<(f64, Joints)>,
+    limited: u64,
+}
+
+impl JointSpeedLimiter {
+    pub fn new(max_deg_per_s: f64) -> Result<Self, OnlineError> {
+        if !(max_deg_per_s.is_finite() && max_deg_per_s > 0.0) {
+            return Err(OnlineError::Speed(max_deg_per_s));
+        }
+        Ok(Self {
+            max_rad_per_s: max_deg_per_s.to_radians(),
+            last: None,
+            limited: 0,
+        })
+    }
+
+    /// How many commands were slowed down so far.
+    pub fn limited(&self) -> u64 {
+        self.limited
+    }
+
+    /// The command to send at `t_s` toward `target`.
+    pub fn apply(&mut self, t_s: f64, target: Joints) -> Joints {
+        let out = match self.last {
+            None => target,
+            Some((t0, prev)) => {
+                let step = self.max_rad_per_s * (t_s - t0).max(0.0);
+                let clamp = |from: f64, to: f64| from + (to - from).clamp(-step, step);
+                let j = Joints::new(clamp(prev.theta1, target.theta1), clamp(prev.theta2, target.theta2));
+                if j != target {
+                    self.limited += 1;
+                }
+                j
+            }
+        };
+        self.last = Some((t_s, out));
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn truth(t: f64) -> [f64; 2] {
+        [320.0 + 150.0 * (2.0 * t).sin(), 240.0 + 60.0 * (3.0 * t).cos()]
+    }
+
+    /// Deterministic pseudo-noise in [-1, 1].
+    fn noise(i: u64) -> f64 {
+        let mut z = i.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        ((z ^ (z >> 31)) as f64 / u64::MAX as f64) * 2.0 - 1.0
+    }
+
+    #[test]
+    fn every_frame_after_the_lag_gets_a_point_for_frame_minus_lag() {
+        let mut s = FixedLagSmoother::new(SmootherConfig::default()).unwrap();
+        let mut outs = Vec::new();
+        for k in 0..60u64 {
+            let t = k as f64 / 30.0;
+            let p = (k % 7 != 3).then(|| truth(t));
+            if let Some(o) = s.push(k, t, p).unwrap() {
+                assert_eq!(o.frame, k - 3);
+                outs.push(o);
+            }
+        }
+        assert_eq!(outs.len(), 57);
+    }
+
+    #[test]
+    fn smooths_noise_and_follows_the_path() {
+        let mut s = FixedLagSmoother::new(SmootherConfig::default()).unwrap();
+        let (mut raw_err, mut out_err, mut n) = (0.0, 0.0, 0);
+        let mut raw = Vec::new();
+        let mut out = Vec::new();
+        for k in 0..300u64 {
+            let t = k as f64 / 30.0;
+            let tr = truth(t);
+            let p = [tr[0] + 4.0 * noise(2 * k), tr[1] + 4.0 * noise(2 * k + 1)];
+            raw.push(p);
+            if let Some(o) = s.push(k, t, Some(p)).unwrap() {
+                let tt = truth(o.t_s);
+                out_err += (o.x - tt[0]).powi(2) + (o.y - tt[1]).powi(2);
+                raw_err += (raw[o.frame as usize][0] - tt[0]).powi(2) + (raw[o.frame as usize][1] - tt[1]).powi(2);
+                out.push([o.x, o.y]);
+                n += 1;
+            }
+        }
+        let (raw_rmse, out_rmse) = ((raw_err / n as f64).sqrt(), (out_err / n as f64).sqrt());
+        assert!(out_rmse < 0.7 * raw_rmse, "smoothed {out_rmse} vs raw {raw_rmse}");
+        let jitter = |v: &[[f64; 2]]| {
+            let s: f64 = v.windows(3).map(|w| (w[2][0] - 2.0 * w[1][0] + w[0][0]).powi(2) + (w[2][1] - 2.0 * w[1][1] + w[0][1]).powi(2)).sum();
+            (s / (v.len() - 2) as f64).sqrt()
+        };
+        assert!(jitter(&raw) > 5.0 * jitter(&out), "jitter raw {} vs smooth {}", jitter(&raw), jitter(&out));
+    }
+
+    #[test]
+    fn long_gap_holds_the_last_point() {
+        let cfg = SmootherConfig {
+            window: 5,
+            lag: 1,
+            lambda: 1e-4,
+        };
+        let mut s = FixedLagSmoother::new(cfg).unwrap();
+        for k in 0..5u64 {
+            s.push(k, k as f64 / 30.0, Some([10.0, 20.0])).unwrap();
+        }
+        let mut last = None;
+        for k in 5..20u64 {
+            last = s.push(k, k as f64 / 30.0, None).unwrap();
+        }
+        let l = last.unwrap();
+        assert_eq!(l.frame, 18);
+        assert!((l.x - 10.0).abs() < 1e-6 && (l.y - 20.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn bad_settings_are_refused() {
+        let bad = |window, lag, lambda| FixedLagSmoother::new(SmootherConfig { window, lag, lambda }).err();
+        assert_eq!(bad(2, 1, 1.0), Some(OnlineError::Window(2)));
+        assert_eq!(bad(5, 5, 1.0), Some(OnlineError::Lag { lag: 5, window: 5 }));
+        assert!(matches!(bad(5, 2, 0.0), Some(OnlineError::Lambda(_))));
+        assert!(JointSpeedLimiter::new(0.0).is_err());
+    }
+
+    #[test]
+    fn speed_limiter_bounds_the_step_and_converges() {
+        let mut l = JointSpeedLimiter::new(300.0).unwrap();
+        let dt = 1.0 / 30.0;
+        l.apply(0.0, Joints::from_deg(0.0, 0.0));
+        let target = Joints::from_deg(90.0, -45.0);
+        let mut j = Joints::from_deg(0.0, 0.0);
+        for k in 1..=20 {
+            let next = l.apply(k as f64 * dt, target);
+            let step = next.to_deg()[0] - j.to_deg()[0];
+            assert!(step <= 10.0 + 1e-9, "step {step}");
+            j = next;
+        }
+        assert!((j.to_deg()[0] - 90.0).abs() < 1e-9 && (j.to_deg()[1] + 45.0).abs() < 1e-9);
+        assert!(l.limited() > 0);
+    }
+}

@@ -1,0 +1,449 @@
+//! Pipeline files: a declared dataflow of stages, validated before anything runs.
+//!
+//! A pipeline is a TOML file of nodes. Each node names a stage kind, its
+//! stage configuration, the output it reads (`inputs = ["node.output"]`),
+//! the queue policy of that input and optionally its own run mode:
+//!
+//! ```toml
+//! name = "mirror"
+//! mode = "threads"          # or "processes"; a node may override it
+//!
+//! [[node]]
+//! id = "detect"
+//! stage = "detect"
+//! inputs = ["source.frames"]
+//! queue = "latest"          # live: newest frame only; "fifo" loses nothing
+//! [node.config]
+//! work_size = 320
+//! ```
+//!
+//! Every table rejects unknown fields. Validation checks, before any stage
+//! starts, that ids are unique, every input names an existing node's
+//! output, the graph has no cycle, and connected ports carry the same message
+//! type; each error names the file, the node and the reason. `--set
+//! node.key=value` overrides one value of a node's configuration (the value
+//! is read as TOML, or as a string when it is not valid TOML).
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+use super::stages::{StageConfig, StageKind};
+
+/// How nodes run.
+#[derive(Clone, Copy, Debug, Deserialize, PartialEq, Eq, Hash)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    /// Every node a thread of one process.
+    Threads,
+    /// Every node a child process (`mimic node`), supervised.
+    Processes,
+}
+
+impl std::str::FromStr for Mode {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "threads" => Ok(Mode::Threads),
+            "processes" => Ok(Mode::Processes),
+            other => Err(format!("unknown mode {other:?} (threads or processes)")),
+        }
+    }
+}
+
+/// What a connection does when its reader falls behind.
+#[derive(Clone, Copy, Debug, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum Queue {
+    /// Keep only the newest message: a slow stage skips, it never lags.
+    Latest,
+    /// Keep every message in order (batch jobs).
+    Fifo,
+}
+
+/// The in-process transport of threads mode.
+#[derive(Clone, Copy, Debug, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum TransportKind {
+    Iceoryx2,
+    Crossbeam,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FileSpec {
+    name: String,
+    #[serde(default = "default_mode")]
+    mode: Mode,
+    #[serde(default = "default_transport")]
+    transport: TransportKind,
+    #[serde(default)]
+    node: Vec<NodeSpec>,
+}
+
+fn default_mode() -> Mode {
+    Mode::Threads
+}
+
+fn default_transport() -> TransportKind {
+    TransportKind::Crossbeam
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct NodeSpec {
+    id: String,
+    stage: String,
+    #[serde(default)]
+    inputs: Vec<String>,
+    queue: Option<Queue>,
+    mode: Option<Mode>,
+    #[serde(default)]
+    config: toml::Table,
+}
+
+/// One validated node.
+#[derive(Clone, Debug)]
+pub struct Node {
+    pub id: String,
+    pub kind: StageKind,
+    pub config: StageConfig,
+    /// The upstream node id, for nodes with an input.
+    pub input: Option<String>,
+    pub queue: Queue,
+    pub mode: Mode,
+}
+
+/// A validated pipeline, nodes in topological order (sources first).
+#[derive(Clone, Debug)]
+pub struct Pipeline {
+    pub name: String,
+    pub path: PathBuf,
+    pub mode: Mode,
+    pub transport: TransportKind,
+    pub nodes: Vec<Node>,
+}
+
+/// Why a pipeline file was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{path}: {source}")]
+    Io { path: String, source: std::io::Error },
+    #[error("{path}: {message}")]
+    Parse { path: String, message: String },
+    #[error("{path}: node {node:?}: {reason}")]
+    Node { path: String, node: String, reason: String },
+    #[error("{path}: {reason}")]
+    Graph { path: String, reason: String },
+    #[error("--set {assignment:?}: {reason}")]
+    Set { assignment: String, reason: String },
+}
+
+/// One `--set node.key=value` override.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Override {
+    pub node: String,
+    pub key: String,
+    pub value: toml::Value,
+    pub text: String,
+}
+
+impl std::str::FromStr for Override {
+    type Err = ConfigError;
+    fn from_str(s: &str) -> Result<Self, ConfigError> {
+        let bad = |reason: &str| ConfigError::Set {
+            assignment: s.to_string(),
+            reason: reason.to_string(),
+        };
+        let (lhs, rhs) = s.split_once('=').ok_or_else(|| bad("expected node.key=value"))?;
+        let (node, key) = lhs.trim().split_once('.').ok_or_else(|| bad("expected node.key=value"))?;
+        if node.is_empty() || key.is_empty() {
+            return Err(bad("expected node.key=value"));
+        }
+        let rhs = rhs.trim();
+        // A TOML literal when it is one (numbers, booleans, quoted strings), else a bare string.
+        let value = format!("v = {rhs}")
+            .parse::<toml::Table>()
+            .ok()
+            .and_then(|mut t| t.remove("v"))
+            .unwrap_or_else(|| toml::Value::String(rhs.to_string()));
+        Ok(Override {
+            node: node.to_string(),
+            key: key.to_string(),
+            value,
+            text: s.to_string(),
+        })
+    }
+}
+
+impl Pipeline {
+    /// Reads and validates a pipeline file, applying `overrides`.
+    pub fn load(path: &Path, overrides: &[Override]) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::parse(&text, path, overrides)
+    }
+
+    /// Validates pipeline text; `path` names it in errors.
+    pub fn parse(text: &str, path: &Path, overrides: &[Override]) -> Result<Self, ConfigError> {
+        let p = path.display().to_string();
+        let spec: FileSpec = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: p.clone(),
+            message: one_line(&e.to_string()),
+        })?;
+        let node_err = |node: &str, reason: String| ConfigError::Node {
+            path: p.clone(),
+            node: node.to_string(),
+            reason,
+        };
+        let graph_err = |reason: String| ConfigError::Graph { path: p.clone(), reason };
+        if spec.node.is_empty() {
+            return Err(graph_err("no [[node]] entries".into()));
+        }
+        for o in overrides {
+            if !spec.node.iter().any(|n| n.id == o.node) {
+                return Err(ConfigError::Set {
+                    assignment: o.text.clone(),
+                    reason: format!("{p} has no node {:?}", o.node),
+                });
+            }
+        }
+
+        let mut seen = HashMap::new();
+        let mut nodes = Vec::with_capacity(spec.node.len());
+        for (i, n) in spec.node.into_iter().enumerate() {
+            if n.id.is_empty() || !n.id.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-') {
+                return Err(node_err(&n.id, "ids are letters, digits, '_' or '-'".into()));
+            }
+            if seen.insert(n.id.clone(), i).is_some() {
+                return Err(node_err(&n.id, "duplicate id".into()));
+            }
+            let kind: StageKind = n.stage.parse().map_err(|e: String| node_err(&n.id, e))?;
+            let mut table = n.config;
+            for o in overrides.iter().filter(|o| o.node == n.id) {
+                table.insert(o.key.clone(), o.value.clone());
+            }
+            let config = kind
+                .parse_config(table)
+                .map_err(|e| node_err(&n.id, format!("config: {}", one_line(&e))))?;
+            let input = match (kind.input(), n.inputs.as_slice()) {
+                (None, []) => None,
+                (None, _) => return Err(node_err(&n.id, format!("stage {} is a source and takes no inputs", kind.name()))),
+                (Some(_), [one]) => Some(one.clone()),
+                (Some(t), []) => return Err(node_err(&n.id, format!("stage {} needs one input carrying {t}", kind.name()))),
+                (Some(_), _) => return Err(node_err(&n.id, "only one input per node is supported".into())),
+            };
+            nodes.push((n.id, kind, config, input, n.queue, n.mode.unwrap_or(spec.mode)));
+        }
+
+        // Resolve inputs and check message types.
+        let index: HashMap<String, usize> = nodes.iter().enumerate().map(|(i, n)| (n.0.clone(), i)).collect();
+        let mut upstream: Vec<Option<usize>> = vec![None; nodes.len()];
+        for (i, (id, kind, _, input, _, _)) in nodes.iter().enumerate() {
+            let Some(input) = input else { continue };
+            let (src, out) = input
+                .split_once('.')
+                .ok_or_else(|| node_err(id, format!("input {input:?} must be node.output")))?;
+            let j = *index
+                .get(src)
+                .ok_or_else(|| node_err(id, format!("input {input:?}: there is no node {src:?}")))?;
+            let src_kind = nodes[j].1;
+            if out != src_kind.output_name() {
+                return Err(node_err(
+                    id,
+                    format!("input {input:?}: node {src:?} ({}) has no output {out:?}; its output is {:?}", src_kind.name(), src_kind.output_name()),
+                ));
+            }
+            let (want, got) = (kind.input(), src_kind.output());
+            if want != got {
+                return Err(node_err(
+                    id,
+                    format!(
+                        "input {input:?} carries {} but stage {} reads {}",
+                        got.map(|t| t.name()).unwrap_or("nothing"),
+                        kind.name(),
+                        want.map(|t| t.name()).unwrap_or("nothing")
+                    ),
+                ));
+            }
+            upstream[i] = Some(j);
+        }
+
+        // Topological order; a node left over is on a cycle.
+        let mut order = Vec::with_capacity(nodes.len());
+        let mut placed = vec![false; nodes.len()];
+        while order.len() < nodes.len() {
+            let before = order.len();
+            for i in 0..nodes.len() {
+                if !placed[i] && upstream[i].is_none_or(|j| placed[j]) {
+                    placed[i] = true;
+                    order.push(i);
+                }
+            }
+            if order.len() == before {
+                let cyclic: Vec<&str> = (0..nodes.len()).filter(|&i| !placed[i]).map(|i| nodes[i].0.as_str()).collect();
+                return Err(graph_err(format!("cycle through nodes {}", cyclic.join(", "))));
+            }
+        }
+        // Every output is read by at most one node (one subscriber per queue).
+        let mut readers: BTreeMap<usize, &str> = BTreeMap::new();
+        for (i, u) in upstream.iter().enumerate() {
+            if let Some(j) = u {
+                if let Some(first) = readers.insert(*j, nodes[i].0.as_str()) {
+                    return Err(node_err(&nodes[i].0, format!("input {}.{} is already read by node {first:?}", nodes[*j].0, nodes[*j].1.output_name())));
+                }
+            }
+        }
+
+        let mut slots: Vec<Option<_>> = nodes.into_iter().map(Some).collect();
+        let nodes = order
+            .into_iter()
+            .filter_map(|i| slots[i].take())
+            .map(|(id, kind, config, input, queue, mode)| Node {
+                input: input.map(|s| s.split_once('.').map(|(a, _)| a.to_string()).unwrap_or(s)),
+                queue: queue.unwrap_or(Queue::Fifo),
+                id,
+                kind,
+                config,
+                mode,
+            })
+            .collect();
+        Ok(Pipeline {
+            name: spec.name,
+            path: path.to_path_buf(),
+            mode: spec.mode,
+            transport: spec.transport,
+            nodes,
+        })
+    }
+
+    pub fn node(&self, id: &str) -> Option<&Node> {
+        self.nodes.iter().find(|n| n.id == id)
+    }
+
+    /// Forces every node into `mode` (the command line's `--mode`).
+    pub fn set_mode(&mut self, mode: Mode) {
+        self.mode = mode;
+        for n in &mut self.nodes {
+            n.mode = mode;
+        }
+    }
+
+    /// The node reading `id`'s output, if any.
+    pub fn reader_of(&self, id: &str) -> Option<&Node> {
+        self.nodes.iter().find(|n| n.input.as_deref() == Some(id))
+    }
+}
+
+fn one_line(s: &str) -> String {
+    s.split_whitespace().collect::<Vec<_>>().join(" ")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const GOOD: &str = r#"
+name = "t"
+[[node]]
+id = "source"
+stage = "synthetic"
+[node.config]
+seconds = 1.0
+[[node]]
+id = "detect"
+stage = "detect"
+inputs = ["source.frames"]
+queue = "latest"
+[[node]]
+id = "outliers"
+stage = "outlier_online"
+inputs = ["detect.detections"]
+[[node]]
+id = "smooth"
+stage = "spline_online"
+inputs = ["outliers.detections"]
+[[node]]
+id = "map"
+stage = "workspace_map"
+inputs = ["smooth.points"]
+[[node]]
+id = "ik"
+stage = "ik"
+inputs = ["map.targets"]
+[[node]]
+id = "sink"
+stage = "commands"
+inputs = ["ik.commands"]
+"#;
+
+    fn err(text: &str) -> String {
+        Pipeline::parse(text, Path::new("p.toml"), &[]).err().map(|e| e.to_string()).unwrap_or_default()
+    }
+
+    #[test]
+    fn a_good_pipeline_is_ordered_sources_first() {
+        let p = Pipeline::parse(GOOD, Path::new("p.toml"), &[]).unwrap();
+        let ids: Vec<&str> = p.nodes.iter().map(|n| n.id.as_str()).collect();
+        assert_eq!(ids, ["source", "detect", "outliers", "smooth", "map", "ik", "sink"]);
+        assert_eq!(p.node("detect").unwrap().queue, Queue::Latest);
+        assert_eq!(p.node("ik").unwrap().queue, Queue::Fifo);
+        assert_eq!(p.reader_of("ik").unwrap().id, "sink");
+    }
+
+    #[test]
+    fn each_bad_file_names_file_node_and_reason() {
+        let e = err("name = \"t\"\nbogus = 1\n[[node]]\nid=\"a\"\nstage=\"synthetic\"\n");
+        assert!(e.starts_with("p.toml: ") && e.contains("unknown field `bogus`"), "{e}");
+        assert!(err(&GOOD.replace("stage = \"ik\"", "stage = \"teleport\"")).contains("node \"ik\": unknown stage \"teleport\""));
+        assert!(err(&GOOD.replace("inputs = [\"map.targets\"]", "inputs = [\"mapp.targets\"]")).contains("node \"ik\": input \"mapp.targets\": there is no node \"mapp\""));
+        assert!(err(&GOOD.replace("inputs = [\"map.targets\"]", "inputs = [\"map.frames\"]")).contains("has no output \"frames\""));
+        assert!(err(&GOOD.replace("inputs = [\"map.targets\"]", "inputs = [\"source.frames\"]\nqueue=\"fifo\"")).contains("node \"ik\""));
+        let e = err(&GOOD.replace("inputs = [\"ik.commands\"]", "inputs = [\"detect.detections\"]"));
+        assert!(e.contains("node \"sink\": input \"detect.detections\" carries detection but stage commands reads command"), "{e}");
+        let e = err(&GOOD.replace("[node.config]\nseconds = 1.0", "[node.config]\nsecondz = 1.0"));
+        assert!(e.contains("node \"source\": config:") && e.contains("secondz"), "{e}");
+        let e = err(&GOOD.replace("inputs = [\"outliers.detections\"]", "inputs = [\"sink.nothing\"]"));
+        assert!(e.contains("node \"smooth\""), "{e}");
+        assert!(err(&GOOD.replace("id = \"map\"", "id = \"ik\"")).contains("node \"ik\": duplicate id"));
+        assert!(err("name = \"t\"\n").contains("no [[node]] entries"));
+    }
+
+    #[test]
+    fn a_cycle_is_found() {
+        let cyc = r#"
+name = "c"
+[[node]]
+id = "a"
+stage = "outlier_online"
+inputs = ["b.detections"]
+[[node]]
+id = "b"
+stage = "outlier_online"
+inputs = ["a.detections"]
+"#;
+        assert!(err(cyc).contains("p.toml: cycle through nodes a, b"), "{}", err(cyc));
+    }
+
+    #[test]
+    fn overrides_apply_and_are_checked() {
+        let o: Override = "source.seconds=2.5".parse().unwrap();
+        assert_eq!(o.value, toml::Value::Float(2.5));
+        let s: Override = "sink.out=runs/x".parse().unwrap();
+        assert_eq!(s.value, toml::Value::String("runs/x".into()));
+        let p = Pipeline::parse(GOOD, Path::new("p.toml"), &[o]).unwrap();
+        match &p.node("source").unwrap().config {
+            StageConfig::Synthetic(c) => assert_eq!(c.seconds, 2.5),
+            other => panic!("{other:?}"),
+        }
+        let bad: Override = "nobody.x=1".parse().unwrap();
+        let e = Pipeline::parse(GOOD, Path::new("p.toml"), &[bad]).unwrap_err().to_string();
+        assert!(e.contains("has no node \"nobody\""), "{e}");
+        assert!("justtext".parse::<Override>().is_err());
+        let wrong: Override = "source.seconds=\"long\"".parse().unwrap();
+        assert!(Pipeline::parse(GOOD, Path::new("p.toml"), &[wrong]).unwrap_err().to_string().contains("node \"source\": config:"));
+    }
+}

@@ -1,0 +1,11 @@
+//! The streaming engine: declared pipelines of stages run as threads or as
+//! supervised processes.
+//!
+//! [`config`] reads and validates pipeline files; [`stages`] lists the stage
+//! kinds, their ports and configuration.
+
+pub mod config;
+pub mod stages;
+
+pub use config::{ConfigError, Mode, Node, Override, Pipeline, Queue, TransportKind};
+pub use stages::{MsgType, StageConfig, StageKind};

@@ -1,0 +1,394 @@
+//! The stage kinds a pipeline may use, their configuration and their ports.
+//!
+//! Each kind has at most one input and one output, each carrying one message
+//! type; the validator connects them by type. The configurations are plain
+//! serde structs that reject unknown fields, so a typo in a pipeline file is
+//! an error naming the field instead of a silently ignored setting.
+
+use serde::Deserialize;
+
+/// The message types that travel between stages (see [`crate::msg`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum MsgType {
+    Frame,
+    Detection,
+    PathPoint,
+    ArmPoint,
+    Command,
+}
+
+impl MsgType {
+    pub fn name(self) -> &'static str {
+        match self {
+            MsgType::Frame => "frame",
+            MsgType::Detection => "detection",
+            MsgType::PathPoint => "path_point",
+            MsgType::ArmPoint => "arm_point",
+            MsgType::Command => "command",
+        }
+    }
+}
+
+impl std::fmt::Display for MsgType {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// Every stage kind.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum StageKind {
+    /// A V4L2 camera (`/dev/video0`).
+    Camera,
+    /// A video file, paced at its frame rate or as fast as possible.
+    File,
+    /// The synthetic demonstration renderer, paced.
+    Synthetic,
+    /// Stage 2: hand detection.
+    Detect,
+    /// Stage 3 live: the sliding-window link-distance filter.
+    OutlierOnline,
+    /// Stage 4 live: the fixed-lag smoothing spline.
+    SplineOnline,
+    /// Stage 5 live: the fixed image → workspace map.
+    WorkspaceMap,
+    /// Stages 6–7: inverse kinematics, joint speed limit, servo pulses.
+    Ik,
+    /// Sink: commands to the serial arm or a dry run, with latency.
+    Commands,
+    /// Sink: stages 3–7 over the whole clip (the batch replay).
+    BatchPlan,
+}
+
+const ALL: [StageKind; 10] = [
+    StageKind::Camera,
+    StageKind::File,
+    StageKind::Synthetic,
+    StageKind::Detect,
+    StageKind::OutlierOnline,
+    StageKind::SplineOnline,
+    StageKind::WorkspaceMap,
+    StageKind::Ik,
+    StageKind::Commands,
+    StageKind::BatchPlan,
+];
+
+impl std::str::FromStr for StageKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        ALL.iter().copied().find(|k| k.name() == s).ok_or_else(|| {
+            let names: Vec<&str> = ALL.iter().map(|k| k.name()).collect();
+            format!("unknown stage {s:?} (stages: {})", names.join(", "))
+        })
+    }
+}
+
+impl StageKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            StageKind::Camera => "camera",
+            StageKind::File => "file",
+            StageKind::Synthetic => "synthetic",
+            StageKind::Detect => "detect",
+            StageKind::OutlierOnline => "outlier_online",
+            StageKind::SplineOnline => "spline_online",
+            StageKind::WorkspaceMap => "workspace_map",
+            StageKind::Ik => "ik",
+            StageKind::Commands => "commands",
+            StageKind::BatchPlan => "batch_plan",
+        }
+    }
+
+    /// The message type read, or `None` for a source.
+    pub fn input(self) -> Option<MsgType> {
+        match self {
+            StageKind::Camera | StageKind::File | StageKind::Synthetic => None,
+            StageKind::Detect => Some(MsgType::Frame),
+            StageKind::OutlierOnline | StageKind::SplineOnline | StageKind::BatchPlan => Some(MsgType::Detection),
+            StageKind::WorkspaceMap => Some(MsgType::PathPoint),
+            StageKind::Ik => Some(MsgType::ArmPoint),
+            StageKind::Commands => Some(MsgType::Command),
+        }
+    }
+
+    /// The message type written, or `None` for a sink.
+    pub fn output(self) -> Option<MsgType> {
+        match self {
+            StageKind::Camera | StageKind::File | StageKind::Synthetic => Some(MsgType::Frame),
+            StageKind::Detect | StageKind::OutlierOnline => Some(MsgType::Detection),
+            StageKind::SplineOnline => Some(MsgType::PathPoint),
+            StageKind::WorkspaceMap => Some(MsgType::ArmPoint),
+            StageKind::Ik => Some(MsgType::Command),
+            StageKind::Commands | StageKind::BatchPlan => None,
+        }
+    }
+
+    /// Name of the output port (`node.<name>` in inputs).
+    pub fn output_name(self) -> &'static str {
+        match self.output() {
+            Some(MsgType::Frame) => "frames",
+            Some(MsgType::Detection) => "detections",
+            Some(MsgType::PathPoint) => "points",
+            Some(MsgType::ArmPoint) => "targets",
+            Some(MsgType::Command) => "commands",
+            None => "",
+        }
+    }
+
+    pub fn is_source(self) -> bool {
+        self.input().is_none()
+    }
+
+    /// Parses a node's `[node.config]` table into this kind's configuration.
+    pub fn parse_config(self, table: toml::Table) -> Result<StageConfig, String> {
+        let v = toml::Value::Table(table);
+        let e = |e: toml::de::Error| e.to_string();
+        Ok(match self {
+            StageKind::Camera => StageConfig::Camera(v.try_into().map_err(e)?),
+            StageKind::File => StageConfig::File(v.try_into().map_err(e)?),
+            StageKind::Synthetic => StageConfig::Synthetic(v.try_into().map_err(e)?),
+            StageKind::Detect => StageConfig::Detect(v.try_into().map_err(e)?),
+            StageKind::OutlierOnline => StageConfig::OutlierOnline(v.try_into().map_err(e)?),
+            StageKind::SplineOnline => StageConfig::SplineOnline(v.try_into().map_err(e)?),
+            StageKind::WorkspaceMap => StageConfig::WorkspaceMap(v.try_into().map_err(e)?),
+            StageKind::Ik => StageConfig::Ik(v.try_into().map_err(e)?),
+            StageKind::Commands => StageConfig::Commands(v.try_into().map_err(e)?),
+            StageKind::BatchPlan => StageConfig::BatchPlan(v.try_into().map_err(e)?),
+        })
+    }
+}
+
+/// A node's typed configuration.
+#[derive(Clone, Debug, PartialEq)]
+pub enum StageConfig {
+    Camera(CameraConfig),
+    File(FileConfig),
+    Synthetic(SyntheticConfig),
+    Detect(DetectConfig),
+    OutlierOnline(OutlierConfig),
+    SplineOnline(SplineConfig),
+    WorkspaceMap(MapConfig),
+    Ik(IkConfig),
+    Commands(CommandsConfig),
+    BatchPlan(BatchPlanConfig),
+}
+
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct CameraConfig {
+    pub device: String,
+    pub width: u32,
+    pub height: u32,
+    pub fps: u32,
+    /// "auto", "yuyv" or "mjpeg".
+    pub format: String,
+    /// Stop after this many seconds (0 = run until stopped).
+    pub seconds: f64,
+}
+
+impl Default for CameraConfig {
+    fn default() -> Self {
+        Self {
+            device: "/dev/video0".into(),
+            width: 640,
+            height: 480,
+            fps: 30,
+            format: "auto".into(),
+            seconds: 0.0,
+        }
+    }
+}
+
+#[derive(Clone, Debug, Deserialize, PartialEq, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct FileConfig {
+    pub path: String,
+    /// Play at the clip's frame rate (as if it were the camera) or as fast as possible.
+    pub realtime: bool,
+    pub from_s: Option<f64>,
+    pub to_s: Option<f64>,
+}
+
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct SyntheticConfig {
+    pub motion: String,
+    pub seconds: f64,
+    pub fps: f64,
+    pub width: i32,
+    pub height: i32,
+    pub seed: u64,
+    pub realtime: bool,
+}
+
+impl Default for SyntheticConfig {
+    fn default() -> Self {
+        Self {
+            motion: "wave".into(),
+            seconds: 10.0,
+            fps: 30.0,
+            width: 640,
+            height: 480,
+            seed: 1,
+            realtime: true,
+        }
+    }
+}
+
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct DetectConfig {
+    pub work_size: i32,
+    pub cascade: Option<String>,
+    /// Extra time per frame, for tests of a slow stage (ms).
+    pub extra_delay_ms: f64,
+}
+
+impl Default for DetectConfig {
+    fn default() -> Self {
+        Self {
+            work_size: 320,
+            cascade: None,
+            extra_delay_ms: 0.0,
+        }
+    }
+}
+
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct OutlierConfig {
+    pub k: f64,
+    /// "mean_std" or "median_mad".
+    pub statistic: String,
+    pub window: usize,
+}
+
+impl Default for OutlierConfig {
+    fn default() -> Self {
+        Self {
+            k: 2.0,
+            statistic: "mean_std".into(),
+            window: 30,
+        }
+    }
+}
+
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct SplineConfig {
+    pub window: usize,
+    pub lag: usize,
+    pub lambda: f64,
+}
+
+impl Default for SplineConfig {
+    fn default() -> Self {
+        let d = crate::online::SmootherConfig::default();
+        Self {
+            window: d.window,
+            lag: d.lag,
+            lambda: d.lambda,
+        }
+    }
+}
+
+#[derive(Clone, Debug, Deserialize, PartialEq, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct MapConfig {
+    /// Arm file; the built-in default when absent.
+    pub arm: Option<String>,
+}
+
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct IkConfig {
+    pub arm: Option<String>,
+    pub max_joint_speed_deg_s: f64,
+}
+
+impl Default for IkConfig {
+    fn default() -> Self {
+        Self {
+            arm: None,
+            max_joint_speed_deg_s: 360.0,
+        }
+    }
+}
+
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct CommandsConfig {
+    /// Serial port of the arm; empty = dry run.
+    pub port: String,
+    pub baud: u32,
+    pub arm: Option<String>,
+    /// Directory for `trajectory.csv` (and `latency.csv`); empty = none.
+    pub out: String,
+    /// Record end-to-end latency in a histogram (bench sinks).
+    pub latency: bool,
+}
+
+impl Default for CommandsConfig {
+    fn default() -> Self {
+        Self {
+            port: String::new(),
+            baud: 115_200,
+            arm: None,
+            out: String::new(),
+            latency: true,
+        }
+    }
+}
+
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct BatchPlanConfig {
+    pub out: String,
+    pub arm: Option<String>,
+    /// "mean_std" or "median_mad".
+    pub outliers: String,
+    pub k: f64,
+    pub lambda: Option<f64>,
+    /// Also write overlay.mp4 (re-reads `video`).
+    pub render: bool,
+    /// The video, for the overlay and the summary (normally the file source's path).
+    pub video: String,
+}
+
+impl Default for BatchPlanConfig {
+    fn default() -> Self {
+        Self {
+            out: String::new(),
+            arm: None,
+            outliers: "mean_std".into(),
+            k: 2.0,
+            lambda: None,
+            render: false,
+            video: String::new(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_round_trip_and_ports_are_consistent() {
+        for k in ALL {
+            assert_eq!(k.name().parse::<StageKind>().unwrap(), k);
+            assert_eq!(k.is_source(), k.input().is_none());
+            assert_eq!(k.output().is_none(), k.output_name().is_empty());
+        }
+        assert!("nope".parse::<StageKind>().unwrap_err().contains("stages: camera, file"));
+    }
+
+    #[test]
+    fn configs_default_and_reject_unknown_fields() {
+        let c = StageKind::SplineOnline.parse_config(toml::Table::new()).unwrap();
+        assert_eq!(c, StageConfig::SplineOnline(SplineConfig::default()));
+        let mut t = toml::Table::new();
+        t.insert("lagg".into(), toml::Value::Integer(2));
+        assert!(StageKind::SplineOnline.parse_config(t).unwrap_err().contains("lagg"));
+    }
+}
