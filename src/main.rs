@@ -17,7 +17,6 @@ use mimic::source::{quiet_opencv_logs, Trim};
 use mimic::spline::Lambda;
 use mimic::synth::{self, Motion, SynthConfig};
 use mimic::workspace::Workspace;
-use mimic::{figures, render, trajectory};
 
 #[derive(Parser)]
 #[command(
@@ -214,33 +213,12 @@ fn replay_into(staged: &Staged, video: &Path, trim: Trim, a: &PlanArgs) -> Resul
     let plan = replay::plan(&obs, &arm, &cfg)?;
     let plan_s = clock.seconds() - detect_s;
 
-    let csv = trajectory::to_csv(&plan.rows);
-    std::fs::write(staged.path("trajectory.csv"), csv).context("writing trajectory.csv")?;
-    let ws = Workspace::new(&arm.kin)?;
-    figures::detections(&staged.path("detections.png"), &plan, &info)
-        .context("drawing detections.png")?;
-    figures::workspace(&staged.path("workspace.png"), &plan, &ws)
-        .context("drawing workspace.png")?;
-    figures::arm_path(&staged.path("arm_path.png"), &plan).context("drawing arm_path.png")?;
+    replay::write_outputs(staged, &plan, &info, &arm)?;
     let wall_s = clock.seconds();
-    tracing::info!(
-        detect_s,
-        plan_s,
-        write_s = wall_s - detect_s - plan_s,
-        frames = obs.len(),
-        "replay timing"
-    );
+    tracing::info!(detect_s, plan_s, write_s = wall_s - detect_s - plan_s, frames = obs.len(), "replay timing");
     if a.render {
         let pb = progress_bar(obs.len() as u64, "render");
-        render::render_overlay(
-            video,
-            trim,
-            &plan.rows,
-            &arm,
-            &ws,
-            &staged.path("overlay.mp4"),
-            &mut |n| pb.inc(n),
-        )?;
+        replay::render(staged, &plan, video, trim, &arm, &mut |n| pb.inc(n))?;
         pb.finish_and_clear();
     }
     Ok(Summary {

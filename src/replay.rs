@@ -297,6 +297,43 @@ pub fn bbox_diagonal(pts: &[[f64; 2]]) -> f64 {
     }
 }
 
+/// Why writing a replay's results failed.
+#[derive(Debug, thiserror::Error)]
+pub enum WriteError {
+    #[error("writing {file}: {reason}")]
+    File { file: &'static str, reason: String },
+    #[error(transparent)]
+    Workspace(#[from] WorkspaceError),
+    #[error(transparent)]
+    Render(#[from] crate::render::RenderError),
+}
+
+/// Writes `trajectory.csv` and the three figures into a staged directory.
+pub fn write_outputs(staged: &crate::output::Staged, plan: &Plan, video: &VideoInfo, arm: &Arm) -> Result<(), WriteError> {
+    let err = |file| move |e: &dyn std::fmt::Display| WriteError::File { file, reason: e.to_string() };
+    let csv = crate::trajectory::to_csv(&plan.rows);
+    std::fs::write(staged.path("trajectory.csv"), csv).map_err(|e| err("trajectory.csv")(&e))?;
+    let ws = Workspace::new(&arm.kin)?;
+    crate::figures::detections(&staged.path("detections.png"), plan, video).map_err(|e| err("detections.png")(&e))?;
+    crate::figures::workspace(&staged.path("workspace.png"), plan, &ws).map_err(|e| err("workspace.png")(&e))?;
+    crate::figures::arm_path(&staged.path("arm_path.png"), plan).map_err(|e| err("arm_path.png")(&e))?;
+    Ok(())
+}
+
+/// Writes `overlay.mp4` into a staged directory (decodes the video again).
+pub fn render(
+    staged: &crate::output::Staged,
+    plan: &Plan,
+    video: &Path,
+    trim: Trim,
+    arm: &Arm,
+    progress: &mut dyn FnMut(u64),
+) -> Result<(), WriteError> {
+    let ws = Workspace::new(&arm.kin)?;
+    crate::render::render_overlay(video, trim, &plan.rows, arm, &ws, &staged.path("overlay.mp4"), progress)?;
+    Ok(())
+}
+
 /// What a replay produced, for the summary.
 #[derive(Clone, Debug)]
 pub struct Summary {

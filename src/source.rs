@@ -289,6 +289,10 @@ pub fn quiet_opencv_logs() {
         std::env::set_var("OPENCV_FFMPEG_LOGLEVEL", "-8");
     }
     let _ = opencv::core::set_log_level(opencv::core::LogLevel::LOG_LEVEL_SILENT);
+    // mimic parallelises by stage (decoder thread, detector thread, ...); OpenCV's
+    // own thread pool on the small working images costs more in wake-ups than
+    // it saves and competes with the decoder for the same two cores.
+    let _ = opencv::core::set_num_threads(1);
 }
 
 #[cfg(test)]

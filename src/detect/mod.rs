@@ -155,7 +155,7 @@ impl HandDetector {
         // +0.5); results use OpenCV's convention (centre of pixel c is c).
         let to_full = |x: f64, y: f64| (x * sx - 0.5, y * sy - 0.5);
 
-        let moving = self.motion.update(&self.grey)?;
+        self.motion.update(&self.grey)?;
         self.statics.clear();
         let wu = w as usize;
         if let Some(c) = self.cascade.as_mut() {
@@ -199,6 +199,16 @@ impl HandDetector {
                 });
             }
         }
+        let fusion = self
+            .fusion
+            .get_or_insert_with(|| fusion::Fusion::new(fw as f64, fh as f64));
+        // The derivative detector's own region is only a fallback for a track
+        // the static detector lost; labelling it otherwise would be wasted.
+        let moving = if self.statics.is_empty() && fusion.tracked().is_some() {
+            self.motion.largest_blob()?
+        } else {
+            None
+        };
         let motion_candidate = moving.map(|m| {
             let (x, y) = to_full(m.x, m.y);
             Candidate {

@@ -58,6 +58,7 @@ pub struct MotionDetector {
     history: Vec<u8>,
     long: Vec<u8>,
     last_threshold: u8,
+    has_mask: bool,
 }
 
 impl MotionDetector {
@@ -86,6 +87,7 @@ impl MotionDetector {
             history: Vec::new(),
             long: Vec::new(),
             last_threshold: 0,
+            has_mask: false,
         })
     }
 
@@ -143,9 +145,9 @@ fn disc_mean(map: &[u8], width: usize, x: f64, y: f64, radius: f64) -> f64 {
 }
 
 impl MotionDetector {
-    /// Takes the next grey working frame; returns the largest moving region
-    /// (none on the first frame or when nothing moves).
-    pub fn update(&mut self, grey: &Mat) -> Result<Option<MotionBlob>, DetectError> {
+    /// Takes the next grey working frame and updates the motion mask and
+    /// history. Returns false on the first frame (nothing to compare with).
+    pub fn update(&mut self, grey: &Mat) -> Result<bool, DetectError> {
         cv(
             imgproc::gaussian_blur_def(grey, &mut self.blurred, Size::new(3, 3), 0.0),
             "motion: blur",
@@ -160,7 +162,8 @@ impl MotionDetector {
             self.history.resize(n, 0);
             self.long.clear();
             self.long.resize(n, 0);
-            return Ok(None);
+            self.has_mask = false;
+            return Ok(false);
         }
         cv(
             core::absdiff(&self.blurred, &self.prev, &mut self.diff),
@@ -239,6 +242,19 @@ impl MotionDetector {
                 };
             }
         }
+        self.has_mask = true;
+        Ok(true)
+    }
+
+    /// The largest moving region of the last frame (none on the first frame or
+    /// when nothing moved). Computed on demand: the fusion only needs it when
+    /// the static detector found nothing, and labelling costs as much as the
+    /// rest of the motion detector.
+    pub fn largest_blob(&mut self) -> Result<Option<MotionBlob>, DetectError> {
+        if !self.has_mask {
+            return Ok(None);
+        }
+        let n = self.history.len();
         let count = cv(
             imgproc::connected_components_with_stats(
                 &self.cleaned,
@@ -308,8 +324,10 @@ mod tests {
     #[test]
     fn finds_the_moving_square_and_nothing_when_static() {
         let mut det = MotionDetector::new().unwrap();
-        assert!(det.update(&frame_with_square(30)).unwrap().is_none());
-        let b = det.update(&frame_with_square(36)).unwrap().expect("motion");
+        assert!(!det.update(&frame_with_square(30)).unwrap());
+        assert!(det.largest_blob().unwrap().is_none());
+        assert!(det.update(&frame_with_square(36)).unwrap());
+        let b = det.largest_blob().unwrap().expect("motion");
         // A flat square only changes at its leading and trailing edges.
         assert!(
             b.x > 28.0 && b.x < 58.0 && (b.y - 50.0).abs() < 4.0,
@@ -318,7 +336,8 @@ mod tests {
         assert!(det.motion_near(160, b.x, b.y, 8.0) > 0.3);
         assert!(det.motion_near(160, 140.0, 100.0, 8.0) < 0.01);
         // Same frame again: no motion now, history decays.
-        assert!(det.update(&frame_with_square(36)).unwrap().is_none());
+        det.update(&frame_with_square(36)).unwrap();
+        assert!(det.largest_blob().unwrap().is_none());
         assert!(det.motion_near(160, b.x, b.y, 8.0) < 1.0);
     }
 
@@ -330,7 +349,8 @@ mod tests {
         let b =
             Mat::new_rows_cols_with_default(120, 160, core::CV_8UC1, Scalar::all(106.0)).unwrap();
         det.update(&a).unwrap();
-        assert!(det.update(&b).unwrap().is_none());
+        det.update(&b).unwrap();
+        assert!(det.largest_blob().unwrap().is_none());
     }
 
     #[test]

@@ -28,6 +28,8 @@ use opencv::prelude::*;
 use super::palm::{Palm, PalmFinder};
 use super::{cv, DetectError};
 
+/// Frames between refreshes of the tabulated skin model.
+const LUT_REFRESH_FRAMES: u32 = 4;
 /// Frames of motionless skin colour after which a pixel counts as background.
 pub const STATIC_FRAMES: u8 = 30;
 /// How much one frame with motion wears down the static-skin memory.
@@ -188,6 +190,9 @@ pub struct SkinDetector {
     blobs: Vec<SkinBlob>,
     samples: Vec<[u8; 2]>,
     static_count: Vec<u8>,
+    /// Skin verdict per (Cr, Cb), 255 = skin, and frames since it was built.
+    lut: Vec<u8>,
+    lut_age: u32,
     /// Pixels that may hold the palm: moved recently, or near the tracked hand.
     allowed: Vec<u8>,
 }
@@ -218,6 +223,8 @@ impl SkinDetector {
             blobs: Vec::new(),
             samples: Vec::new(),
             static_count: Vec::new(),
+            lut: vec![0; 256 * 256],
+            lut_age: 0,
             allowed: Vec::new(),
         })
     }
@@ -256,11 +263,22 @@ impl SkinDetector {
         {
             let src = cv(self.ycrcb.data_bytes(), "skin: pixels")?;
             let dst = cv(self.mask.data_bytes_mut(), "skin: mask")?;
-            let model = &self.model;
+            // The model changes slowly (a few % per confident frame), so its
+            // verdict per (Cr, Cb) pair is tabulated and refreshed every few
+            // frames instead of evaluating the Gaussian per pixel.
+            if self.lut_age == 0 || self.lut_age >= LUT_REFRESH_FRAMES {
+                for cr in 0..256usize {
+                    for cb in 0..256usize {
+                        self.lut[cr * 256 + cb] = u8::from(self.model.is_skin(cr as f64, cb as f64)) * 255;
+                    }
+                }
+                self.lut_age = 0;
+            }
+            self.lut_age += 1;
+            let lut = &self.lut;
             for (px, out) in src.chunks_exact(3).zip(dst.iter_mut()) {
-                let (y, cr, cb) = (px[0], px[1] as f64, px[2] as f64);
-                let skin = (Y_MIN..=Y_MAX).contains(&y) && model.is_skin(cr, cb);
-                *out = if skin { 255 } else { 0 };
+                let y = px[0];
+                *out = if (Y_MIN..=Y_MAX).contains(&y) { lut[(px[1] as usize) << 8 | px[2] as usize] } else { 0 };
             }
             let n = (w * h) as usize;
             if self.static_count.len() != n {

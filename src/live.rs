@@ -1,0 +1,273 @@
+//! Frame sources for live operation: the camera, a file played as if it were
+//! the camera, and the synthetic renderer — one interface, so every stage
+//! after capture is the same whichever is used.
+//!
+//! Paced sources release frame `k` at the absolute deadline `start + t_k`
+//! (never "sleep one frame period", which drifts) and stamp it with the
+//! monotonic time of release, as a camera driver stamps a frame when it is
+//! dequeued. Unpaced sources run as fast as the consumer takes frames.
+
+use std::path::PathBuf;
+
+use opencv::core::Mat;
+use opencv::prelude::*;
+
+use crate::camera::{Camera, CameraError, CameraRequest};
+use crate::clock::{monotonic_ns, sleep_until_ns};
+use crate::source::{SourceError, Trim, VideoSource};
+use crate::synth::{Motion, SynthConfig, SynthError, SynthRenderer};
+
+/// Why a live source failed.
+#[derive(Debug, thiserror::Error)]
+pub enum LiveError {
+    #[error(transparent)]
+    Camera(#[from] CameraError),
+    #[error(transparent)]
+    File(#[from] SourceError),
+    #[error(transparent)]
+    Synth(#[from] SynthError),
+}
+
+/// Size and nominal rate of a source.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SourceInfo {
+    pub width: i32,
+    pub height: i32,
+    pub fps: f64,
+}
+
+/// One captured frame's identity.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Captured {
+    /// Frame index in the source.
+    pub frame: u64,
+    /// Source time of the frame (ns from the source's start).
+    pub t_ns: u64,
+    /// CLOCK_MONOTONIC time of capture (release, for paced files).
+    pub capture_ns: u64,
+}
+
+/// A source of BGR frames.
+pub trait FrameSource {
+    fn info(&self) -> SourceInfo;
+    /// The next frame into `bgr`, or `None` at the end.
+    fn next(&mut self, bgr: &mut Mat) -> Result<Option<Captured>, LiveError>;
+}
+
+/// What to open.
+#[derive(Clone, Debug, PartialEq)]
+pub enum SourceSpec {
+    Camera(CameraRequest),
+    File { path: PathBuf, realtime: bool, trim: Trim },
+    Synthetic { cfg: SynthConfig, realtime: bool },
+}
+
+/// Opens a source.
+pub fn open(spec: &SourceSpec) -> Result<Box<dyn FrameSource>, LiveError> {
+    Ok(match spec {
+        SourceSpec::Camera(req) => Box::new(CameraSource::open(req)?),
+        SourceSpec::File { path, realtime, trim } => Box::new(FileSource::open(path, *realtime, *trim)?),
+        SourceSpec::Synthetic { cfg, realtime } => Box::new(SyntheticSource::new(cfg.clone(), *realtime)?),
+    })
+}
+
+struct CameraSource {
+    cam: Camera,
+    start_ns: u64,
+}
+
+impl CameraSource {
+    fn open(req: &CameraRequest) -> Result<Self, LiveError> {
+        Ok(Self {
+            cam: Camera::open(req)?,
+            start_ns: monotonic_ns(),
+        })
+    }
+}
+
+impl FrameSource for CameraSource {
+    fn info(&self) -> SourceInfo {
+        let n = self.cam.negotiated();
+        SourceInfo {
+            width: n.width as i32,
+            height: n.height as i32,
+            fps: n.fps,
+        }
+    }
+
+    fn next(&mut self, bgr: &mut Mat) -> Result<Option<Captured>, LiveError> {
+        let (frame, capture_ns) = self.cam.read(bgr)?;
+        Ok(Some(Captured {
+            frame,
+            t_ns: capture_ns.saturating_sub(self.start_ns),
+            capture_ns,
+        }))
+    }
+}
+
+/// A video file, optionally paced at its own frame times.
+pub struct FileSource {
+    src: VideoSource,
+    realtime: bool,
+    /// Monotonic time at which the first frame was released, and its source time.
+    origin: Option<(u64, f64)>,
+}
+
+impl FileSource {
+    pub fn open(path: &std::path::Path, realtime: bool, trim: Trim) -> Result<Self, LiveError> {
+        Ok(Self {
+            src: VideoSource::open(path, trim)?,
+            realtime,
+            origin: None,
+        })
+    }
+}
+
+impl FrameSource for FileSource {
+    fn info(&self) -> SourceInfo {
+        let i = self.src.info();
+        SourceInfo {
+            width: i.width,
+            height: i.height,
+            fps: i.fps,
+        }
+    }
+
+    fn next(&mut self, bgr: &mut Mat) -> Result<Option<Captured>, LiveError> {
+        let Some(meta) = self.src.read(bgr)? else {
+            return Ok(None);
+        };
+        let (start, t0) = *self.origin.get_or_insert((monotonic_ns(), meta.t_s));
+        if self.realtime {
+            sleep_until_ns(start + ((meta.t_s - t0).max(0.0) * 1e9) as u64);
+        }
+        Ok(Some(Captured {
+            frame: meta.index,
+            t_ns: (meta.t_s.max(0.0) * 1e9) as u64,
+            capture_ns: monotonic_ns(),
+        }))
+    }
+}
+
+/// The synthetic renderer, paced at its frame rate.
+pub struct SyntheticSource {
+    renderer: SynthRenderer,
+    realtime: bool,
+    k: u64,
+    start_ns: u64,
+}
+
+impl SyntheticSource {
+    pub fn new(cfg: SynthConfig, realtime: bool) -> Result<Self, LiveError> {
+        Ok(Self {
+            renderer: SynthRenderer::new(cfg)?,
+            realtime,
+            k: 0,
+            start_ns: 0,
+        })
+    }
+
+    /// Convenience for pipeline configs.
+    pub fn config(motion: &str, seconds: f64, fps: f64, width: i32, height: i32, seed: u64) -> Result<SynthConfig, LiveError> {
+        let motion: Motion = motion.parse()?;
+        let cfg = SynthConfig {
+            motion,
+            seconds,
+            fps,
+            width,
+            height,
+            seed,
+            ..SynthConfig::default()
+        };
+        cfg.validate()?;
+        Ok(cfg)
+    }
+}
+
+impl FrameSource for SyntheticSource {
+    fn info(&self) -> SourceInfo {
+        let c = self.renderer.config();
+        SourceInfo {
+            width: c.width,
+            height: c.height,
+            fps: c.fps,
+        }
+    }
+
+    fn next(&mut self, bgr: &mut Mat) -> Result<Option<Captured>, LiveError> {
+        if self.k >= self.renderer.frame_count() {
+            return Ok(None);
+        }
+        let fps = self.renderer.config().fps;
+        if self.k == 0 {
+            self.start_ns = monotonic_ns();
+        }
+        let t_ns = (self.k as f64 / fps * 1e9) as u64;
+        self.renderer.render(self.k, bgr)?;
+        if self.realtime {
+            sleep_until_ns(self.start_ns + t_ns);
+        }
+        let c = Captured {
+            frame: self.k,
+            t_ns,
+            capture_ns: monotonic_ns(),
+        };
+        self.k += 1;
+        Ok(Some(c))
+    }
+}
+
+/// Frame bytes of a continuous BGR Mat (what a frame message carries).
+pub fn bgr_bytes(m: &Mat) -> Option<&[u8]> {
+    if m.is_continuous() && m.typ() == opencv::core::CV_8UC3 {
+        m.data_bytes().ok()
+    } else {
+        None
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paced_synthetic_source_keeps_its_deadlines() {
+        let cfg = SyntheticSource::config("wave", 0.5, 30.0, 320, 240, 3).unwrap();
+        let mut s = SyntheticSource::new(cfg, true).unwrap();
+        let mut m = Mat::default();
+        let mut caps = Vec::new();
+        while let Some(c) = s.next(&mut m).unwrap() {
+            caps.push(c);
+        }
+        assert_eq!(caps.len(), 15);
+        let start = caps[0].capture_ns;
+        for c in &caps {
+            // Never early; lateness is reported by benchmarks, not asserted here.
+            assert!(c.capture_ns + 1_000_000 >= start + c.t_ns, "frame {} released early", c.frame);
+        }
+        assert_eq!(bgr_bytes(&m).map(|b| b.len()), Some(320 * 240 * 3));
+    }
+
+    #[test]
+    fn unpaced_file_source_reads_every_frame() {
+        let dir = std::env::temp_dir().join(format!("mimic-live-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let video = dir.join("w.mp4");
+        let cfg = SyntheticSource::config("circle", 0.4, 30.0, 320, 240, 1).unwrap();
+        crate::synth::write_demo(&cfg, &video).unwrap();
+        let mut f = open(&SourceSpec::File {
+            path: video,
+            realtime: false,
+            trim: Trim::default(),
+        })
+        .unwrap();
+        assert_eq!(f.info().width, 320);
+        let mut m = Mat::default();
+        let mut n = 0;
+        while f.next(&mut m).unwrap().is_some() {
+            n += 1;
+        }
+        std::fs::remove_dir_all(&dir).ok();
+        assert_eq!(n, 12);
+    }
+}
