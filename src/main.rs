@@ -232,41 +232,7 @@ fn replay_into(staged: &Staged, video: &Path, trim: Trim, a: &PlanArgs) -> Resul
 }
 
 fn print_summary(s: &Summary) {
-    let p = &s.plan;
-    println!(
-        "video            {} ({}x{}, {:.2} fps)",
-        s.video.path.display(),
-        s.video.width,
-        s.video.height,
-        s.video.fps
-    );
-    println!("frames           {}", s.frames);
-    println!(
-        "with detection   {} ({:.1} %)",
-        p.detected,
-        100.0 * p.detected as f64 / s.frames.max(1) as f64
-    );
-    println!("outliers         {} rejected", p.rejected);
-    println!("lambda           {:.3e}", p.lambda);
-    println!(
-        "scale            {:.3} mm/px (shrink x{:.3} after {} steps)",
-        1000.0 * p.scaling.map.scale_m_per_px,
-        p.scaling.shrink,
-        p.scaling.iterations
-    );
-    println!(
-        "arm-path error   max {:.3} %, mean {:.3} % of path extent ({:.1} mm)",
-        p.error_max_pct(),
-        p.error_mean_pct(),
-        1000.0 * p.extent_m
-    );
-    println!(
-        "wall time        {:.2} s ({:.0} frames/s, {:.1}x real time)",
-        s.wall_s,
-        s.fps(),
-        s.realtime_factor()
-    );
-    println!("output           {}", s.out_dir.display());
+    print!("{}", replay::summary_text(s));
 }
 
 fn cmd_replay(a: ReplayArgs) -> Result<()> {

@@ -355,6 +355,35 @@ impl Summary {
     }
 }
 
+/// The replay summary, one fact a line.
+pub fn summary_text(s: &Summary) -> String {
+    use std::fmt::Write as _;
+    let p = &s.plan;
+    let mut t = String::new();
+    let _ = writeln!(t, "video            {} ({}x{}, {:.2} fps)", s.video.path.display(), s.video.width, s.video.height, s.video.fps);
+    let _ = writeln!(t, "frames           {}", s.frames);
+    let _ = writeln!(t, "with detection   {} ({:.1} %)", p.detected, 100.0 * p.detected as f64 / s.frames.max(1) as f64);
+    let _ = writeln!(t, "outliers         {} rejected", p.rejected);
+    let _ = writeln!(t, "lambda           {:.3e}", p.lambda);
+    let _ = writeln!(
+        t,
+        "scale            {:.3} mm/px (shrink x{:.3} after {} steps)",
+        1000.0 * p.scaling.map.scale_m_per_px,
+        p.scaling.shrink,
+        p.scaling.iterations
+    );
+    let _ = writeln!(
+        t,
+        "arm-path error   max {:.3} %, mean {:.3} % of path extent ({:.1} mm)",
+        p.error_max_pct(),
+        p.error_mean_pct(),
+        1000.0 * p.extent_m
+    );
+    let _ = writeln!(t, "wall time        {:.2} s ({:.0} frames/s, {:.1}x real time)", s.wall_s, s.fps(), s.realtime_factor());
+    let _ = writeln!(t, "output           {}", s.out_dir.display());
+    t
+}
+
 /// A timer for the summary.
 pub struct Stopwatch(Instant);
 

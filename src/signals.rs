@@ -1,0 +1,36 @@
+//! Ctrl-C and SIGTERM as a flag the engine polls.
+//!
+//! A pipeline stops cleanly by letting every node see a stop request between
+//! messages; the handler only stores to an atomic (the one thing that is
+//! async-signal-safe to do), and the supervisor forwards the request to its
+//! children as SIGTERM.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+
+static STOP: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_signal(_: libc::c_int) {
+    STOP.store(true, Ordering::SeqCst);
+}
+
+/// Installs the handler for SIGINT and SIGTERM (idempotent).
+pub fn install() {
+    for sig in [libc::SIGINT, libc::SIGTERM] {
+        // SAFETY: `on_signal` is an `extern "C"` function that only performs an
+        // atomic store, which is async-signal-safe; installing it with
+        // `signal` has no other preconditions.
+        unsafe {
+            libc::signal(sig, on_signal as *const () as libc::sighandler_t);
+        }
+    }
+}
+
+/// Whether a stop was requested.
+pub fn requested() -> bool {
+    STOP.load(Ordering::SeqCst)
+}
+
+/// Requests a stop from code (as if a signal had come).
+pub fn request() {
+    STOP.store(true, Ordering::SeqCst);
+}
