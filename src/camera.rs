@@ -45,7 +45,10 @@ pub enum CameraError {
         source: io::Error,
     },
     #[error("camera {path}: converting a frame failed: {source}")]
-    Convert { path: PathBuf, source: opencv::Error },
+    Convert {
+        path: PathBuf,
+        source: opencv::Error,
+    },
 }
 
 /// What was asked of the camera.
@@ -87,10 +90,14 @@ pub struct Camera {
 
 fn classify(path: &Path, what: &'static str, e: io::Error) -> CameraError {
     match e.raw_os_error() {
-        Some(libc::ENOENT) | Some(libc::ENODEV) | Some(libc::ENXIO) => CameraError::NotFound(path.to_path_buf()),
+        Some(libc::ENOENT) | Some(libc::ENODEV) | Some(libc::ENXIO) => {
+            CameraError::NotFound(path.to_path_buf())
+        }
         Some(libc::EBUSY) => CameraError::Busy(path.to_path_buf()),
         Some(libc::EACCES) | Some(libc::EPERM) => CameraError::Permission(path.to_path_buf()),
-        Some(libc::ENOTTY) | Some(libc::EINVAL) if what == "query" => CameraError::NotCapture { path: path.to_path_buf() },
+        Some(libc::ENOTTY) | Some(libc::EINVAL) if what == "query" => CameraError::NotCapture {
+            path: path.to_path_buf(),
+        },
         _ => CameraError::Io {
             path: path.to_path_buf(),
             what,
@@ -118,8 +125,13 @@ impl Camera {
             }
         };
         let device = Device::with_path(&path).map_err(|e| classify(&path, "open", e))?;
-        let caps = device.query_caps().map_err(|e| classify(&path, "query", e))?;
-        if !caps.capabilities.contains(v4l::capability::Flags::VIDEO_CAPTURE) {
+        let caps = device
+            .query_caps()
+            .map_err(|e| classify(&path, "query", e))?;
+        if !caps
+            .capabilities
+            .contains(v4l::capability::Flags::VIDEO_CAPTURE)
+        {
             return Err(CameraError::NotCapture { path });
         }
         let offered: Vec<FourCC> = device
@@ -144,11 +156,15 @@ impl Camera {
                 });
             }
         };
-        let mut fmt = device.format().map_err(|e| classify(&path, "get format", e))?;
+        let mut fmt = device
+            .format()
+            .map_err(|e| classify(&path, "get format", e))?;
         fmt.width = req.width;
         fmt.height = req.height;
         fmt.fourcc = fourcc;
-        let fmt = device.set_format(&fmt).map_err(|e| classify(&path, "set format", e))?;
+        let fmt = device
+            .set_format(&fmt)
+            .map_err(|e| classify(&path, "set format", e))?;
         let params = device
             .set_params(&v4l::video::capture::Parameters::with_fps(req.fps.max(1)))
             .map_err(|e| classify(&path, "set frame rate", e))?;
@@ -167,7 +183,8 @@ impl Camera {
                 offered: fmt.fourcc.to_string(),
             });
         };
-        let mut stream = MmapStream::with_buffers(&device, Type::VideoCapture, 4).map_err(|e| classify(&path, "map buffers", e))?;
+        let mut stream = MmapStream::with_buffers(&device, Type::VideoCapture, 4)
+            .map_err(|e| classify(&path, "map buffers", e))?;
         stream.set_timeout(std::time::Duration::from_secs(2));
         // Starts streaming; a busy device fails here.
         CaptureStream::next(&mut stream).map_err(|e| classify(&path, "start streaming", e))?;
@@ -195,7 +212,8 @@ impl Camera {
     /// Waits for the next frame and converts it into `bgr`. Returns the frame
     /// number and its CLOCK_MONOTONIC capture time in ns.
     pub fn read(&mut self, bgr: &mut Mat) -> Result<(u64, u64), CameraError> {
-        let (buf, meta) = CaptureStream::next(&mut self.stream).map_err(|e| classify(&self.path, "capture", e))?;
+        let (buf, meta) = CaptureStream::next(&mut self.stream)
+            .map_err(|e| classify(&self.path, "capture", e))?;
         let capture_ns = crate::clock::monotonic_ns();
         let used = (meta.bytesused as usize).min(buf.len());
         let (w, h) = (self.negotiated.width as i32, self.negotiated.height as i32);
@@ -210,25 +228,38 @@ impl Camera {
                     return Err(CameraError::Io {
                         path: self.path.clone(),
                         what: "capture",
-                        source: io::Error::new(io::ErrorKind::UnexpectedEof, format!("short frame: {used} of {need} bytes")),
+                        source: io::Error::new(
+                            io::ErrorKind::UnexpectedEof,
+                            format!("short frame: {used} of {need} bytes"),
+                        ),
                     });
                 }
                 // SAFETY: `buf` holds at least `stride * h` bytes (checked above) and
                 // outlives `yuyv`, which only borrows it for this conversion.
                 let yuyv = unsafe {
-                    Mat::new_rows_cols_with_data_unsafe(h, w, opencv::core::CV_8UC2, buf.as_ptr() as *mut _, stride as usize)
+                    Mat::new_rows_cols_with_data_unsafe(
+                        h,
+                        w,
+                        opencv::core::CV_8UC2,
+                        buf.as_ptr() as *mut _,
+                        stride as usize,
+                    )
                 }
                 .map_err(convert)?;
                 imgproc::cvt_color(&yuyv, bgr, imgproc::COLOR_YUV2BGR_YUYV, 0).map_err(convert)?;
             }
             Pixels::Mjpeg => {
                 let data: Vector<u8> = Vector::from_slice(&buf[..used]);
-                let decoded = opencv::imgcodecs::imdecode(&data, opencv::imgcodecs::IMREAD_COLOR).map_err(convert)?;
+                let decoded = opencv::imgcodecs::imdecode(&data, opencv::imgcodecs::IMREAD_COLOR)
+                    .map_err(convert)?;
                 if decoded.empty() {
                     return Err(CameraError::Io {
                         path: self.path.clone(),
                         what: "capture",
-                        source: io::Error::new(io::ErrorKind::InvalidData, "undecodable MJPEG frame"),
+                        source: io::Error::new(
+                            io::ErrorKind::InvalidData,
+                            "undecodable MJPEG frame",
+                        ),
                     });
                 }
                 decoded.copy_to(bgr).map_err(convert)?;
@@ -256,13 +287,22 @@ mod tests {
 
     #[test]
     fn a_missing_device_is_a_clear_error() {
-        let e = Camera::open(&req("/dev/video-mimic-test-none")).err().map(|e| e.to_string()).unwrap_or_default();
-        assert!(e.contains("/dev/video-mimic-test-none: no such device"), "{e}");
+        let e = Camera::open(&req("/dev/video-mimic-test-none"))
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(
+            e.contains("/dev/video-mimic-test-none: no such device"),
+            "{e}"
+        );
     }
 
     #[test]
     fn a_file_that_is_not_a_camera_is_refused() {
-        let e = Camera::open(&req("/dev/null")).err().map(|e| e.to_string()).unwrap_or_default();
+        let e = Camera::open(&req("/dev/null"))
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
         assert!(e.contains("camera /dev/null"), "{e}");
     }
 
@@ -270,7 +310,10 @@ mod tests {
     fn unknown_format_is_refused_before_opening() {
         let mut r = req("/dev/null");
         r.format = "h264".into();
-        let e = Camera::open(&r).err().map(|e| e.to_string()).unwrap_or_default();
+        let e = Camera::open(&r)
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
         assert!(e.contains("unknown format \"h264\""), "{e}");
     }
 }

@@ -58,16 +58,29 @@ pub trait FrameSource {
 #[derive(Clone, Debug, PartialEq)]
 pub enum SourceSpec {
     Camera(CameraRequest),
-    File { path: PathBuf, realtime: bool, trim: Trim },
-    Synthetic { cfg: SynthConfig, realtime: bool },
+    File {
+        path: PathBuf,
+        realtime: bool,
+        trim: Trim,
+    },
+    Synthetic {
+        cfg: SynthConfig,
+        realtime: bool,
+    },
 }
 
 /// Opens a source.
 pub fn open(spec: &SourceSpec) -> Result<Box<dyn FrameSource>, LiveError> {
     Ok(match spec {
         SourceSpec::Camera(req) => Box::new(CameraSource::open(req)?),
-        SourceSpec::File { path, realtime, trim } => Box::new(FileSource::open(path, *realtime, *trim)?),
-        SourceSpec::Synthetic { cfg, realtime } => Box::new(SyntheticSource::new(cfg.clone(), *realtime)?),
+        SourceSpec::File {
+            path,
+            realtime,
+            trim,
+        } => Box::new(FileSource::open(path, *realtime, *trim)?),
+        SourceSpec::Synthetic { cfg, realtime } => {
+            Box::new(SyntheticSource::new(cfg.clone(), *realtime)?)
+        }
     })
 }
 
@@ -168,7 +181,14 @@ impl SyntheticSource {
     }
 
     /// Convenience for pipeline configs.
-    pub fn config(motion: &str, seconds: f64, fps: f64, width: i32, height: i32, seed: u64) -> Result<SynthConfig, LiveError> {
+    pub fn config(
+        motion: &str,
+        seconds: f64,
+        fps: f64,
+        width: i32,
+        height: i32,
+        seed: u64,
+    ) -> Result<SynthConfig, LiveError> {
         let motion: Motion = motion.parse()?;
         let cfg = SynthConfig {
             motion,
@@ -243,7 +263,11 @@ mod tests {
         let start = caps[0].capture_ns;
         for c in &caps {
             // Never early; lateness is reported by benchmarks, not asserted here.
-            assert!(c.capture_ns + 1_000_000 >= start + c.t_ns, "frame {} released early", c.frame);
+            assert!(
+                c.capture_ns + 1_000_000 >= start + c.t_ns,
+                "frame {} released early",
+                c.frame
+            );
         }
         assert_eq!(bgr_bytes(&m).map(|b| b.len()), Some(320 * 240 * 3));
     }

@@ -1,5 +1,7 @@
 //! `mimic`: teach a 2-link servo arm a movement by showing it to a webcam.
 
+mod cli;
+
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -37,6 +39,15 @@ enum Command {
     Demo(DemoArgs),
     /// Render a synthetic demonstration video with exact ground truth (F.mp4 + F.truth.csv)
     Synth(SynthArgs),
+    /// Mirror the camera (or a file played as if it were the camera) on the arm, live
+    Mirror(cli::engine::MirrorArgs),
+    /// Run a pipeline file (threads or supervised processes)
+    Run(cli::engine::RunArgs),
+    /// Record a demonstration from the camera (or a file source) to a video file
+    Record(cli::engine::RecordArgs),
+    /// One node of a processes-mode pipeline (started by `mimic run`)
+    #[command(hide = true)]
+    Node(cli::engine::NodeArgs),
     /// Print the effective arm (built-in default or --arm FILE) and its workspace
     Arm {
         /// Arm file (TOML); the built-in default when absent
@@ -144,6 +155,10 @@ fn main() -> ExitCode {
         Command::Demo(a) => cmd_demo(a),
         Command::Synth(a) => cmd_synth(a),
         Command::Arm { arm } => cmd_arm(arm.as_deref()),
+        Command::Mirror(a) => cli::engine::cmd_mirror(a),
+        Command::Run(a) => cli::engine::cmd_run(a),
+        Command::Record(a) => cli::engine::cmd_record(a),
+        Command::Node(a) => cli::engine::cmd_node(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -215,7 +230,13 @@ fn replay_into(staged: &Staged, video: &Path, trim: Trim, a: &PlanArgs) -> Resul
 
     replay::write_outputs(staged, &plan, &info, &arm)?;
     let wall_s = clock.seconds();
-    tracing::info!(detect_s, plan_s, write_s = wall_s - detect_s - plan_s, frames = obs.len(), "replay timing");
+    tracing::info!(
+        detect_s,
+        plan_s,
+        write_s = wall_s - detect_s - plan_s,
+        frames = obs.len(),
+        "replay timing"
+    );
     if a.render {
         let pb = progress_bar(obs.len() as u64, "render");
         replay::render(staged, &plan, video, trim, &arm, &mut |n| pb.inc(n))?;

@@ -118,7 +118,12 @@ impl FixedLagSmoother {
     /// Takes frame `frame` at time `t_s` with its kept detection, if any, and
     /// returns the smooth point for `frame − lag` — or `None` until the lag
     /// has filled or while no detection has been seen yet.
-    pub fn push(&mut self, frame: u64, t_s: f64, point: Option<[f64; 2]>) -> Result<Option<SmoothPoint>, SplineError> {
+    pub fn push(
+        &mut self,
+        frame: u64,
+        t_s: f64,
+        point: Option<[f64; 2]>,
+    ) -> Result<Option<SmoothPoint>, SplineError> {
         if self.frames.len() == self.cfg.window {
             self.frames.pop_front();
         }
@@ -148,7 +153,16 @@ impl FixedLagSmoother {
         let lambda = Lambda::Fixed(self.cfg.lambda);
         match &mut self.spline {
             Some(s) => s.refit(&mut self.ws, &self.t, &self.x, &self.y, None, lambda)?,
-            None => self.spline = Some(PathSpline::fit_with(&mut self.ws, &self.t, &self.x, &self.y, None, lambda)?),
+            None => {
+                self.spline = Some(PathSpline::fit_with(
+                    &mut self.ws,
+                    &self.t,
+                    &self.x,
+                    &self.y,
+                    None,
+                    lambda,
+                )?)
+            }
         }
         let (x, y) = match &self.spline {
             Some(s) => s.eval(target_t),
@@ -197,7 +211,10 @@ impl JointSpeedLimiter {
             Some((t0, prev)) => {
                 let step = self.max_rad_per_s * (t_s - t0).max(0.0);
                 let clamp = |from: f64, to: f64| from + (to - from).clamp(-step, step);
-                let j = Joints::new(clamp(prev.theta1, target.theta1), clamp(prev.theta2, target.theta2));
+                let j = Joints::new(
+                    clamp(prev.theta1, target.theta1),
+                    clamp(prev.theta2, target.theta2),
+                );
                 if j != target {
                     self.limited += 1;
                 }
@@ -214,7 +231,10 @@ mod tests {
     use super::*;
 
     fn truth(t: f64) -> [f64; 2] {
-        [320.0 + 150.0 * (2.0 * t).sin(), 240.0 + 60.0 * (3.0 * t).cos()]
+        [
+            320.0 + 150.0 * (2.0 * t).sin(),
+            240.0 + 60.0 * (3.0 * t).cos(),
+        ]
     }
 
     /// Deterministic pseudo-noise in [-1, 1].
@@ -254,18 +274,33 @@ mod tests {
             if let Some(o) = s.push(k, t, Some(p)).unwrap() {
                 let tt = truth(o.t_s);
                 out_err += (o.x - tt[0]).powi(2) + (o.y - tt[1]).powi(2);
-                raw_err += (raw[o.frame as usize][0] - tt[0]).powi(2) + (raw[o.frame as usize][1] - tt[1]).powi(2);
+                raw_err += (raw[o.frame as usize][0] - tt[0]).powi(2)
+                    + (raw[o.frame as usize][1] - tt[1]).powi(2);
                 out.push([o.x, o.y]);
                 n += 1;
             }
         }
         let (raw_rmse, out_rmse) = ((raw_err / n as f64).sqrt(), (out_err / n as f64).sqrt());
-        assert!(out_rmse < 0.7 * raw_rmse, "smoothed {out_rmse} vs raw {raw_rmse}");
+        assert!(
+            out_rmse < 0.7 * raw_rmse,
+            "smoothed {out_rmse} vs raw {raw_rmse}"
+        );
         let jitter = |v: &[[f64; 2]]| {
-            let s: f64 = v.windows(3).map(|w| (w[2][0] - 2.0 * w[1][0] + w[0][0]).powi(2) + (w[2][1] - 2.0 * w[1][1] + w[0][1]).powi(2)).sum();
+            let s: f64 = v
+                .windows(3)
+                .map(|w| {
+                    (w[2][0] - 2.0 * w[1][0] + w[0][0]).powi(2)
+                        + (w[2][1] - 2.0 * w[1][1] + w[0][1]).powi(2)
+                })
+                .sum();
             (s / (v.len() - 2) as f64).sqrt()
         };
-        assert!(jitter(&raw) > 5.0 * jitter(&out), "jitter raw {} vs smooth {}", jitter(&raw), jitter(&out));
+        assert!(
+            jitter(&raw) > 5.0 * jitter(&out),
+            "jitter raw {} vs smooth {}",
+            jitter(&raw),
+            jitter(&out)
+        );
     }
 
     #[test]
@@ -290,7 +325,14 @@ mod tests {
 
     #[test]
     fn bad_settings_are_refused() {
-        let bad = |window, lag, lambda| FixedLagSmoother::new(SmootherConfig { window, lag, lambda }).err();
+        let bad = |window, lag, lambda| {
+            FixedLagSmoother::new(SmootherConfig {
+                window,
+                lag,
+                lambda,
+            })
+            .err()
+        };
         assert_eq!(bad(2, 1, 1.0), Some(OnlineError::Window(2)));
         assert_eq!(bad(5, 5, 1.0), Some(OnlineError::Lag { lag: 5, window: 5 }));
         assert!(matches!(bad(5, 2, 0.0), Some(OnlineError::Lambda(_))));

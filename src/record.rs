@@ -37,7 +37,12 @@ pub struct Recorded {
 }
 
 /// Records up to `seconds` of `spec` into `out`; `on_frame` sees every frame count.
-pub fn record(spec: &SourceSpec, seconds: f64, out: &Path, on_frame: &mut dyn FnMut(u64)) -> Result<Recorded, RecordError> {
+pub fn record(
+    spec: &SourceSpec,
+    seconds: f64,
+    out: &Path,
+    on_frame: &mut dyn FnMut(u64),
+) -> Result<Recorded, RecordError> {
     if !(seconds.is_finite() && seconds > 0.0) {
         return Err(RecordError::Seconds(seconds));
     }
@@ -54,7 +59,14 @@ pub fn record(spec: &SourceSpec, seconds: f64, out: &Path, on_frame: &mut dyn Fn
     let tmp = out.with_extension(format!("partial-{}.{ext}", std::process::id()));
     let cv_err = |e: opencv::Error| write_err(e.message);
     let fourcc = VideoWriter::fourcc('m', 'p', '4', 'v').map_err(cv_err)?;
-    let mut writer = VideoWriter::new(tmp.as_os_str(), fourcc, info.fps, Size::new(info.width, info.height), true).map_err(cv_err)?;
+    let mut writer = VideoWriter::new(
+        tmp.as_os_str(),
+        fourcc,
+        info.fps,
+        Size::new(info.width, info.height),
+        true,
+    )
+    .map_err(cv_err)?;
     if !writer.is_opened().unwrap_or(false) {
         return Err(write_err("no video writer for this file name".into()));
     }
@@ -63,7 +75,9 @@ pub fn record(spec: &SourceSpec, seconds: f64, out: &Path, on_frame: &mut dyn Fn
     let mut n = 0u64;
     let result = (|| {
         while n < limit {
-            let Some(_) = src.next(&mut frame)? else { break };
+            let Some(_) = src.next(&mut frame)? else {
+                break;
+            };
             writer.write(&frame).map_err(cv_err)?;
             n += 1;
             on_frame(n);

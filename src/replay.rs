@@ -309,14 +309,27 @@ pub enum WriteError {
 }
 
 /// Writes `trajectory.csv` and the three figures into a staged directory.
-pub fn write_outputs(staged: &crate::output::Staged, plan: &Plan, video: &VideoInfo, arm: &Arm) -> Result<(), WriteError> {
-    let err = |file| move |e: &dyn std::fmt::Display| WriteError::File { file, reason: e.to_string() };
+pub fn write_outputs(
+    staged: &crate::output::Staged,
+    plan: &Plan,
+    video: &VideoInfo,
+    arm: &Arm,
+) -> Result<(), WriteError> {
+    let err = |file| {
+        move |e: &dyn std::fmt::Display| WriteError::File {
+            file,
+            reason: e.to_string(),
+        }
+    };
     let csv = crate::trajectory::to_csv(&plan.rows);
     std::fs::write(staged.path("trajectory.csv"), csv).map_err(|e| err("trajectory.csv")(&e))?;
     let ws = Workspace::new(&arm.kin)?;
-    crate::figures::detections(&staged.path("detections.png"), plan, video).map_err(|e| err("detections.png")(&e))?;
-    crate::figures::workspace(&staged.path("workspace.png"), plan, &ws).map_err(|e| err("workspace.png")(&e))?;
-    crate::figures::arm_path(&staged.path("arm_path.png"), plan).map_err(|e| err("arm_path.png")(&e))?;
+    crate::figures::detections(&staged.path("detections.png"), plan, video)
+        .map_err(|e| err("detections.png")(&e))?;
+    crate::figures::workspace(&staged.path("workspace.png"), plan, &ws)
+        .map_err(|e| err("workspace.png")(&e))?;
+    crate::figures::arm_path(&staged.path("arm_path.png"), plan)
+        .map_err(|e| err("arm_path.png")(&e))?;
     Ok(())
 }
 
@@ -330,7 +343,15 @@ pub fn render(
     progress: &mut dyn FnMut(u64),
 ) -> Result<(), WriteError> {
     let ws = Workspace::new(&arm.kin)?;
-    crate::render::render_overlay(video, trim, &plan.rows, arm, &ws, &staged.path("overlay.mp4"), progress)?;
+    crate::render::render_overlay(
+        video,
+        trim,
+        &plan.rows,
+        arm,
+        &ws,
+        &staged.path("overlay.mp4"),
+        progress,
+    )?;
     Ok(())
 }
 
@@ -360,9 +381,21 @@ pub fn summary_text(s: &Summary) -> String {
     use std::fmt::Write as _;
     let p = &s.plan;
     let mut t = String::new();
-    let _ = writeln!(t, "video            {} ({}x{}, {:.2} fps)", s.video.path.display(), s.video.width, s.video.height, s.video.fps);
+    let _ = writeln!(
+        t,
+        "video            {} ({}x{}, {:.2} fps)",
+        s.video.path.display(),
+        s.video.width,
+        s.video.height,
+        s.video.fps
+    );
     let _ = writeln!(t, "frames           {}", s.frames);
-    let _ = writeln!(t, "with detection   {} ({:.1} %)", p.detected, 100.0 * p.detected as f64 / s.frames.max(1) as f64);
+    let _ = writeln!(
+        t,
+        "with detection   {} ({:.1} %)",
+        p.detected,
+        100.0 * p.detected as f64 / s.frames.max(1) as f64
+    );
     let _ = writeln!(t, "outliers         {} rejected", p.rejected);
     let _ = writeln!(t, "lambda           {:.3e}", p.lambda);
     let _ = writeln!(
@@ -379,7 +412,13 @@ pub fn summary_text(s: &Summary) -> String {
         p.error_mean_pct(),
         1000.0 * p.extent_m
     );
-    let _ = writeln!(t, "wall time        {:.2} s ({:.0} frames/s, {:.1}x real time)", s.wall_s, s.fps(), s.realtime_factor());
+    let _ = writeln!(
+        t,
+        "wall time        {:.2} s ({:.0} frames/s, {:.1}x real time)",
+        s.wall_s,
+        s.fps(),
+        s.realtime_factor()
+    );
     let _ = writeln!(t, "output           {}", s.out_dir.display());
     t
 }

@@ -6,7 +6,9 @@ use std::path::Path;
 use mimic::pipeline::{Mode, Override, Pipeline, StageKind};
 
 fn shipped(name: &str) -> Pipeline {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("pipelines").join(name);
+    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("pipelines")
+        .join(name);
     Pipeline::load(&p, &[]).unwrap_or_else(|e| panic!("{e}"))
 }
 
@@ -24,7 +26,10 @@ fn shipped_pipelines_validate() {
 #[test]
 fn the_documented_overrides_exist() {
     let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("pipelines");
-    let sets: Vec<Override> = ["source.path=clip.mp4", "sink.out=runs/x"].iter().map(|s| s.parse().unwrap()).collect();
+    let sets: Vec<Override> = ["source.path=clip.mp4", "sink.out=runs/x"]
+        .iter()
+        .map(|s| s.parse().unwrap())
+        .collect();
     Pipeline::load(&p.join("replay.toml"), &sets).unwrap();
     let serial: Override = "serial.port=/dev/ttyACM0".parse().unwrap();
     Pipeline::load(&p.join("mirror.toml"), &[serial]).unwrap();
@@ -32,6 +37,8 @@ fn the_documented_overrides_exist() {
 
 #[test]
 fn a_missing_file_is_named() {
-    let e = Pipeline::load(Path::new("pipelines/nope.toml"), &[]).unwrap_err().to_string();
+    let e = Pipeline::load(Path::new("pipelines/nope.toml"), &[])
+        .unwrap_err()
+        .to_string();
     assert!(e.starts_with("pipelines/nope.toml: "), "{e}");
 }

@@ -269,7 +269,8 @@ impl SkinDetector {
             if self.lut_age == 0 || self.lut_age >= LUT_REFRESH_FRAMES {
                 for cr in 0..256usize {
                     for cb in 0..256usize {
-                        self.lut[cr * 256 + cb] = u8::from(self.model.is_skin(cr as f64, cb as f64)) * 255;
+                        self.lut[cr * 256 + cb] =
+                            u8::from(self.model.is_skin(cr as f64, cb as f64)) * 255;
                     }
                 }
                 self.lut_age = 0;
@@ -278,7 +279,11 @@ impl SkinDetector {
             let lut = &self.lut;
             for (px, out) in src.chunks_exact(3).zip(dst.iter_mut()) {
                 let y = px[0];
-                *out = if (Y_MIN..=Y_MAX).contains(&y) { lut[(px[1] as usize) << 8 | px[2] as usize] } else { 0 };
+                *out = if (Y_MIN..=Y_MAX).contains(&y) {
+                    lut[(px[1] as usize) << 8 | px[2] as usize]
+                } else {
+                    0
+                };
             }
             let n = (w * h) as usize;
             if self.static_count.len() != n {

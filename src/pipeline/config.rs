@@ -22,7 +22,9 @@
 //! output, the graph has no cycle, and connected ports carry the same message
 //! type; each error names the file, the node and the reason. `--set
 //! node.key=value` overrides one value of a node's configuration (the value
-//! is read as TOML, or as a string when it is not valid TOML).
+//! is read as TOML, or as a string when it is not valid TOML); `--set
+//! node.stage=KIND` replaces a node's stage, e.g. the camera of a live
+//! pipeline by a file source with the same output.
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
@@ -129,11 +131,18 @@ pub struct Pipeline {
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
     #[error("{path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
     #[error("{path}: {message}")]
     Parse { path: String, message: String },
     #[error("{path}: node {node:?}: {reason}")]
-    Node { path: String, node: String, reason: String },
+    Node {
+        path: String,
+        node: String,
+        reason: String,
+    },
     #[error("{path}: {reason}")]
     Graph { path: String, reason: String },
     #[error("--set {assignment:?}: {reason}")]
@@ -156,8 +165,13 @@ impl std::str::FromStr for Override {
             assignment: s.to_string(),
             reason: reason.to_string(),
         };
-        let (lhs, rhs) = s.split_once('=').ok_or_else(|| bad("expected node.key=value"))?;
-        let (node, key) = lhs.trim().split_once('.').ok_or_else(|| bad("expected node.key=value"))?;
+        let (lhs, rhs) = s
+            .split_once('=')
+            .ok_or_else(|| bad("expected node.key=value"))?;
+        let (node, key) = lhs
+            .trim()
+            .split_once('.')
+            .ok_or_else(|| bad("expected node.key=value"))?;
         if node.is_empty() || key.is_empty() {
             return Err(bad("expected node.key=value"));
         }
@@ -199,7 +213,10 @@ impl Pipeline {
             node: node.to_string(),
             reason,
         };
-        let graph_err = |reason: String| ConfigError::Graph { path: p.clone(), reason };
+        let graph_err = |reason: String| ConfigError::Graph {
+            path: p.clone(),
+            reason,
+        };
         if spec.node.is_empty() {
             return Err(graph_err("no [[node]] entries".into()));
         }
@@ -215,15 +232,43 @@ impl Pipeline {
         let mut seen = HashMap::new();
         let mut nodes = Vec::with_capacity(spec.node.len());
         for (i, n) in spec.node.into_iter().enumerate() {
-            if n.id.is_empty() || !n.id.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-') {
-                return Err(node_err(&n.id, "ids are letters, digits, '_' or '-'".into()));
+            if n.id.is_empty()
+                || !n
+                    .id
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+            {
+                return Err(node_err(
+                    &n.id,
+                    "ids are letters, digits, '_' or '-'".into(),
+                ));
             }
             if seen.insert(n.id.clone(), i).is_some() {
                 return Err(node_err(&n.id, "duplicate id".into()));
             }
-            let kind: StageKind = n.stage.parse().map_err(|e: String| node_err(&n.id, e))?;
-            let mut table = n.config;
-            for o in overrides.iter().filter(|o| o.node == n.id) {
+            // `--set node.stage=KIND` swaps the stage itself (the file's config
+            // for the old kind is then dropped: it belongs to another stage).
+            let swapped = overrides
+                .iter()
+                .rev()
+                .find(|o| o.node == n.id && o.key == "stage");
+            let stage = match swapped.map(|o| &o.value) {
+                Some(toml::Value::String(s)) => s.clone(),
+                Some(_) => {
+                    return Err(node_err(&n.id, "--set stage=... needs a stage name".into()))
+                }
+                None => n.stage.clone(),
+            };
+            let kind: StageKind = stage.parse().map_err(|e: String| node_err(&n.id, e))?;
+            let mut table = if swapped.is_some() {
+                toml::Table::new()
+            } else {
+                n.config
+            };
+            for o in overrides
+                .iter()
+                .filter(|o| o.node == n.id && o.key != "stage")
+            {
                 table.insert(o.key.clone(), o.value.clone());
             }
             let config = kind
@@ -231,25 +276,51 @@ impl Pipeline {
                 .map_err(|e| node_err(&n.id, format!("config: {}", one_line(&e))))?;
             let input = match (kind.input(), n.inputs.as_slice()) {
                 (None, []) => None,
-                (None, _) => return Err(node_err(&n.id, format!("stage {} is a source and takes no inputs", kind.name()))),
+                (None, _) => {
+                    return Err(node_err(
+                        &n.id,
+                        format!("stage {} is a source and takes no inputs", kind.name()),
+                    ))
+                }
                 (Some(_), [one]) => Some(one.clone()),
-                (Some(t), []) => return Err(node_err(&n.id, format!("stage {} needs one input carrying {t}", kind.name()))),
-                (Some(_), _) => return Err(node_err(&n.id, "only one input per node is supported".into())),
+                (Some(t), []) => {
+                    return Err(node_err(
+                        &n.id,
+                        format!("stage {} needs one input carrying {t}", kind.name()),
+                    ))
+                }
+                (Some(_), _) => {
+                    return Err(node_err(
+                        &n.id,
+                        "only one input per node is supported".into(),
+                    ))
+                }
             };
-            nodes.push((n.id, kind, config, input, n.queue, n.mode.unwrap_or(spec.mode)));
+            nodes.push((
+                n.id,
+                kind,
+                config,
+                input,
+                n.queue,
+                n.mode.unwrap_or(spec.mode),
+            ));
         }
 
         // Resolve inputs and check message types.
-        let index: HashMap<String, usize> = nodes.iter().enumerate().map(|(i, n)| (n.0.clone(), i)).collect();
+        let index: HashMap<String, usize> = nodes
+            .iter()
+            .enumerate()
+            .map(|(i, n)| (n.0.clone(), i))
+            .collect();
         let mut upstream: Vec<Option<usize>> = vec![None; nodes.len()];
         for (i, (id, kind, _, input, _, _)) in nodes.iter().enumerate() {
             let Some(input) = input else { continue };
             let (src, out) = input
                 .split_once('.')
                 .ok_or_else(|| node_err(id, format!("input {input:?} must be node.output")))?;
-            let j = *index
-                .get(src)
-                .ok_or_else(|| node_err(id, format!("input {input:?}: there is no node {src:?}")))?;
+            let j = *index.get(src).ok_or_else(|| {
+                node_err(id, format!("input {input:?}: there is no node {src:?}"))
+            })?;
             let src_kind = nodes[j].1;
             if out != src_kind.output_name() {
                 return Err(node_err(
@@ -284,8 +355,14 @@ impl Pipeline {
                 }
             }
             if order.len() == before {
-                let cyclic: Vec<&str> = (0..nodes.len()).filter(|&i| !placed[i]).map(|i| nodes[i].0.as_str()).collect();
-                return Err(graph_err(format!("cycle through nodes {}", cyclic.join(", "))));
+                let cyclic: Vec<&str> = (0..nodes.len())
+                    .filter(|&i| !placed[i])
+                    .map(|i| nodes[i].0.as_str())
+                    .collect();
+                return Err(graph_err(format!(
+                    "cycle through nodes {}",
+                    cyclic.join(", ")
+                )));
             }
         }
         // Every output is read by at most one node (one subscriber per queue).
@@ -293,7 +370,14 @@ impl Pipeline {
         for (i, u) in upstream.iter().enumerate() {
             if let Some(j) = u {
                 if let Some(first) = readers.insert(*j, nodes[i].0.as_str()) {
-                    return Err(node_err(&nodes[i].0, format!("input {}.{} is already read by node {first:?}", nodes[*j].0, nodes[*j].1.output_name())));
+                    return Err(node_err(
+                        &nodes[i].0,
+                        format!(
+                            "input {}.{} is already read by node {first:?}",
+                            nodes[*j].0,
+                            nodes[*j].1.output_name()
+                        ),
+                    ));
                 }
             }
         }
@@ -381,14 +465,20 @@ inputs = ["ik.commands"]
 "#;
 
     fn err(text: &str) -> String {
-        Pipeline::parse(text, Path::new("p.toml"), &[]).err().map(|e| e.to_string()).unwrap_or_default()
+        Pipeline::parse(text, Path::new("p.toml"), &[])
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default()
     }
 
     #[test]
     fn a_good_pipeline_is_ordered_sources_first() {
         let p = Pipeline::parse(GOOD, Path::new("p.toml"), &[]).unwrap();
         let ids: Vec<&str> = p.nodes.iter().map(|n| n.id.as_str()).collect();
-        assert_eq!(ids, ["source", "detect", "outliers", "smooth", "map", "ik", "sink"]);
+        assert_eq!(
+            ids,
+            ["source", "detect", "outliers", "smooth", "map", "ik", "sink"]
+        );
         assert_eq!(p.node("detect").unwrap().queue, Queue::Latest);
         assert_eq!(p.node("ik").unwrap().queue, Queue::Fifo);
         assert_eq!(p.reader_of("ik").unwrap().id, "sink");
@@ -397,18 +487,46 @@ inputs = ["ik.commands"]
     #[test]
     fn each_bad_file_names_file_node_and_reason() {
         let e = err("name = \"t\"\nbogus = 1\n[[node]]\nid=\"a\"\nstage=\"synthetic\"\n");
-        assert!(e.starts_with("p.toml: ") && e.contains("unknown field `bogus`"), "{e}");
-        assert!(err(&GOOD.replace("stage = \"ik\"", "stage = \"teleport\"")).contains("node \"ik\": unknown stage \"teleport\""));
-        assert!(err(&GOOD.replace("inputs = [\"map.targets\"]", "inputs = [\"mapp.targets\"]")).contains("node \"ik\": input \"mapp.targets\": there is no node \"mapp\""));
-        assert!(err(&GOOD.replace("inputs = [\"map.targets\"]", "inputs = [\"map.frames\"]")).contains("has no output \"frames\""));
-        assert!(err(&GOOD.replace("inputs = [\"map.targets\"]", "inputs = [\"source.frames\"]\nqueue=\"fifo\"")).contains("node \"ik\""));
-        let e = err(&GOOD.replace("inputs = [\"ik.commands\"]", "inputs = [\"detect.detections\"]"));
+        assert!(
+            e.starts_with("p.toml: ") && e.contains("unknown field `bogus`"),
+            "{e}"
+        );
+        assert!(err(&GOOD.replace("stage = \"ik\"", "stage = \"teleport\""))
+            .contains("node \"ik\": unknown stage \"teleport\""));
+        assert!(
+            err(&GOOD.replace("inputs = [\"map.targets\"]", "inputs = [\"mapp.targets\"]"))
+                .contains("node \"ik\": input \"mapp.targets\": there is no node \"mapp\"")
+        );
+        assert!(
+            err(&GOOD.replace("inputs = [\"map.targets\"]", "inputs = [\"map.frames\"]"))
+                .contains("has no output \"frames\"")
+        );
+        assert!(err(&GOOD.replace(
+            "inputs = [\"map.targets\"]",
+            "inputs = [\"source.frames\"]\nqueue=\"fifo\""
+        ))
+        .contains("node \"ik\""));
+        let e = err(&GOOD.replace(
+            "inputs = [\"ik.commands\"]",
+            "inputs = [\"detect.detections\"]",
+        ));
         assert!(e.contains("node \"sink\": input \"detect.detections\" carries detection but stage commands reads command"), "{e}");
-        let e = err(&GOOD.replace("[node.config]\nseconds = 1.0", "[node.config]\nsecondz = 1.0"));
-        assert!(e.contains("node \"source\": config:") && e.contains("secondz"), "{e}");
-        let e = err(&GOOD.replace("inputs = [\"outliers.detections\"]", "inputs = [\"sink.nothing\"]"));
+        let e = err(&GOOD.replace(
+            "[node.config]\nseconds = 1.0",
+            "[node.config]\nsecondz = 1.0",
+        ));
+        assert!(
+            e.contains("node \"source\": config:") && e.contains("secondz"),
+            "{e}"
+        );
+        let e = err(&GOOD.replace(
+            "inputs = [\"outliers.detections\"]",
+            "inputs = [\"sink.nothing\"]",
+        ));
         assert!(e.contains("node \"smooth\""), "{e}");
-        assert!(err(&GOOD.replace("id = \"map\"", "id = \"ik\"")).contains("node \"ik\": duplicate id"));
+        assert!(
+            err(&GOOD.replace("id = \"map\"", "id = \"ik\"")).contains("node \"ik\": duplicate id")
+        );
         assert!(err("name = \"t\"\n").contains("no [[node]] entries"));
     }
 
@@ -425,7 +543,11 @@ id = "b"
 stage = "outlier_online"
 inputs = ["a.detections"]
 "#;
-        assert!(err(cyc).contains("p.toml: cycle through nodes a, b"), "{}", err(cyc));
+        assert!(
+            err(cyc).contains("p.toml: cycle through nodes a, b"),
+            "{}",
+            err(cyc)
+        );
     }
 
     #[test]
@@ -439,11 +561,23 @@ inputs = ["a.detections"]
             StageConfig::Synthetic(c) => assert_eq!(c.seconds, 2.5),
             other => panic!("{other:?}"),
         }
+        // Swapping a stage drops the old stage's config.
+        let swap: Vec<Override> = ["source.stage=file", "source.path=clip.mp4"]
+            .iter()
+            .map(|s| s.parse().unwrap())
+            .collect();
+        let p = Pipeline::parse(GOOD, Path::new("p.toml"), &swap).unwrap();
+        assert_eq!(p.node("source").unwrap().kind, StageKind::File);
         let bad: Override = "nobody.x=1".parse().unwrap();
-        let e = Pipeline::parse(GOOD, Path::new("p.toml"), &[bad]).unwrap_err().to_string();
+        let e = Pipeline::parse(GOOD, Path::new("p.toml"), &[bad])
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("has no node \"nobody\""), "{e}");
         assert!("justtext".parse::<Override>().is_err());
         let wrong: Override = "source.seconds=\"long\"".parse().unwrap();
-        assert!(Pipeline::parse(GOOD, Path::new("p.toml"), &[wrong]).unwrap_err().to_string().contains("node \"source\": config:"));
+        assert!(Pipeline::parse(GOOD, Path::new("p.toml"), &[wrong])
+            .unwrap_err()
+            .to_string()
+            .contains("node \"source\": config:"));
     }
 }

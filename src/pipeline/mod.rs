@@ -5,7 +5,12 @@
 //! kinds, their ports and configuration.
 
 pub mod config;
+pub mod nodes;
+pub mod runtime;
+pub mod serial_link;
+pub mod sinks;
 pub mod stages;
+pub mod supervisor;
 
 pub use config::{ConfigError, Mode, Node, Override, Pipeline, Queue, TransportKind};
 pub use stages::{MsgType, StageConfig, StageKind};

@@ -104,7 +104,9 @@ impl StageKind {
         match self {
             StageKind::Camera | StageKind::File | StageKind::Synthetic => None,
             StageKind::Detect => Some(MsgType::Frame),
-            StageKind::OutlierOnline | StageKind::SplineOnline | StageKind::BatchPlan => Some(MsgType::Detection),
+            StageKind::OutlierOnline | StageKind::SplineOnline | StageKind::BatchPlan => {
+                Some(MsgType::Detection)
+            }
             StageKind::WorkspaceMap => Some(MsgType::PathPoint),
             StageKind::Ik => Some(MsgType::ArmPoint),
             StageKind::Commands => Some(MsgType::Command),
@@ -380,15 +382,23 @@ mod tests {
             assert_eq!(k.is_source(), k.input().is_none());
             assert_eq!(k.output().is_none(), k.output_name().is_empty());
         }
-        assert!("nope".parse::<StageKind>().unwrap_err().contains("stages: camera, file"));
+        assert!("nope"
+            .parse::<StageKind>()
+            .unwrap_err()
+            .contains("stages: camera, file"));
     }
 
     #[test]
     fn configs_default_and_reject_unknown_fields() {
-        let c = StageKind::SplineOnline.parse_config(toml::Table::new()).unwrap();
+        let c = StageKind::SplineOnline
+            .parse_config(toml::Table::new())
+            .unwrap();
         assert_eq!(c, StageConfig::SplineOnline(SplineConfig::default()));
         let mut t = toml::Table::new();
         t.insert("lagg".into(), toml::Value::Integer(2));
-        assert!(StageKind::SplineOnline.parse_config(t).unwrap_err().contains("lagg"));
+        assert!(StageKind::SplineOnline
+            .parse_config(t)
+            .unwrap_err()
+            .contains("lagg"));
     }
 }

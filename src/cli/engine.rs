@@ -1,0 +1,368 @@
+//! The streaming engine's commands: `run`, `node` (a child of `run
+//! --mode processes`), `mirror` and `record`.
+
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+
+use mimic::live::SourceSpec;
+use mimic::pipeline::runtime::{self, RunOptions, SinkOutcome};
+use mimic::pipeline::supervisor::{self, NodeSummary, Supervision};
+use mimic::pipeline::{Mode, Override, Pipeline};
+
+/// Pipelines built into the binary (identical to the files in `pipelines/`),
+/// so the thin fronts work from any directory.
+pub const BUILTIN: [(&str, &str); 3] = [
+    ("mirror", include_str!("../../pipelines/mirror.toml")),
+    ("replay", include_str!("../../pipelines/replay.toml")),
+    ("bench", include_str!("../../pipelines/bench.toml")),
+];
+
+/// Loads `builtin:NAME` or a pipeline file.
+pub fn load_pipeline(spec: &str, sets: &[Override]) -> Result<Pipeline> {
+    if let Some(name) = spec.strip_prefix("builtin:") {
+        let Some((_, text)) = BUILTIN.iter().find(|(n, _)| *n == name) else {
+            bail!("no built-in pipeline {name:?} (mirror, replay, bench)");
+        };
+        return Ok(Pipeline::parse(
+            text,
+            Path::new(&format!("pipelines/{name}.toml")),
+            sets,
+        )?);
+    }
+    Ok(Pipeline::load(Path::new(spec), sets)?)
+}
+
+fn parse_sets(sets: &[String]) -> Result<Vec<Override>> {
+    sets.iter()
+        .map(|s| s.parse::<Override>().map_err(anyhow::Error::new))
+        .collect()
+}
+
+#[derive(Args)]
+pub struct RunArgs {
+    /// Pipeline file (or builtin:mirror, builtin:replay, builtin:bench)
+    pub pipeline: String,
+    /// Run every node as a thread or as a supervised child process (overrides the file)
+    #[arg(long)]
+    pub mode: Option<Mode>,
+    /// Override one node setting: NODE.KEY=VALUE (repeatable)
+    #[arg(long = "set", value_name = "NODE.KEY=VALUE")]
+    pub sets: Vec<String>,
+}
+
+#[derive(Args)]
+pub struct NodeArgs {
+    pub pipeline: String,
+    #[arg(long = "set", value_name = "NODE.KEY=VALUE")]
+    pub sets: Vec<String>,
+    #[arg(long)]
+    pub node: String,
+    #[arg(long)]
+    pub domain: String,
+    #[arg(long)]
+    pub report: PathBuf,
+}
+
+/// The outcome of a run, for the fronts.
+pub struct Ran {
+    pub nodes: Vec<NodeSummary>,
+    pub wall_s: f64,
+}
+
+/// Runs a pipeline in its mode; a unique iceoryx2 domain isolates the run.
+pub fn run_pipeline(spec: &str, sets: &[String], mode: Option<Mode>) -> Result<Ran> {
+    let overrides = parse_sets(sets)?;
+    let mut p = load_pipeline(spec, &overrides)?;
+    if let Some(m) = mode {
+        p.set_mode(m);
+    }
+    mimic::signals::install();
+    let domain = format!("mimic{}", std::process::id());
+    let opts = RunOptions::new(&domain);
+    let clock = std::time::Instant::now();
+    let nodes = if p.mode == Mode::Processes || p.nodes.iter().any(|n| n.mode == Mode::Processes) {
+        let exe = std::env::current_exe().context("locating the mimic executable")?;
+        let mut pipeline_args = vec![spec.to_string()];
+        for s in sets {
+            pipeline_args.push("--set".into());
+            pipeline_args.push(s.clone());
+        }
+        let report_dir = std::env::temp_dir().join(format!("mimic-run-{}", std::process::id()));
+        let sup = Supervision {
+            exe,
+            pipeline_args,
+            max_restarts: 5,
+            first_backoff: Duration::from_millis(100),
+            grace: Duration::from_secs(3),
+            report_dir: report_dir.clone(),
+        };
+        let r = supervisor::run_processes(&p, &opts, &sup);
+        let _ = std::fs::remove_dir_all(&report_dir);
+        r?
+    } else {
+        let stop = opts.stop.clone();
+        let watcher = std::thread::spawn(move || {
+            while !stop.load(Ordering::Acquire) {
+                if mimic::signals::requested() {
+                    stop.store(true, Ordering::Release);
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        });
+        runtime::cleanup_stale(&domain);
+        let result = runtime::run_threads(&p, &opts);
+        opts.stop.store(true, Ordering::Release);
+        let _ = watcher.join();
+        let (reports, sink) = result?;
+        reports
+            .iter()
+            .map(|r| {
+                let s = if r.kind.output().is_none() {
+                    sink.as_ref()
+                } else {
+                    None
+                };
+                NodeSummary::from_report(r, s)
+            })
+            .collect()
+    };
+    Ok(Ran {
+        nodes,
+        wall_s: clock.elapsed().as_secs_f64(),
+    })
+}
+
+/// Prints the per-node table and the sink's latency.
+pub fn print_run(r: &Ran) {
+    println!(
+        "{:<10} {:<15} {:>8} {:>8} {:>8} {:>9} {:>9} {:>9}",
+        "node", "stage", "in", "out", "dropped", "p50 us", "p99 us", "max us"
+    );
+    for n in &r.nodes {
+        println!(
+            "{:<10} {:<15} {:>8} {:>8} {:>8} {:>9} {:>9} {:>9}{}",
+            n.id,
+            n.stage,
+            n.received,
+            n.sent,
+            n.dropped,
+            n.service_us.p50,
+            n.service_us.p99,
+            n.service_us.max,
+            if n.restarts > 0 {
+                format!("  ({} restarts)", n.restarts)
+            } else {
+                String::new()
+            }
+        );
+    }
+    for n in &r.nodes {
+        if let Some(l) = n.latency_us {
+            println!(
+                "end to end       {} commands; latency p50 {} us, p99 {} us, max {} us (capture -> command handed to the sink); smoother lag {} frames",
+                n.commands.unwrap_or(0),
+                l.p50,
+                l.p99,
+                l.max,
+                n.lag_frames.unwrap_or(0)
+            );
+            if let Some(t) = &n.trajectory {
+                println!("trajectory       {t}/trajectory.csv");
+            }
+        }
+        if let Some(s) = &n.summary {
+            print!("{s}");
+        }
+    }
+    println!("wall time        {:.2} s", r.wall_s);
+}
+
+pub fn cmd_run(a: RunArgs) -> Result<()> {
+    let r = run_pipeline(&a.pipeline, &a.sets, a.mode)?;
+    print_run(&r);
+    Ok(())
+}
+
+/// One node of a processes-mode pipeline (started by the supervisor).
+pub fn cmd_node(a: NodeArgs) -> Result<()> {
+    let overrides = parse_sets(&a.sets)?;
+    let p = load_pipeline(&a.pipeline, &overrides)?;
+    let node = p
+        .node(&a.node)
+        .with_context(|| format!("pipeline has no node {:?}", a.node))?
+        .clone();
+    mimic::signals::install();
+    let opts = RunOptions::new(&a.domain);
+    let stop = opts.stop.clone();
+    std::thread::spawn(move || loop {
+        if mimic::signals::requested() {
+            stop.store(true, Ordering::Release);
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    });
+    let ready = std::sync::atomic::AtomicBool::new(false);
+    let announce = std::thread::scope(|s| {
+        let h = s.spawn(|| {
+            runtime::run_node(
+                &p,
+                &node,
+                mimic::transport::Transport::Ipc,
+                &opts,
+                Some(&ready),
+            )
+        });
+        while !ready.load(Ordering::Acquire) && !h.is_finished() {
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        if ready.load(Ordering::Acquire) {
+            println!("ready");
+            let _ = std::io::stdout().flush();
+        }
+        h.join()
+    });
+    let outcome = match announce {
+        Ok(r) => r?,
+        Err(_) => bail!("node {:?} panicked", a.node),
+    };
+    let summary = NodeSummary::from_report(&outcome.report, outcome.sink.as_ref());
+    if let Some(SinkOutcome::Batch(s)) = &outcome.sink {
+        tracing::info!(frames = s.frames, "batch plan written");
+    }
+    summary
+        .write(&a.report)
+        .with_context(|| format!("writing {}", a.report.display()))?;
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct MirrorArgs {
+    /// Play this video file as if it were the camera (paced at its frame rate)
+    #[arg(long)]
+    pub source: Option<PathBuf>,
+    /// Camera device
+    #[arg(long, default_value = "/dev/video0")]
+    pub device: String,
+    /// Serial port of the arm; without it, a dry run
+    #[arg(long)]
+    pub serial: Option<String>,
+    #[arg(long, default_value_t = 115_200)]
+    pub baud: u32,
+    /// Write DIR/trajectory.csv (replay's columns plus capture_ns,emit_ns,latency_us)
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Stop the camera after this many seconds (default: until Ctrl-C)
+    #[arg(long)]
+    pub seconds: Option<f64>,
+    #[arg(long)]
+    pub mode: Option<Mode>,
+    /// Override one node setting of pipelines/mirror.toml (repeatable)
+    #[arg(long = "set", value_name = "NODE.KEY=VALUE")]
+    pub sets: Vec<String>,
+}
+
+pub fn cmd_mirror(a: MirrorArgs) -> Result<()> {
+    let mut sets = Vec::new();
+    if let Some(src) = &a.source {
+        if !src.exists() {
+            bail!("video file not found: {}", src.display());
+        }
+        // The same pipeline with the camera swapped for the paced file source.
+        sets.push("source.stage=file".to_string());
+        sets.push(format!(
+            "source.path={}",
+            toml_str(&src.display().to_string())
+        ));
+        sets.push("source.realtime=true".to_string());
+    } else {
+        sets.push(format!("source.device={}", toml_str(&a.device)));
+        if let Some(s) = a.seconds {
+            sets.push(format!("source.seconds={s}"));
+        }
+    }
+    mirror_with("builtin:mirror", sets, &a)
+}
+
+fn mirror_with(spec: &str, mut sets: Vec<String>, a: &MirrorArgs) -> Result<()> {
+    if let Some(port) = &a.serial {
+        sets.push(format!("serial.port={}", toml_str(port)));
+        sets.push(format!("serial.baud={}", a.baud));
+    }
+    if let Some(out) = &a.out {
+        sets.push(format!(
+            "serial.out={}",
+            toml_str(&out.display().to_string())
+        ));
+    }
+    sets.extend(a.sets.iter().cloned());
+    let r = run_pipeline(spec, &sets, a.mode)?;
+    print_run(&r);
+    Ok(())
+}
+
+/// A TOML string literal (so paths with spaces or quotes survive `--set`).
+pub fn toml_str(s: &str) -> String {
+    toml::Value::String(s.to_string()).to_string()
+}
+
+#[derive(Args)]
+pub struct RecordArgs {
+    #[arg(long, default_value = "/dev/video0")]
+    pub device: String,
+    /// Record from this file (played in real time) instead of the camera
+    #[arg(long)]
+    pub source: Option<PathBuf>,
+    #[arg(long, default_value_t = 10.0)]
+    pub seconds: f64,
+    /// Seconds of countdown on the terminal before recording starts
+    #[arg(long, default_value_t = 3)]
+    pub countdown: u32,
+    #[arg(long, default_value_t = 640)]
+    pub width: u32,
+    #[arg(long, default_value_t = 480)]
+    pub height: u32,
+    #[arg(long, default_value_t = 30)]
+    pub fps: u32,
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+pub fn cmd_record(a: RecordArgs) -> Result<()> {
+    let spec = match &a.source {
+        Some(p) => SourceSpec::File {
+            path: p.clone(),
+            realtime: true,
+            trim: mimic::source::Trim::default(),
+        },
+        None => SourceSpec::Camera(mimic::camera::CameraRequest {
+            device: a.device.clone().into(),
+            width: a.width,
+            height: a.height,
+            fps: a.fps,
+            format: "auto".into(),
+        }),
+    };
+    for k in (1..=a.countdown).rev() {
+        eprint!("recording in {k}... ");
+        std::thread::sleep(Duration::from_secs(1));
+    }
+    if a.countdown > 0 {
+        eprintln!("go");
+    }
+    let r = mimic::record::record(&spec, a.seconds, &a.out, &mut |_| {})?;
+    println!(
+        "recorded {} frames ({}x{}, {:.2} fps) to {}",
+        r.frames,
+        r.width,
+        r.height,
+        r.fps,
+        r.path.display()
+    );
+    println!("next: mimic replay {} --from S --to S", r.path.display());
+    Ok(())
+}

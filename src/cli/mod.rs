@@ -1,0 +1,2 @@
+//! Command-line front ends that are thin layers over the library.
+pub mod engine;

@@ -1,0 +1,707 @@
+//! Running a pipeline: every node in its own thread of this process, or in
+//! its own child process under a supervisor ([`super::supervisor`]).
+//!
+//! A node is one loop: wait for an input message (blocking, with a timeout
+//! so a stop request is seen), hand it to its stage wrapper
+//! ([`super::nodes`]), publish what comes out. Sources publish frames
+//! written straight into a loaned transport buffer — shared memory with
+//! iceoryx2 — so a frame is never copied between stages. The end of a
+//! stream travels as a message whose `seq` is [`END_SEQ`]; each node
+//! forwards it and exits, so a finite source drains the whole pipeline.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use hdrhistogram::Histogram;
+use opencv::core::Mat;
+use opencv::prelude::*;
+
+use super::config::{Mode, Node, Pipeline, Queue, TransportKind};
+use super::nodes::{DetectNode, IkNode, MapNode, NodeError, OutlierNode, SplineNode};
+use super::sinks::{BatchPlanSink, CommandSink, SinkError};
+use super::stages::{StageConfig, StageKind};
+use crate::live::{self, LiveError, SourceSpec};
+use crate::msg::{
+    ArmPointMsg, CommandMsg, DetectionMsg, FrameHeader, Message, PathPointMsg, PixelFormat,
+};
+use crate::replay::Summary;
+use crate::source::Trim;
+use crate::transport::{self, Context, PortOptions, Transport, TransportError};
+
+/// `seq` of the message that ends a stream.
+pub const END_SEQ: u64 = u64::MAX;
+
+/// How long a node waits for input before looking at the stop flag.
+const POLL: Duration = Duration::from_millis(50);
+
+/// Why a run failed.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error("node {node:?}: {source}")]
+    Node { node: String, source: NodeError },
+    #[error("node {node:?}: {source}")]
+    Source { node: String, source: LiveError },
+    #[error("node {node:?}: {source}")]
+    Sink { node: String, source: SinkError },
+    #[error("node {node:?}: {source}")]
+    Transport {
+        node: String,
+        source: TransportError,
+    },
+    #[error("node {node:?}: {reason}")]
+    Other { node: String, reason: String },
+    #[error("node {0:?} panicked")]
+    Panic(String),
+    #[error("node {0:?} stopped before the end of its input")]
+    Stopped(String),
+    #[error("pipeline has no node {0:?}")]
+    NoSuchNode(String),
+}
+
+/// What one node did.
+#[derive(Clone, Debug)]
+pub struct NodeReport {
+    pub id: String,
+    pub kind: StageKind,
+    /// Messages taken in (frames produced, for a source).
+    pub received: u64,
+    /// Messages published (or consumed, for a sink).
+    pub sent: u64,
+    /// Input messages lost on latest-only queues (counted from seq gaps).
+    pub dropped: u64,
+    /// Service time per message, µs (after the warm-up).
+    pub service_us: Histogram<u64>,
+}
+
+impl NodeReport {
+    fn new(node: &Node) -> Self {
+        Self {
+            id: node.id.clone(),
+            kind: node.kind,
+            received: 0,
+            sent: 0,
+            dropped: 0,
+            service_us: histogram(),
+        }
+    }
+}
+
+pub fn histogram() -> Histogram<u64> {
+    // 1 µs .. 60 s at 3 significant digits: always constructible.
+    Histogram::new_with_bounds(1, 60_000_000, 3)
+        .unwrap_or_else(|_| Histogram::new(3).expect("valid precision"))
+}
+
+/// What a sink produced.
+#[derive(Debug)]
+pub enum SinkOutcome {
+    /// The batch plan (replay): the summary of stages 3–7.
+    Batch(Box<Summary>),
+    /// The live command sink: latency statistics and the trajectory path.
+    Live {
+        commands: u64,
+        latency_us: Histogram<u64>,
+        lag_frames: u32,
+        trajectory: Option<std::path::PathBuf>,
+    },
+}
+
+/// Options for one run.
+#[derive(Clone, Debug)]
+pub struct RunOptions {
+    /// iceoryx2 domain (isolates concurrent runs); services live under it.
+    pub domain: String,
+    /// Commands before latency is recorded (warm-up).
+    pub warmup: u64,
+    pub stop: Arc<AtomicBool>,
+}
+
+impl RunOptions {
+    pub fn new(domain: &str) -> Self {
+        Self {
+            domain: domain.to_string(),
+            warmup: 0,
+            stop: Arc::new(AtomicBool::new(false)),
+        }
+    }
+}
+
+/// The transport of a node: iceoryx2 shared memory between processes,
+/// and the pipeline's choice within one process.
+pub fn transport_for(p: &Pipeline) -> Transport {
+    match (p.mode, p.transport) {
+        (Mode::Processes, _) => Transport::Ipc,
+        (Mode::Threads, TransportKind::Iceoryx2) => Transport::Local,
+        (Mode::Threads, TransportKind::Crossbeam) => Transport::Crossbeam,
+    }
+}
+
+/// The service of `node`'s output.
+fn service(p: &Pipeline, node: &str) -> String {
+    let output = p.node(node).map(|n| n.kind.output_name()).unwrap_or("out");
+    transport::service_name(&p.name, node, output)
+        .unwrap_or_else(|_| format!("mimic/{}/{}.{}", p.name, node, output))
+}
+
+/// Frames and messages in flight per fifo connection: enough to ride out a
+/// slow frame, small enough that a stalled reader blocks its writer soon.
+const FIFO_DEPTH: usize = 16;
+
+fn policy(q: Queue) -> PortOptions {
+    match q {
+        Queue::Latest => PortOptions::latest(),
+        // A fifo writer waits for ever: in a batch job, a slow reader is normal.
+        Queue::Fifo => PortOptions::fifo(FIFO_DEPTH).with_fifo_timeout(None),
+    }
+}
+
+/// The result of running one node.
+pub struct NodeOutcome {
+    pub report: NodeReport,
+    pub sink: Option<SinkOutcome>,
+}
+
+/// Runs every node of `p` as a thread of this process and waits for the end.
+pub fn run_threads(
+    p: &Pipeline,
+    opts: &RunOptions,
+) -> Result<(Vec<NodeReport>, Option<SinkOutcome>), RunError> {
+    let transport = transport_for(p);
+    let results = std::thread::scope(|s| {
+        // Sinks first, sources last: every subscriber exists before data flows.
+        let handles: Vec<_> = p
+            .nodes
+            .iter()
+            .rev()
+            .map(|n| {
+                let ready = Arc::new(AtomicBool::new(false));
+                let r2 = ready.clone();
+                let h = std::thread::Builder::new()
+                    .name(n.id.clone())
+                    .spawn_scoped(s, move || {
+                        let r = run_node(p, n, transport, opts, Some(&r2));
+                        if r.is_err() {
+                            // One failed node stops the others instead of leaving them waiting.
+                            opts.stop.store(true, Ordering::Release);
+                        }
+                        r
+                    })
+                    .map_err(|e| RunError::Other {
+                        node: n.id.clone(),
+                        reason: format!("cannot start thread: {e}"),
+                    });
+                // Wait until the node has created its ports before starting the next one upstream.
+                let t0 = Instant::now();
+                while !ready.load(Ordering::Acquire) && t0.elapsed() < Duration::from_secs(10) {
+                    if h.as_ref().map(|h| h.is_finished()).unwrap_or(true) {
+                        break;
+                    }
+                    std::thread::sleep(Duration::from_millis(2));
+                }
+                (n.id.clone(), h)
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|(id, h)| match h {
+                Ok(h) => h.join().unwrap_or_else(|_| Err(RunError::Panic(id))),
+                Err(e) => Err(e),
+            })
+            .collect::<Vec<_>>()
+    });
+    let mut reports = Vec::new();
+    let mut sink = None;
+    let mut first_err = None;
+    for r in results {
+        match r {
+            Ok(o) => {
+                reports.push(o.report);
+                if o.sink.is_some() {
+                    sink = o.sink;
+                }
+            }
+            Err(e) => {
+                opts.stop.store(true, Ordering::Release);
+                // A node stopped by another's failure is not the cause.
+                let replace = match &first_err {
+                    None => true,
+                    Some(RunError::Stopped(_)) => !matches!(e, RunError::Stopped(_)),
+                    Some(_) => false,
+                };
+                if replace {
+                    first_err = Some(e);
+                }
+            }
+        }
+    }
+    if let Some(e) = first_err {
+        return Err(e);
+    }
+    reports.reverse();
+    Ok((reports, sink))
+}
+
+/// Runs one node until its input ends or `opts.stop` is set. `ready` is set
+/// once its ports exist.
+pub fn run_node(
+    p: &Pipeline,
+    node: &Node,
+    transport: Transport,
+    opts: &RunOptions,
+    ready: Option<&AtomicBool>,
+) -> Result<NodeOutcome, RunError> {
+    let tr = |source| RunError::Transport {
+        node: node.id.clone(),
+        source,
+    };
+    let ne = |source| RunError::Node {
+        node: node.id.clone(),
+        source,
+    };
+    let mut report = NodeReport::new(node);
+    let ctx = Context::in_domain(transport, &node.id, &opts.domain).map_err(tr)?;
+    let out_opts = policy;
+    // The queue policy belongs to the connection, which the reader declares.
+    let out_queue = p
+        .reader_of(&node.id)
+        .map(|r| r.queue)
+        .unwrap_or(Queue::Fifo);
+    let signal_ready = || {
+        if let Some(r) = ready {
+            r.store(true, Ordering::Release);
+        }
+    };
+    let stopped = || opts.stop.load(Ordering::Acquire);
+    let input_service = node.input.as_deref().map(|i| service(p, i));
+    let my_service = service(p, &node.id);
+
+    match &node.config {
+        StageConfig::Camera(_) | StageConfig::File(_) | StageConfig::Synthetic(_) => {
+            let spec = source_spec(&node.config).map_err(|reason| RunError::Other {
+                node: node.id.clone(),
+                reason,
+            })?;
+            let mut src = live::open(&spec).map_err(|source| RunError::Source {
+                node: node.id.clone(),
+                source,
+            })?;
+            let info = src.info();
+            let len = (info.width * info.height * 3) as usize;
+            let mut publisher = ctx
+                .frame_publisher(&my_service, &out_opts(out_queue), len)
+                .map_err(tr)?;
+            signal_ready();
+            let mut seq = 0u64;
+            while !stopped() {
+                let mut loan = publisher.loan(FrameHeader::default(), len).map_err(tr)?;
+                // Decode/render straight into the loaned buffer: the frame is
+                // written once and never copied between stages.
+                let t0 = Instant::now();
+                let captured = {
+                    let pixels = loan.pixels_mut();
+                    // SAFETY: `pixels` is a live, exclusively borrowed buffer of
+                    // `width * height * 3` bytes for the duration of this block, and
+                    // `m` does not outlive it. OpenCV writes into it in place because
+                    // size and type match (it would reallocate, not overflow, otherwise).
+                    let mut m = unsafe {
+                        Mat::new_rows_cols_with_data_unsafe(
+                            info.height,
+                            info.width,
+                            opencv::core::CV_8UC3,
+                            pixels.as_mut_ptr() as *mut std::ffi::c_void,
+                            (info.width * 3) as usize,
+                        )
+                    }
+                    .map_err(|e| RunError::Other {
+                        node: node.id.clone(),
+                        reason: e.message,
+                    })?;
+                    let ptr = m.data();
+                    let c = src.next(&mut m).map_err(|source| RunError::Source {
+                        node: node.id.clone(),
+                        source,
+                    })?;
+                    if c.is_some()
+                        && (m.data() != ptr || m.cols() != info.width || m.rows() != info.height)
+                    {
+                        return Err(RunError::Other {
+                            node: node.id.clone(),
+                            reason: format!(
+                                "the source changed frame size to {}x{}",
+                                m.cols(),
+                                m.rows()
+                            ),
+                        });
+                    }
+                    c
+                };
+                let Some(c) = captured else { break };
+                *loan.header_mut() = FrameHeader {
+                    seq,
+                    capture_ns: c.capture_ns,
+                    frame: c.frame,
+                    t_ns: c.t_ns,
+                    width: info.width as u32,
+                    height: info.height as u32,
+                    stride: (info.width * 3) as u32,
+                    format: PixelFormat::BGR8,
+                };
+                publisher.send(loan).map_err(tr)?;
+                seq += 1;
+                report.received += 1;
+                report.sent += 1;
+                let _ = report
+                    .service_us
+                    .record((t0.elapsed().as_micros() as u64).max(1));
+            }
+            let end = publisher
+                .loan(
+                    FrameHeader {
+                        seq: END_SEQ,
+                        ..FrameHeader::default()
+                    },
+                    0,
+                )
+                .map_err(tr)?;
+            publisher.send(end).map_err(tr)?;
+            Ok(NodeOutcome { report, sink: None })
+        }
+        StageConfig::Detect(cfg) => {
+            let mut stage = DetectNode::new(cfg).map_err(ne)?;
+            let mut sub = ctx
+                .frame_subscriber(
+                    input_service.as_deref().unwrap_or(""),
+                    &out_opts(node.queue),
+                )
+                .map_err(tr)?;
+            let mut publisher = ctx
+                .publisher::<DetectionMsg>(&my_service, &out_opts(out_queue))
+                .map_err(tr)?;
+            signal_ready();
+            loop {
+                let Some(frame) = sub.recv_timeout(POLL).map_err(tr)? else {
+                    if stopped() {
+                        break;
+                    }
+                    continue;
+                };
+                let h = *frame.header();
+                if h.seq == END_SEQ {
+                    publisher.send(end_of::<DetectionMsg>()).map_err(tr)?;
+                    break;
+                }
+                report.received += 1;
+                let t0 = Instant::now();
+                let d = stage.process(&h, frame.pixels()).map_err(ne)?;
+                drop(frame);
+                publisher.send(d).map_err(tr)?;
+                report.sent += 1;
+                let _ = report
+                    .service_us
+                    .record((t0.elapsed().as_micros() as u64).max(1));
+            }
+            report.dropped = sub.dropped();
+            Ok(NodeOutcome { report, sink: None })
+        }
+        StageConfig::OutlierOnline(cfg) => {
+            let mut stage = OutlierNode::new(cfg).map_err(ne)?;
+            transform(
+                p,
+                node,
+                &ctx,
+                opts,
+                ready,
+                &mut report,
+                |m: DetectionMsg| Ok(Some(stage.process(m))),
+            )?;
+            Ok(NodeOutcome { report, sink: None })
+        }
+        StageConfig::SplineOnline(cfg) => {
+            let mut stage = SplineNode::new(cfg).map_err(ne)?;
+            transform(
+                p,
+                node,
+                &ctx,
+                opts,
+                ready,
+                &mut report,
+                |m: DetectionMsg| stage.process(m),
+            )?;
+            Ok(NodeOutcome { report, sink: None })
+        }
+        StageConfig::WorkspaceMap(cfg) => {
+            let mut stage = MapNode::new(cfg).map_err(ne)?;
+            transform(
+                p,
+                node,
+                &ctx,
+                opts,
+                ready,
+                &mut report,
+                |m: PathPointMsg| stage.process(m).map(Some),
+            )?;
+            Ok(NodeOutcome { report, sink: None })
+        }
+        StageConfig::Ik(cfg) => {
+            let mut stage = IkNode::new(cfg).map_err(ne)?;
+            transform(
+                p,
+                node,
+                &ctx,
+                opts,
+                ready,
+                &mut report,
+                |m: ArmPointMsg| -> Result<Option<CommandMsg>, NodeError> { Ok(stage.process(m)) },
+            )?;
+            Ok(NodeOutcome { report, sink: None })
+        }
+        StageConfig::Commands(cfg) => {
+            let se = |source| RunError::Sink {
+                node: node.id.clone(),
+                source,
+            };
+            let mut sink = CommandSink::new(cfg, opts.warmup).map_err(se)?;
+            if !cfg.port.is_empty() {
+                sink = sink.with_serial(super::serial_link::open(cfg).map_err(se)?);
+            }
+            let mut lag = 0u32;
+            consume(
+                node,
+                &ctx,
+                input_service.as_deref().unwrap_or(""),
+                opts,
+                ready,
+                &mut report,
+                |c: CommandMsg| {
+                    lag = (c.frame - c.track.point_frame) as u32;
+                    sink.push(&c).map_err(se)
+                },
+            )?;
+            let commands = sink.stats.commands;
+            let latency_us = sink.stats.latency_us.clone();
+            let trajectory = sink.finish().map_err(se)?;
+            Ok(NodeOutcome {
+                report,
+                sink: Some(SinkOutcome::Live {
+                    commands,
+                    latency_us,
+                    lag_frames: lag,
+                    trajectory,
+                }),
+            })
+        }
+        StageConfig::BatchPlan(cfg) => {
+            let se = |source| RunError::Sink {
+                node: node.id.clone(),
+                source,
+            };
+            let mut sink = BatchPlanSink::new(cfg).map_err(se)?;
+            let complete = consume(
+                node,
+                &ctx,
+                input_service.as_deref().unwrap_or(""),
+                opts,
+                ready,
+                &mut report,
+                |m: DetectionMsg| {
+                    sink.push(&m);
+                    Ok(())
+                },
+            )?;
+            if !complete {
+                // Never write a plan of half a clip.
+                return Err(RunError::Stopped(node.id.clone()));
+            }
+            let trim = p
+                .nodes
+                .iter()
+                .find_map(|n| match &n.config {
+                    StageConfig::File(f) => Some(Trim {
+                        from_s: f.from_s,
+                        to_s: f.to_s,
+                    }),
+                    _ => None,
+                })
+                .unwrap_or_default();
+            let summary = sink.finish(trim).map_err(se)?;
+            Ok(NodeOutcome {
+                report,
+                sink: Some(SinkOutcome::Batch(Box::new(summary))),
+            })
+        }
+    }
+}
+
+fn end_of<T: Message + SeqMut>() -> T {
+    let mut m = T::default();
+    m.set_end();
+    m
+}
+
+/// Messages that can mark the end of a stream.
+pub trait SeqMut {
+    fn set_end(&mut self);
+    fn is_end(&self) -> bool;
+}
+
+macro_rules! seq_mut {
+    ($($t:ty),*) => {$(
+        impl SeqMut for $t {
+            fn set_end(&mut self) { self.seq = END_SEQ; }
+            fn is_end(&self) -> bool { self.seq == END_SEQ }
+        }
+    )*};
+}
+seq_mut!(DetectionMsg, PathPointMsg, ArmPointMsg, CommandMsg);
+
+/// The loop of a message → message stage.
+fn transform<I, O, F>(
+    p: &Pipeline,
+    node: &Node,
+    ctx: &Context,
+    opts: &RunOptions,
+    ready: Option<&AtomicBool>,
+    report: &mut NodeReport,
+    mut f: F,
+) -> Result<(), RunError>
+where
+    I: Message + SeqMut,
+    O: Message + SeqMut,
+    F: FnMut(I) -> Result<Option<O>, NodeError>,
+{
+    let tr = |source| RunError::Transport {
+        node: node.id.clone(),
+        source,
+    };
+    let input = service(p, node.input.as_deref().unwrap_or(""));
+    let out_queue = p
+        .reader_of(&node.id)
+        .map(|r| r.queue)
+        .unwrap_or(Queue::Fifo);
+    let mut sub = ctx
+        .subscriber::<I>(&input, &policy(node.queue))
+        .map_err(tr)?;
+    let mut publisher = ctx
+        .publisher::<O>(&service(p, &node.id), &policy(out_queue))
+        .map_err(tr)?;
+    if let Some(r) = ready {
+        r.store(true, Ordering::Release);
+    }
+    loop {
+        let Some(m) = sub.recv_timeout(POLL).map_err(tr)? else {
+            if opts.stop.load(Ordering::Acquire) {
+                break;
+            }
+            continue;
+        };
+        if m.is_end() {
+            publisher.send(end_of::<O>()).map_err(tr)?;
+            break;
+        }
+        report.received += 1;
+        let t0 = Instant::now();
+        let out = f(m).map_err(|source| RunError::Node {
+            node: node.id.clone(),
+            source,
+        })?;
+        if let Some(o) = out {
+            publisher.send(o).map_err(tr)?;
+            report.sent += 1;
+        }
+        let _ = report
+            .service_us
+            .record((t0.elapsed().as_micros() as u64).max(1));
+    }
+    report.dropped = sub.dropped();
+    Ok(())
+}
+
+/// The loop of a sink.
+fn consume<I, F>(
+    node: &Node,
+    ctx: &Context,
+    input: &str,
+    opts: &RunOptions,
+    ready: Option<&AtomicBool>,
+    report: &mut NodeReport,
+    mut f: F,
+) -> Result<bool, RunError>
+where
+    I: Message + SeqMut,
+    F: FnMut(I) -> Result<(), RunError>,
+{
+    let tr = |source| RunError::Transport {
+        node: node.id.clone(),
+        source,
+    };
+    let mut sub = ctx
+        .subscriber::<I>(input, &policy(node.queue))
+        .map_err(tr)?;
+    if let Some(r) = ready {
+        r.store(true, Ordering::Release);
+    }
+    loop {
+        let Some(m) = sub.recv_timeout(POLL).map_err(tr)? else {
+            if opts.stop.load(Ordering::Acquire) {
+                break;
+            }
+            continue;
+        };
+        if m.is_end() {
+            report.dropped = sub.dropped();
+            return Ok(true);
+        }
+        report.received += 1;
+        let t0 = Instant::now();
+        f(m)?;
+        report.sent += 1;
+        let _ = report
+            .service_us
+            .record((t0.elapsed().as_micros() as u64).max(1));
+    }
+    report.dropped = sub.dropped();
+    Ok(false)
+}
+
+/// The live source a source node's config describes.
+pub fn source_spec(cfg: &StageConfig) -> Result<SourceSpec, String> {
+    Ok(match cfg {
+        StageConfig::Camera(c) => SourceSpec::Camera(crate::camera::CameraRequest {
+            device: c.device.clone().into(),
+            width: c.width,
+            height: c.height,
+            fps: c.fps,
+            format: c.format.clone(),
+        }),
+        StageConfig::File(f) => {
+            if f.path.is_empty() {
+                return Err("file source: `path` is not set; use --set source.path=VIDEO".into());
+            }
+            SourceSpec::File {
+                path: f.path.clone().into(),
+                realtime: f.realtime,
+                trim: Trim {
+                    from_s: f.from_s,
+                    to_s: f.to_s,
+                },
+            }
+        }
+        StageConfig::Synthetic(s) => SourceSpec::Synthetic {
+            cfg: live::SyntheticSource::config(
+                &s.motion, s.seconds, s.fps, s.width, s.height, s.seed,
+            )
+            .map_err(|e| e.to_string())?,
+            realtime: s.realtime,
+        },
+        _ => return Err("not a source stage".into()),
+    })
+}
+
+/// Removes iceoryx2 resources left by dead processes of earlier runs.
+pub fn cleanup_stale(domain: &str) {
+    match transport::cleanup_stale(domain) {
+        Ok(r) => tracing::debug!(domain, report = ?r, "stale iceoryx2 resources cleaned"),
+        Err(e) => tracing::warn!(domain, error = %e, "could not clean stale iceoryx2 resources"),
+    }
+}

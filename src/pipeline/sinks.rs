@@ -1,0 +1,270 @@
+//! The pipeline's ends: the batch plan (stages 3–7 over a whole clip) and
+//! the live command sink (serial arm or dry run, with latency).
+
+use std::path::{Path, PathBuf};
+
+use hdrhistogram::Histogram;
+
+use crate::clock::monotonic_ns;
+use crate::detect::{Detection, Source as DetSource};
+use crate::msg::{CommandMsg, DetectionMsg};
+use crate::output::Staged;
+use crate::pipeline::nodes::{load_arm, statistic, NodeError};
+use crate::pipeline::stages::{BatchPlanConfig, CommandsConfig};
+use crate::replay::{self, Observation, PlanConfig, ReplayError, Summary};
+use crate::source::{FrameMeta, Trim, VideoInfo, VideoSource};
+use crate::spline::Lambda;
+use crate::trajectory::{self, Row};
+
+#[derive(Debug, thiserror::Error)]
+pub enum SinkError {
+    #[error(transparent)]
+    Node(#[from] NodeError),
+    #[error(transparent)]
+    Replay(#[from] ReplayError),
+    #[error(transparent)]
+    Output(#[from] crate::output::OutputError),
+    #[error(transparent)]
+    Write(#[from] replay::WriteError),
+    #[error("{what}: {source}")]
+    Io {
+        what: String,
+        source: std::io::Error,
+    },
+    #[error("{0}")]
+    Other(String),
+}
+
+fn source_of(code: u8) -> DetSource {
+    match code {
+        DetectionMsg::SOURCE_CASCADE => DetSource::Cascade,
+        DetectionMsg::SOURCE_MOTION => DetSource::Motion,
+        _ => DetSource::Skin,
+    }
+}
+
+/// Collects a clip's detections and runs the batch stages at its end.
+pub struct BatchPlanSink {
+    cfg: BatchPlanConfig,
+    obs: Vec<Observation>,
+    size: (u32, u32),
+    started: std::time::Instant,
+}
+
+impl BatchPlanSink {
+    pub fn new(cfg: &BatchPlanConfig) -> Result<Self, SinkError> {
+        if cfg.out.is_empty() {
+            return Err(SinkError::Other(
+                "batch_plan: `out` (the output directory) is not set; use --set sink.out=DIR"
+                    .into(),
+            ));
+        }
+        // Load the arm now so a bad arm file fails before any frame is decoded.
+        load_arm(cfg.arm.as_deref())?;
+        statistic(&cfg.outliers)?;
+        Ok(Self {
+            cfg: cfg.clone(),
+            obs: Vec::new(),
+            size: (0, 0),
+            started: std::time::Instant::now(),
+        })
+    }
+
+    pub fn push(&mut self, m: &DetectionMsg) {
+        self.size = (m.width, m.height);
+        let hand = (m.detected != 0).then(|| Detection {
+            x: m.x_px,
+            y: m.y_px,
+            radius: m.radius_px,
+            confidence: m.confidence as f64,
+            source: source_of(m.source),
+        });
+        self.obs.push(Observation {
+            meta: FrameMeta {
+                index: m.frame,
+                t_s: m.t_ns as f64 * 1e-9,
+            },
+            hand,
+        });
+    }
+
+    /// Runs stages 3–7 and writes DIR (all files or none).
+    pub fn finish(self, trim: Trim) -> Result<Summary, SinkError> {
+        let arm = load_arm(self.cfg.arm.as_deref())?;
+        let staged = Staged::new(Path::new(&self.cfg.out))?;
+        if self.obs.is_empty() {
+            return Err(SinkError::Replay(ReplayError::EmptyWindow));
+        }
+        let video = if self.cfg.video.is_empty() {
+            VideoInfo {
+                path: PathBuf::new(),
+                width: self.size.0 as i32,
+                height: self.size.1 as i32,
+                fps: estimate_fps(&self.obs),
+                frame_count: self.obs.len() as u64,
+            }
+        } else {
+            VideoSource::open(Path::new(&self.cfg.video), trim)
+                .map_err(ReplayError::from)?
+                .info()
+                .clone()
+        };
+        let detect_s = self.started.elapsed().as_secs_f64();
+        let cfg = PlanConfig {
+            statistic: statistic(&self.cfg.outliers)?,
+            k: self.cfg.k,
+            lambda: self.cfg.lambda.map(Lambda::Fixed).unwrap_or(Lambda::Gcv),
+        };
+        let plan = replay::plan(&self.obs, &arm, &cfg)?;
+        replay::write_outputs(&staged, &plan, &video, &arm)?;
+        let wall_s = self.started.elapsed().as_secs_f64();
+        if self.cfg.render && !self.cfg.video.is_empty() {
+            replay::render(
+                &staged,
+                &plan,
+                Path::new(&self.cfg.video),
+                trim,
+                &arm,
+                &mut |_| {},
+            )?;
+        }
+        let out_dir = staged.commit()?;
+        Ok(Summary {
+            frames: self.obs.len(),
+            video,
+            plan,
+            wall_s,
+            detect_s,
+            out_dir,
+        })
+    }
+}
+
+fn estimate_fps(obs: &[Observation]) -> f64 {
+    match (obs.first(), obs.last()) {
+        (Some(a), Some(b)) if b.meta.t_s > a.meta.t_s && obs.len() > 1 => {
+            (obs.len() - 1) as f64 / (b.meta.t_s - a.meta.t_s)
+        }
+        _ => 30.0,
+    }
+}
+
+/// Latency and throughput of a live run.
+#[derive(Clone, Debug)]
+pub struct LiveStats {
+    pub commands: u64,
+    /// End to end, µs: capture → command handed to the sink.
+    pub latency_us: Histogram<u64>,
+    /// Latency samples recorded after the warm-up.
+    pub warmup: u64,
+}
+
+impl LiveStats {
+    pub fn new(warmup: u64) -> Self {
+        Self {
+            commands: 0,
+            // 1 µs .. 60 s, 3 significant digits.
+            latency_us: Histogram::new_with_bounds(1, 60_000_000, 3)
+                .unwrap_or_else(|_| Histogram::new(3).expect("3 sig figs is valid")),
+            warmup,
+        }
+    }
+}
+
+/// The live sink: hands commands to the serial arm (or nobody, in a dry
+/// run), stamps the hand-off time and records the end-to-end latency.
+pub struct CommandSink {
+    cfg: CommandsConfig,
+    rows: Vec<(Row, u64, u64)>,
+    pub stats: LiveStats,
+    arm: crate::arm::Arm,
+    serial: Option<Box<dyn FnMut(&CommandMsg) -> Result<(), String> + Send>>,
+}
+
+impl CommandSink {
+    pub fn new(cfg: &CommandsConfig, warmup: u64) -> Result<Self, SinkError> {
+        Ok(Self {
+            arm: load_arm(cfg.arm.as_deref())?,
+            cfg: cfg.clone(),
+            rows: Vec::new(),
+            stats: LiveStats::new(warmup),
+            serial: None,
+        })
+    }
+
+    /// Attaches the function that sends one command to the arm.
+    pub fn with_serial(
+        mut self,
+        send: Box<dyn FnMut(&CommandMsg) -> Result<(), String> + Send>,
+    ) -> Self {
+        self.serial = Some(send);
+        self
+    }
+
+    pub fn push(&mut self, c: &CommandMsg) -> Result<(), SinkError> {
+        if let Some(send) = self.serial.as_mut() {
+            send(c).map_err(SinkError::Other)?;
+        }
+        let emit_ns = monotonic_ns();
+        self.stats.commands += 1;
+        if self.cfg.latency && self.stats.commands > self.stats.warmup {
+            let us = emit_ns.saturating_sub(c.capture_ns) / 1000;
+            let _ = self.stats.latency_us.record(us.max(1));
+        }
+        if !self.cfg.out.is_empty() {
+            let t = c.track;
+            let executed = self.arm.joints_from_pulses(c.pulse_us);
+            let fk = self.arm.kin.fk(executed);
+            let target = [t.arm_x_m, t.arm_y_m];
+            self.rows.push((
+                Row {
+                    frame: t.point_frame,
+                    t_s: t.t_ns as f64 * 1e-9,
+                    raw: (t.detected != 0).then_some([t.raw_x_px, t.raw_y_px]),
+                    kept: t.kept != 0,
+                    smooth: Some([t.smooth_x_px, t.smooth_y_px]),
+                    arm: Some(target),
+                    theta_deg: Some([c.theta1_deg, c.theta2_deg]),
+                    pulse_us: Some(c.pulse_us),
+                    confidence: None,
+                    detector: None,
+                    fk: Some(fk),
+                    error_m: Some(
+                        ((fk[0] - target[0]).powi(2) + (fk[1] - target[1]).powi(2)).sqrt(),
+                    ),
+                },
+                c.capture_ns,
+                emit_ns,
+            ));
+        }
+        Ok(())
+    }
+
+    /// Writes `out/trajectory.csv` (with `capture_ns,emit_ns,latency_us`) if an output is set.
+    pub fn finish(self) -> Result<Option<PathBuf>, SinkError> {
+        if self.cfg.out.is_empty() {
+            return Ok(None);
+        }
+        let staged = Staged::new(Path::new(&self.cfg.out))?;
+        let rows: Vec<Row> = self.rows.iter().map(|r| r.0.clone()).collect();
+        let csv = trajectory::to_csv(&rows);
+        let mut text = String::with_capacity(csv.len() + rows.len() * 40);
+        for (i, line) in csv.lines().enumerate() {
+            text.push_str(line);
+            if i == 0 {
+                text.push_str(",capture_ns,emit_ns,latency_us\n");
+            } else {
+                let (_, cap, emit) = self.rows[i - 1];
+                text.push_str(&format!(
+                    ",{cap},{emit},{:.1}\n",
+                    emit.saturating_sub(cap) as f64 / 1000.0
+                ));
+            }
+        }
+        std::fs::write(staged.path("trajectory.csv"), text).map_err(|source| SinkError::Io {
+            what: "writing trajectory.csv".into(),
+            source,
+        })?;
+        Ok(Some(staged.commit()?))
+    }
+}

@@ -1,0 +1,323 @@
+//! Processes mode: every node a child process (`mimic node`), supervised.
+//!
+//! Nodes start sink-first, each once the one downstream of it reports that
+//! its ports exist (a `ready` line on its stdout), so no message is sent
+//! before its reader is listening. A node that dies unexpectedly — a crash,
+//! `kill -9` — is restarted after a back-off that doubles each time (its
+//! neighbours keep running and reconnect through the same iceoryx2
+//! services); after `max_restarts` failures the whole pipeline stops with a
+//! clear message. Ctrl-C or SIGTERM stops the children with SIGTERM (then
+//! SIGKILL after a grace period). Every child is reaped with `wait()`: an
+//! unreaped zombie would keep its iceoryx2 resources from being cleaned.
+//!
+//! Each child writes a small TOML report when it ends; the supervisor
+//! collects them for the run's summary.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
+
+use serde::{Deserialize, Serialize};
+
+use super::config::Pipeline;
+use super::runtime::{NodeReport, RunError, RunOptions, SinkOutcome};
+use super::stages::StageKind;
+
+/// Latency or service-time quantiles, µs.
+#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct Quantiles {
+    pub count: u64,
+    pub p50: u64,
+    pub p90: u64,
+    pub p99: u64,
+    pub p999: u64,
+    pub max: u64,
+}
+
+impl Quantiles {
+    pub fn of(h: &hdrhistogram::Histogram<u64>) -> Self {
+        if h.is_empty() {
+            return Self::default();
+        }
+        Self {
+            count: h.len(),
+            p50: h.value_at_quantile(0.5),
+            p90: h.value_at_quantile(0.9),
+            p99: h.value_at_quantile(0.99),
+            p999: h.value_at_quantile(0.999),
+            max: h.max(),
+        }
+    }
+}
+
+/// A node's report as it crosses the process boundary.
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct NodeSummary {
+    pub id: String,
+    pub stage: String,
+    pub received: u64,
+    pub sent: u64,
+    pub dropped: u64,
+    pub restarts: u32,
+    pub service_us: Quantiles,
+    /// Live command sink only.
+    pub commands: Option<u64>,
+    pub latency_us: Option<Quantiles>,
+    pub lag_frames: Option<u32>,
+    pub trajectory: Option<String>,
+    /// Batch plan sink only: the summary lines it printed.
+    pub summary: Option<String>,
+}
+
+impl NodeSummary {
+    pub fn from_report(r: &NodeReport, sink: Option<&SinkOutcome>) -> Self {
+        let mut s = NodeSummary {
+            id: r.id.clone(),
+            stage: r.kind.name().to_string(),
+            received: r.received,
+            sent: r.sent,
+            dropped: r.dropped,
+            restarts: 0,
+            service_us: Quantiles::of(&r.service_us),
+            ..NodeSummary::default()
+        };
+        match sink {
+            Some(SinkOutcome::Live {
+                commands,
+                latency_us,
+                lag_frames,
+                trajectory,
+            }) => {
+                s.commands = Some(*commands);
+                s.latency_us = Some(Quantiles::of(latency_us));
+                s.lag_frames = Some(*lag_frames);
+                s.trajectory = trajectory.as_ref().map(|p| p.display().to_string());
+            }
+            Some(SinkOutcome::Batch(summary)) => {
+                s.summary = Some(crate::replay::summary_text(summary))
+            }
+            None => {}
+        }
+        s
+    }
+
+    pub fn write(&self, path: &Path) -> std::io::Result<()> {
+        let text = toml::to_string(self).map_err(std::io::Error::other)?;
+        crate::output::write_atomic(path, text.as_bytes())
+    }
+
+    pub fn read(path: &Path) -> Option<Self> {
+        toml::from_str(&std::fs::read_to_string(path).ok()?).ok()
+    }
+}
+
+/// How children are started and watched.
+#[derive(Clone, Debug)]
+pub struct Supervision {
+    /// The `mimic` executable.
+    pub exe: PathBuf,
+    /// Arguments that make a child load the same pipeline (file and `--set`s).
+    pub pipeline_args: Vec<String>,
+    pub max_restarts: u32,
+    pub first_backoff: Duration,
+    pub grace: Duration,
+    /// Where children write their reports.
+    pub report_dir: PathBuf,
+}
+
+struct Managed {
+    id: String,
+    child: Option<Child>,
+    restarts: u32,
+    done: bool,
+    next_start: Option<Instant>,
+    report: PathBuf,
+}
+
+fn spawn(sup: &Supervision, id: &str, domain: &str, report: &Path) -> Result<Child, RunError> {
+    let mut cmd = Command::new(&sup.exe);
+    cmd.arg("node")
+        .args(&sup.pipeline_args)
+        .args(["--node", id, "--domain", domain, "--report"])
+        .arg(report)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit());
+    let mut child = cmd.spawn().map_err(|e| RunError::Other {
+        node: id.to_string(),
+        reason: format!("cannot start {}: {e}", sup.exe.display()),
+    })?;
+    // Wait for "ready" (ports created) so that upstream nodes start after it.
+    let Some(out) = child.stdout.take() else {
+        return Ok(child);
+    };
+    let (tx, rx) = crossbeam_channel::bounded(1);
+    std::thread::spawn(move || {
+        let mut lines = BufReader::new(out).lines();
+        let ready = matches!(lines.next(), Some(Ok(l)) if l.trim() == "ready");
+        let _ = tx.send(ready);
+        // Keep draining so the child never blocks on a full pipe.
+        for _ in lines {}
+    });
+    match rx.recv_timeout(Duration::from_secs(20)) {
+        Ok(true) => Ok(child),
+        _ => {
+            let _ = child.kill();
+            let status = child.wait().ok();
+            Err(RunError::Other {
+                node: id.to_string(),
+                reason: format!(
+                    "did not start (exit status {})",
+                    status
+                        .map(|s| s.to_string())
+                        .unwrap_or_else(|| "unknown".into())
+                ),
+            })
+        }
+    }
+}
+
+fn terminate(children: &mut [Managed], grace: Duration) {
+    for m in children.iter_mut() {
+        if let Some(c) = m.child.as_mut() {
+            // SAFETY: kill(2) on a pid we spawned and have not reaped; at worst
+            // the process has exited and the signal is ignored.
+            unsafe {
+                libc::kill(c.id() as libc::pid_t, libc::SIGTERM);
+            }
+        }
+    }
+    let deadline = Instant::now() + grace;
+    for m in children.iter_mut() {
+        if let Some(mut c) = m.child.take() {
+            loop {
+                match c.try_wait() {
+                    Ok(Some(_)) => break,
+                    Ok(None) if Instant::now() < deadline => {
+                        std::thread::sleep(Duration::from_millis(10))
+                    }
+                    _ => {
+                        let _ = c.kill();
+                        let _ = c.wait();
+                        break;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Runs `p` with one child process per node until the sink finishes, the
+/// stop flag is set, or a node fails too often.
+pub fn run_processes(
+    p: &Pipeline,
+    opts: &RunOptions,
+    sup: &Supervision,
+) -> Result<Vec<NodeSummary>, RunError> {
+    super::runtime::cleanup_stale(&opts.domain);
+    std::fs::create_dir_all(&sup.report_dir).map_err(|e| RunError::Other {
+        node: "supervisor".into(),
+        reason: format!("cannot create {}: {e}", sup.report_dir.display()),
+    })?;
+    let mut nodes: Vec<Managed> = p
+        .nodes
+        .iter()
+        .rev()
+        .map(|n| Managed {
+            id: n.id.clone(),
+            child: None,
+            restarts: 0,
+            done: false,
+            next_start: None,
+            report: sup.report_dir.join(format!("{}.toml", n.id)),
+        })
+        .collect();
+    for m in nodes.iter_mut() {
+        let _ = std::fs::remove_file(&m.report);
+        match spawn(sup, &m.id, &opts.domain, &m.report) {
+            Ok(c) => m.child = Some(c),
+            Err(e) => {
+                terminate(&mut nodes, sup.grace);
+                return Err(e);
+            }
+        }
+    }
+    let is_sink = |id: &str| p.node(id).is_some_and(|n| n.kind.output().is_none());
+    let outcome = loop {
+        if opts.stop.load(Ordering::Acquire) || crate::signals::requested() {
+            break Ok(());
+        }
+        let mut sink_done = false;
+        let mut failure = None;
+        for m in nodes.iter_mut() {
+            if let Some(at) = m.next_start {
+                if Instant::now() >= at {
+                    m.next_start = None;
+                    super::runtime::cleanup_stale(&opts.domain);
+                    match spawn(sup, &m.id, &opts.domain, &m.report) {
+                        Ok(c) => m.child = Some(c),
+                        Err(e) => failure = Some(e),
+                    }
+                }
+                continue;
+            }
+            let Some(c) = m.child.as_mut() else { continue };
+            let Ok(Some(status)) = c.try_wait() else {
+                continue;
+            };
+            m.child = None;
+            if status.success() {
+                m.done = true;
+                sink_done |= is_sink(&m.id);
+                continue;
+            }
+            if m.restarts >= sup.max_restarts {
+                failure = Some(RunError::Other {
+                    node: m.id.clone(),
+                    reason: format!("failed {} times ({status}); giving up", m.restarts + 1),
+                });
+                break;
+            }
+            let backoff = sup.first_backoff * 2u32.saturating_pow(m.restarts);
+            m.restarts += 1;
+            tracing::warn!(node = %m.id, %status, restart = m.restarts, backoff_ms = backoff.as_millis() as u64, "node died; restarting");
+            m.next_start = Some(Instant::now() + backoff.min(Duration::from_secs(5)));
+        }
+        if let Some(e) = failure {
+            break Err(e);
+        }
+        if sink_done || nodes.iter().all(|m| m.done) {
+            break Ok(());
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    terminate(&mut nodes, sup.grace);
+    super::runtime::cleanup_stale(&opts.domain);
+    outcome?;
+    let mut summaries: Vec<NodeSummary> = nodes
+        .iter()
+        .rev()
+        .map(|m| {
+            let mut s = NodeSummary::read(&m.report).unwrap_or_else(|| NodeSummary {
+                id: m.id.clone(),
+                stage: p
+                    .node(&m.id)
+                    .map(|n| n.kind.name())
+                    .unwrap_or("")
+                    .to_string(),
+                ..NodeSummary::default()
+            });
+            s.restarts = m.restarts;
+            s
+        })
+        .collect();
+    summaries.sort_by_key(|s| p.nodes.iter().position(|n| n.id == s.id));
+    Ok(summaries)
+}
+
+/// Whether a stage kind ends a pipeline.
+pub fn is_sink(kind: StageKind) -> bool {
+    kind.output().is_none()
+}

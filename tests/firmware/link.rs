@@ -1,0 +1,800 @@
+//! The serial sink against the real firmware on the simulated ATmega328P
+//! (pacing, watchdog, corruption, cable pull, busy port), and against fake
+//! devices on pseudo-terminals (silent, noisy, wrong version).
+
+use std::io::{Read, Write};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use mimic::arm::Arm;
+use mimic::protocol::{
+    Decoder, FirmwareVersion, Frame, HelloReply, Message, MsgType, Outcome, PerJoint, Pulses,
+    PulseRange, Status, StatusFlags,
+};
+use mimic::serial_arm::{
+    play, LinkEvent, PlayError, PlayOptions, SerialArm, SerialArmError, SerialConfig, Sent,
+};
+use serialport::{SerialPort, TTYPort};
+
+use super::harness::*;
+
+fn default_limits() -> [PulseRange; 2] {
+    mimic::serial_arm::arm_limits(&Arm::default_arm())
+}
+
+/// 30 s of targets at 30 fps into the firmware: the sends keep to their
+/// absolute deadlines (mean lateness ≤ 1 ms, no drift), and every frame
+/// shows up as a pulse.
+#[test]
+fn pacing_30s_at_30fps_has_no_drift() {
+    if skip_without_firmware("pacing_30s_at_30fps_has_no_drift") {
+        return;
+    }
+    with_watchdog("pacing", Duration::from_secs(90), || {
+        let sim = Sim::start();
+        let mut arm = SerialArm::open(&sim.pty, default_limits(), &SerialConfig::default())
+            .expect("open the simulated arm");
+        let fps = 30.0;
+        let n = 900usize;
+        // A slow sweep with a distinct value every frame.
+        let cmds: Vec<[u16; 2]> = (0..n)
+            .map(|k| [600 + k as u16, 2400 - k as u16])
+            .collect();
+        arm.send_paced(
+            cmds.iter().enumerate().map(|(k, c)| (k as f64 / fps, *c)),
+            None,
+        )
+        .expect("paced sending");
+        let report = arm.finish().expect("final status");
+        let (stats, pulses) = sim.stop();
+        let per = periods(&pulses);
+
+        let l = &report.lateness;
+        let (head, tail) = l.head_tail_medians_s();
+        println!(
+            "pacing: {} frames over {:.3} s: lateness mean {:.3} ms, max {:.3} ms; median of the first/last 64 \
+             sends {:.3}/{:.3} ms, drift {:+.4} ms; ack round trip mean {:.2} ms, max {:.2} ms; \
+             device clock / host clock {:.5}",
+            l.count(),
+            l.span_s(),
+            l.mean_s() * 1e3,
+            l.max_s() * 1e3,
+            head * 1e3,
+            tail * 1e3,
+            l.drift_s() * 1e3,
+            report.ack_mean_s * 1e3,
+            report.ack_max_s * 1e3,
+            report.device_clock_ratio.unwrap_or(f64::NAN),
+        );
+        println!("pacing: {}", stats.line);
+        assert_eq!(report.sent, n as u64, "{report:?}");
+        assert_eq!(report.skipped, 0);
+        assert_eq!(report.acked, n as u64);
+        assert!(l.mean_s() <= 1e-3, "mean lateness {:.3} ms", l.mean_s() * 1e3);
+        assert!(
+            l.drift_s().abs() <= 1e-3,
+            "lateness drifted by {:.3} ms over 30 s",
+            l.drift_s() * 1e3
+        );
+        let dev = report.device.expect("device status");
+        assert_eq!(dev.bad_frames, 0);
+        assert_eq!(dev.clamped, 0);
+        assert_eq!(dev.seq_gaps, 0);
+
+        // Every frame produced its pulse, in order; in simulated time the
+        // k-th distinct pulse appears k/fps after the first (within the
+        // 20 ms PWM period and the output latch).
+        let found = match_commands(&cmds, &per).unwrap_or_else(|k| {
+            panic!("frame {k} ({:?}) never appeared as a pulse", cmds[k])
+        });
+        assert_eq!(found.len(), n);
+        let t0 = per[found[0]].t_us as f64;
+        let offsets: Vec<f64> = found
+            .iter()
+            .enumerate()
+            .map(|(k, &i)| (per[i].t_us as f64 - t0) * 1e-6 - k as f64 / fps)
+            .collect();
+        let (mean_off, _) = mean_max(&offsets);
+        let first_half = mean_max(&offsets[..n / 2]).0;
+        let second_half = mean_max(&offsets[n / 2..]).0;
+        let worst = offsets.iter().map(|o| (o - mean_off).abs()).fold(0.0, f64::max);
+        println!(
+            "pacing: pulses vs schedule in simulated time: mean offset {:.1} ms, worst deviation {:.1} ms, \
+             second half − first half {:+.2} ms",
+            mean_off * 1e3,
+            worst * 1e3,
+            (second_half - first_half) * 1e3
+        );
+        // Drift in the device's time base would show as a difference
+        // between the halves; the sim slipping behind wall time too.
+        if stats.slips == 0 {
+            assert!(
+                (second_half - first_half).abs() < 10e-3,
+                "pulses drift against the schedule: {:+.2} ms",
+                (second_half - first_half) * 1e3
+            );
+        }
+    });
+}
+
+/// Stop sending in the middle of a (speed-limited) slew: the firmware holds
+/// the position from at most 250 ms after the last target on, reports the
+/// watchdog, and moves on when targets come again.
+#[test]
+fn watchdog_holds_and_resumes() {
+    if skip_without_firmware("watchdog_holds_and_resumes") {
+        return;
+    }
+    with_watchdog("watchdog", Duration::from_secs(60), || {
+        let sim = Sim::start();
+        let cfg = SerialConfig {
+            watchdog_ms: 250,
+            max_step_us: 4, // 800 µs takes 200 periods = 4 s
+            ..SerialConfig::default()
+        };
+        let events = Arc::new(Mutex::new(Vec::new()));
+        let mut arm = SerialArm::open(&sim.pty, default_limits(), &cfg).expect("open");
+        let ev = Arc::clone(&events);
+        arm.set_observer(move |e| ev.lock().expect("events").push(e.clone()));
+        let fps = 30.0;
+        // 1 s at the start position, then one far target and silence.
+        arm.send_paced((0..30).map(|k| (k as f64 / fps, [1500u16, 1500u16])), None)
+            .expect("send");
+        arm.send_target([2300, 900]).expect("send the far target");
+        let acked = wait_acked(&mut arm);
+        let t_last = acked.time_us;
+        std::thread::sleep(Duration::from_millis(1000));
+        let held = arm.request_status().expect("status during the pause");
+        assert!(held.flags.watchdog(), "status must report the watchdog: {held:?}");
+        assert!(held.flags.active() && !held.flags.slewing(), "{held:?}");
+        // Resume for 1 s.
+        let resumed = arm.send_target([2300, 900]).expect("resume");
+        assert!(matches!(resumed, Sent::Frame(_)));
+        let t_resume = wait_acked(&mut arm).time_us;
+        arm.send_paced((1..30).map(|k| (k as f64 / fps, [2300u16, 900u16])), None)
+            .expect("send");
+        let after = arm.request_status().expect("status after resuming");
+        assert!(!after.flags.watchdog(), "{after:?}");
+        let report = arm.finish().expect("finish");
+        let (_, pulses) = sim.stop();
+        let per = periods(&pulses);
+
+        // The device clock runs from Timer1's start, a few hundred µs after
+        // reset; the pulse times are simulated time since reset.
+        let during: Vec<&Period> = per
+            .iter()
+            .filter(|p| p.t_us > u64::from(t_last) && p.t_us < u64::from(t_resume))
+            .collect();
+        assert!(during.len() > 40, "{} periods in the pause", during.len());
+        let last = during.last().expect("pulses").whole_us();
+        // From where on did the output stay constant?
+        let hold_from = during
+            .iter()
+            .rposition(|p| p.whole_us() != last)
+            .map_or(during[0].t_us, |i| during[i + 1].t_us);
+        let hold_after_ms = (hold_from as f64 - f64::from(t_last)) / 1000.0;
+        println!(
+            "watchdog: last target at device t = {:.3} s, output holds at {:?} from {:.1} ms later; \
+             status flags {:#04x}, {} watchdog report(s); resumed at t = {:.3} s",
+            f64::from(t_last) * 1e-6,
+            last,
+            hold_after_ms,
+            held.flags.0,
+            report.watchdog_reports,
+            f64::from(t_resume) * 1e-6
+        );
+        assert!(hold_after_ms <= 250.0, "held only {hold_after_ms:.1} ms after the last target");
+        assert!(
+            last[0] > 1500 && last[0] < 2300 && last[1] < 1500 && last[1] > 900,
+            "should freeze mid-slew, holds {last:?}"
+        );
+        assert_eq!(report.watchdog_reports, 1);
+        assert!(events
+            .lock()
+            .expect("events")
+            .iter()
+            .any(|e| matches!(e, LinkEvent::WatchdogTripped { .. })));
+        // Motion resumes: after the resume the output moves on toward 2300.
+        let moved: Vec<[u16; 2]> = per
+            .iter()
+            .filter(|p| p.t_us > u64::from(t_resume) + 45_000)
+            .map(Period::whole_us)
+            .collect();
+        assert!(moved.len() > 10);
+        assert!(moved[0][0] > last[0] && moved.last().expect("pulses")[0] > moved[0][0], "{moved:?}");
+    });
+}
+
+/// Waits for the acknowledgement of the last sent target.
+fn wait_acked(arm: &mut SerialArm) -> Status {
+    let until = Instant::now() + Duration::from_secs(2);
+    while arm.report().acked < arm.report().sent {
+        assert!(Instant::now() < until, "no acknowledgement");
+        std::thread::sleep(Duration::from_millis(1));
+        arm.poll();
+    }
+    arm.report().device.expect("status")
+}
+
+/// A minimal host written against the raw protocol, for sending what the
+/// real sink never would: noise and damaged frames.
+struct RawHost {
+    port: TTYPort,
+    decoder: Decoder,
+    seq: u16,
+    sent: Vec<u8>,
+}
+
+impl RawHost {
+    fn open(path: &str) -> RawHost {
+        let port = serialport::new(path, 115_200)
+            .timeout(Duration::from_millis(20))
+            .open_native()
+            .expect("open pty");
+        RawHost {
+            port,
+            decoder: Decoder::new(),
+            seq: 0,
+            sent: Vec::new(),
+        }
+    }
+
+    fn raw(&mut self, bytes: &[u8]) {
+        self.port.write_all(bytes).expect("write");
+        self.sent.extend_from_slice(bytes);
+    }
+
+    fn frame(&mut self, msg: Message) -> Vec<u8> {
+        self.seq = self.seq.wrapping_add(1);
+        Frame::new(self.seq, msg).to_wire().expect("encode")
+    }
+
+    fn send(&mut self, msg: Message) {
+        let w = self.frame(msg);
+        self.raw(&w);
+    }
+
+    /// Reads frames until `want` matches one or `timeout` passes.
+    fn expect(&mut self, timeout: Duration, want: impl Fn(&Frame) -> bool) -> Frame {
+        let until = Instant::now() + timeout;
+        let mut buf = [0u8; 256];
+        while Instant::now() < until {
+            let n = match self.port.read(&mut buf) {
+                Ok(n) => n,
+                Err(e) if e.kind() == std::io::ErrorKind::TimedOut => continue,
+                Err(e) => panic!("read: {e}"),
+            };
+            for &b in &buf[..n] {
+                if let Some(Ok(f)) = self.decoder.push(b) {
+                    if want(&f) {
+                        return f;
+                    }
+                }
+            }
+        }
+        panic!("no matching frame within {timeout:?}");
+    }
+
+    fn status(&mut self) -> Status {
+        self.send(Message::StatusRequest);
+        let seq = self.seq;
+        match self.expect(Duration::from_secs(2), |f| f.seq == seq).msg {
+            Message::Status(s) => s,
+            other => panic!("{other:?}"),
+        }
+    }
+}
+
+/// Noise between frames and damaged frames: the firmware stays in step,
+/// counts every bad frame, and no pulse ever reflects a damaged one.
+#[test]
+fn corrupted_frames_are_counted_and_never_acted_on() {
+    if skip_without_firmware("corrupted_frames_are_counted_and_never_acted_on") {
+        return;
+    }
+    with_watchdog("corruption", Duration::from_secs(60), || {
+        let sim = Sim::start();
+        let mut host = RawHost::open(&sim.pty);
+        host.send(Message::Hello { version: 1 });
+        let s = host.seq;
+        host.expect(Duration::from_secs(2), |f| f.seq == s);
+        let limits = default_limits();
+        host.send(Message::Config(mimic::protocol::Config {
+            watchdog_ms: 1000,
+            max_step_us: 0,
+            limits: PerJoint::from(limits),
+        }));
+        let s = host.seq;
+        host.expect(Duration::from_secs(2), |f| f.seq == s);
+
+        // A deterministic generator, so a failure can be reproduced.
+        let mut state = 0x2545_F491_4F6C_DD1Du64;
+        let mut rnd = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        let mut valid = Vec::new();
+        let mut damaged = 0u32;
+        let start = Instant::now();
+        for k in 0..90u16 {
+            let target = [1000 + 7 * k, 2000 - 7 * k];
+            valid.push(target);
+            host.send(Message::Target(Pulses::from(target)));
+            // Noise: 1..40 random bytes, about one in eight a zero.
+            let len = 1 + (rnd() % 40) as usize;
+            let noise: Vec<u8> = (0..len)
+                .map(|_| {
+                    let r = rnd();
+                    if r % 8 == 0 {
+                        0
+                    } else {
+                        (r >> 8) as u8
+                    }
+                })
+                .collect();
+            host.raw(&noise);
+            // Every third frame, a target with tell-tale values, damaged:
+            // one byte changed, or cut short.
+            if k % 3 == 1 {
+                let mut w = host.frame(Message::Target(Pulses::from([2222, 777])));
+                if k % 2 == 0 {
+                    let i = 1 + (rnd() as usize) % (w.len() - 2);
+                    let v = (rnd() % 255) as u8 + 1;
+                    w[i] = if w[i] == v { v.wrapping_add(1).max(1) } else { v };
+                } else {
+                    let cut = 2 + (rnd() as usize) % (w.len() - 3);
+                    w.truncate(cut);
+                    w.push(0);
+                }
+                host.raw(&w);
+                damaged += 1;
+            }
+            let deadline = start + Duration::from_secs_f64(f64::from(k + 1) / 30.0);
+            std::thread::sleep(deadline.saturating_duration_since(Instant::now()));
+        }
+        std::thread::sleep(Duration::from_millis(100));
+        let st = host.status();
+        // What the firmware should have counted: our own decoder over exactly
+        // the bytes sent (the C and Rust decoders agree on the vectors).
+        let mut reference = Decoder::new();
+        let (mut bad, mut intact) = (0u16, 0usize);
+        reference.feed(&host.sent, |r| match r {
+            Ok(_) => intact += 1,
+            Err(e) if e.is_corruption() => bad += 1,
+            Err(e) => panic!("noise made an intact frame: {e}"),
+        });
+        let (_, pulses) = sim.stop();
+        let per = periods(&pulses);
+        println!(
+            "corruption: {} bytes sent, {} valid targets, {} damaged frames; reference decoder: {} bad frames; \
+             firmware: {} bad, {} rejected, {} seq gaps, {} clamped",
+            host.sent.len(),
+            valid.len(),
+            damaged,
+            bad,
+            st.bad_frames,
+            st.rejected,
+            st.seq_gaps,
+            st.clamped
+        );
+        assert_eq!(intact, 2 + valid.len() + 1, "hello, config, targets, status request");
+        assert_eq!(st.bad_frames, bad, "firmware and reference disagree on bad frames");
+        assert!(u32::from(bad) >= 90 + damaged - 10, "too few bad frames: {bad}");
+        assert_eq!(st.rejected, 0);
+        // Each damaged frame used a seq number: the next valid one is a gap.
+        assert_eq!(u32::from(st.seq_gaps), damaged);
+        assert!(per.iter().all(|p| p.whole_us() != [2222, 777] && p.whole_us()[0] != 2222));
+        for p in &per {
+            assert!(valid.contains(&p.whole_us()), "pulse {:?} was never commanded", p.us);
+        }
+        let found = match_commands(&valid, &per)
+            .unwrap_or_else(|k| panic!("target {k} ({:?}) never output", valid[k]));
+        assert_eq!(found.len(), valid.len());
+    });
+}
+
+/// The cable is pulled mid-run (the simulator closes the pty while the chip
+/// keeps running) and plugged in again a second later as a new pty that the
+/// port name (a symlink, like /dev/serial/by-id/…) points to: the host
+/// reports the loss, skips the frames whose time passed, reconnects and goes
+/// on; the arm held meanwhile.
+#[test]
+fn reconnects_after_the_cable_is_pulled() {
+    if skip_without_firmware("reconnects_after_the_cable_is_pulled") {
+        return;
+    }
+    with_watchdog("reconnect", Duration::from_secs(60), || {
+        let mut sim = Sim::start();
+        let link = sim.dir.path().join("arm");
+        std::os::unix::fs::symlink(&sim.pty, &link).expect("symlink");
+        let port = link.to_string_lossy().into_owned();
+        let events = Arc::new(Mutex::new(Vec::<(Instant, LinkEvent)>::new()));
+        let mut arm = SerialArm::open(&port, default_limits(), &SerialConfig::default())
+            .expect("open");
+        let ev = Arc::clone(&events);
+        arm.set_observer(move |e| ev.lock().expect("events").push((Instant::now(), e.clone())));
+
+        let fps = 30.0;
+        let n = 150usize; // 5 s
+        let cmds: Vec<[u16; 2]> = (0..n).map(|k| [800 + 5 * k as u16, 2200 - 5 * k as u16]).collect();
+        let pid = sim.pid();
+        let unplugger = std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_millis(1500));
+            // SAFETY: kill(2) on the simulator's pid, which the test keeps
+            // running (and unreaped) until after this thread is joined.
+            unsafe { libc::kill(pid, libc::SIGUSR1) };
+            std::thread::sleep(Duration::from_millis(1000));
+            // SAFETY: as above.
+            unsafe { libc::kill(pid, libc::SIGUSR2) };
+        });
+        let started = Instant::now();
+        let sender = std::thread::scope(|s| {
+            let h = s.spawn(|| {
+                arm.send_paced(cmds.iter().enumerate().map(|(k, c)| (k as f64 / fps, *c)), None)
+            });
+            // The new pty is announced on the simulator's stdout; repoint
+            // the link atomically, as udev does.
+            let new_pty = sim.next_pty(Duration::from_secs(10));
+            let tmp = link.with_extension("new");
+            std::os::unix::fs::symlink(&new_pty, &tmp).expect("symlink");
+            std::fs::rename(&tmp, &link).expect("rename symlink");
+            h.join().expect("sender thread")
+        });
+        sender.expect("paced sending survives the outage");
+        let _ = unplugger.join();
+        let elapsed = started.elapsed();
+        let report = arm.finish().expect("finish after reconnecting");
+        let (_, pulses) = sim.stop();
+        let per = periods(&pulses);
+
+        let ev = events.lock().expect("events").clone();
+        println!("reconnect: run took {:.2} s; events:", elapsed.as_secs_f64());
+        for (t, e) in &ev {
+            println!("  +{:.3} s {e:?}", t.duration_since(started).as_secs_f64());
+        }
+        println!(
+            "reconnect: sent {}, skipped {}, outages {:?}",
+            report.sent, report.skipped, report.outages
+        );
+        assert!(ev.iter().any(|(_, e)| matches!(e, LinkEvent::Lost { .. })));
+        assert!(ev.iter().any(|(_, e)| matches!(e, LinkEvent::Reconnected { .. })));
+        assert_eq!(report.outages.len(), 1);
+        let outage = &report.outages[0];
+        assert!(outage.duration > Duration::from_millis(800), "{outage:?}");
+        assert_eq!(report.sent + report.skipped, n as u64);
+        assert!(report.skipped >= 20, "{} frames skipped", report.skipped);
+        let dev = report.device.expect("status");
+        assert!(dev.watchdog_trips >= 1, "the firmware should have held: {dev:?}");
+        // The pulses: an ordered subset of the commands with one hole, the
+        // outage, during which the output held one position.
+        for p in &per {
+            assert!(cmds.contains(&p.whole_us()), "{:?} never commanded", p.us);
+        }
+        let idx: Vec<usize> = {
+            let mut v: Vec<usize> = per
+                .iter()
+                .filter_map(|p| cmds.iter().position(|c| *c == p.whole_us()))
+                .collect();
+            v.dedup();
+            v
+        };
+        assert!(idx.windows(2).all(|w| w[0] < w[1]), "out of order: {idx:?}");
+        let hole = idx
+            .windows(2)
+            .map(|w| w[1] - w[0])
+            .max()
+            .unwrap_or(0);
+        let longest_hold = longest_constant_run(&per);
+        println!(
+            "reconnect: largest jump in the commanded sequence {hole} frames; longest hold {:.2} s",
+            longest_hold as f64 * 20e-3
+        );
+        assert!(hole >= 20, "no outage visible in the pulses");
+        assert!(longest_hold as f64 * 0.02 >= 0.8, "the arm did not hold through the outage");
+    });
+}
+
+fn longest_constant_run(per: &[Period]) -> usize {
+    let mut best = 0;
+    let mut run = 0;
+    for w in per.windows(2) {
+        if w[0].whole_us() == w[1].whole_us() {
+            run += 1;
+            best = best.max(run);
+        } else {
+            run = 0;
+        }
+    }
+    best + 1
+}
+
+/// A second opener of the same port gets a clear "busy" error.
+#[test]
+fn busy_port_is_refused() {
+    if skip_without_firmware("busy_port_is_refused") {
+        return;
+    }
+    with_watchdog("busy", Duration::from_secs(30), || {
+        let sim = Sim::start();
+        let arm = SerialArm::open(&sim.pty, default_limits(), &SerialConfig::default())
+            .expect("first open");
+        let e = SerialArm::open(&sim.pty, default_limits(), &SerialConfig::default())
+            .expect_err("second open");
+        println!("busy: {e}");
+        assert!(matches!(e, SerialArmError::PortBusy { .. }), "{e:?}");
+        assert!(e.to_string().contains(&sim.pty));
+        drop(arm);
+        // Released on drop: a new session works.
+        SerialArm::open(&sim.pty, default_limits(), &SerialConfig::default())
+            .expect("open again after the first closed");
+        sim.stop();
+    });
+}
+
+/// A trajectory with an out-of-range pulse is refused before the port is
+/// even opened: the simulated chip receives nothing and never pulses.
+#[test]
+fn out_of_limit_trajectory_is_refused_before_anything_moves() {
+    if skip_without_firmware("out_of_limit_trajectory_is_refused_before_anything_moves") {
+        return;
+    }
+    with_watchdog("limits", Duration::from_secs(30), || {
+        let sim = Sim::start();
+        let path = sim.dir.path().join("trajectory.csv");
+        std::fs::write(&path, trajectory_csv(&[(0.0, [1500, 1500]), (0.033, [1500, 2600])]))
+            .expect("write");
+        let e = play(&path, &Arm::default_arm(), &sim.pty, &PlayOptions::default(), None, None)
+            .expect_err("out of limits");
+        println!("limits: {e}");
+        assert!(matches!(e, PlayError::OutOfLimits { frame: 1, pulse_us: 2600, .. }), "{e:?}");
+        std::thread::sleep(Duration::from_millis(300));
+        let (stats, pulses) = sim.stop();
+        assert!(pulses.is_empty(), "{} pulses", pulses.len());
+        assert_eq!(stats.bytes_in, 0, "{}", stats.line);
+    });
+}
+
+/// `play` at double speed: 4 s recorded at 15 fps are played in 2 s (at
+/// 30 fps: above the servos' 50 Hz some frames could never be output).
+#[test]
+fn play_honours_speed() {
+    if skip_without_firmware("play_honours_speed") {
+        return;
+    }
+    with_watchdog("speed", Duration::from_secs(30), || {
+        let sim = Sim::start();
+        let path = sim.dir.path().join("trajectory.csv");
+        let rows: Vec<(f64, [u16; 2])> = (0..60)
+            .map(|k| (k as f64 / 15.0, [900 + 10 * k as u16, 2100 - 10 * k as u16]))
+            .collect();
+        std::fs::write(&path, trajectory_csv(&rows)).expect("write");
+        let opts = PlayOptions {
+            speed: 2.0,
+            ..PlayOptions::default()
+        };
+        let report = play(&path, &Arm::default_arm(), &sim.pty, &opts, None, None).expect("play");
+        let (_, pulses) = sim.stop();
+        let per = periods(&pulses);
+        let cmds: Vec<[u16; 2]> = rows.iter().map(|r| r.1).collect();
+        let found = match_commands(&cmds, &per).unwrap_or_else(|k| panic!("frame {k} missing"));
+        let span_s = (per[found[59]].t_us - per[found[0]].t_us) as f64 * 1e-6;
+        println!(
+            "speed: 60 frames recorded over 3.933 s played at 2x in {span_s:.3} s of simulated time; lateness mean {:.3} ms",
+            report.lateness.mean_s() * 1e3
+        );
+        assert_eq!(report.sent, 60);
+        assert!((span_s - 59.0 / 30.0).abs() < 0.06, "{span_s}");
+    });
+}
+
+/// A trajectory file with the fixed columns of `mimic::trajectory`.
+pub fn trajectory_csv(rows: &[(f64, [u16; 2])]) -> String {
+    let mut s = format!("{},{}\n", mimic::trajectory::HEADER, mimic::trajectory::EXTRA);
+    for (k, (t, p)) in rows.iter().enumerate() {
+        s.push_str(&format!("{k},{t:.6},1,,,1,,,,,,,{},{},,,,,\n", p[0], p[1]));
+    }
+    s
+}
+
+#[test]
+fn trajectory_without_pulse_columns_is_refused_before_opening_the_port() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let path = dir.path().join("t.csv");
+    std::fs::write(&path, "frame,t_s,detected\n0,0.0,1\n").expect("write");
+    // The port does not exist either; the file is checked first.
+    let e = play(&path, &Arm::default_arm(), "/dev/mimic-no-such-port", &PlayOptions::default(), None, None)
+        .expect_err("bad file");
+    assert!(matches!(e, PlayError::Trajectory(_)), "{e:?}");
+    assert!(e.to_string().contains("t.csv"), "{e}");
+    let e = play(
+        &path,
+        &Arm::default_arm(),
+        "/dev/null",
+        &PlayOptions {
+            speed: 0.0,
+            ..PlayOptions::default()
+        },
+        None,
+        None,
+    )
+    .expect_err("bad speed");
+    assert!(matches!(e, PlayError::Speed { .. }));
+}
+
+#[test]
+fn missing_port_is_named() {
+    let e = SerialArm::open("/dev/ttyMIMIC9", default_limits(), &SerialConfig::default())
+        .expect_err("missing");
+    assert_eq!(
+        e.to_string(),
+        "serial port /dev/ttyMIMIC9 does not exist (is the arm plugged in? `mimic ports` lists the ports)"
+    );
+}
+
+/// A fake device on a pseudo-terminal: `answer` maps each frame the host
+/// sends to the bytes to reply (or none).
+fn fake_device(
+    mut answer: impl FnMut(&Frame) -> Option<Vec<u8>> + Send + 'static,
+    noise: bool,
+) -> (String, Arc<AtomicBool>, std::thread::JoinHandle<usize>) {
+    let (mut master, slave) = TTYPort::pair().expect("pty pair");
+    let name = slave.name().expect("pty name");
+    let stop = Arc::new(AtomicBool::new(false));
+    let stop2 = Arc::clone(&stop);
+    master.set_timeout(Duration::from_millis(10)).expect("timeout");
+    let h = std::thread::spawn(move || {
+        // Closing the last slave descriptor removes /dev/pts/N: keep one.
+        let _slave = slave;
+        let mut dec = Decoder::new();
+        let mut buf = [0u8; 256];
+        let mut received = 0usize;
+        let mut x = 0x1234_5678u32;
+        while !stop2.load(Ordering::Relaxed) {
+            if noise {
+                // What a device at another baud rate looks like: bytes, but
+                // never a frame.
+                let junk: Vec<u8> = (0..16)
+                    .map(|_| {
+                        x = x.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                        (x >> 24) as u8 | 1
+                    })
+                    .collect();
+                let _ = master.write_all(&junk);
+            }
+            match master.read(&mut buf) {
+                Ok(n) => {
+                    received += n;
+                    for &b in &buf[..n] {
+                        if let Some(Ok(f)) = dec.push(b) {
+                            if let Some(reply) = answer(&f) {
+                                let _ = master.write_all(&reply);
+                            }
+                        }
+                    }
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
+                Err(_) => break,
+            }
+        }
+        received
+    });
+    (name, stop, h)
+}
+
+fn hello_reply(seq: u16, version: u8) -> Vec<u8> {
+    Frame::new(
+        seq,
+        Message::HelloReply(HelloReply {
+            version,
+            firmware: FirmwareVersion {
+                major: 9,
+                minor: 9,
+                patch: 9,
+            },
+            joints: 2,
+            period_us: 20000,
+            min_us: 400,
+            max_us: 2600,
+            watchdog_max_ms: 10000,
+        }),
+    )
+    .to_wire()
+    .expect("encode")
+}
+
+#[test]
+fn silent_device_fails_the_handshake_within_its_timeout() {
+    with_watchdog("silent", Duration::from_secs(30), || {
+        let (port, stop, h) = fake_device(|_| None, false);
+        let t = Instant::now();
+        let e = SerialArm::open(&port, default_limits(), &SerialConfig::default())
+            .expect_err("no answer");
+        let took = t.elapsed();
+        stop.store(true, Ordering::Relaxed);
+        let received = h.join().expect("fake device");
+        println!("silent device: {e} (after {:.2} s; {received} bytes of HELLOs)", took.as_secs_f64());
+        assert!(
+            matches!(e, SerialArmError::NoAnswer { noise_bytes: 0, baud: 115_200, waited, .. } if waited >= Duration::from_secs(2)),
+            "{e:?}"
+        );
+        assert!(e.to_string().contains("is the mimic firmware flashed"), "{e}");
+        assert!(received > 10, "the host should have kept asking");
+    });
+}
+
+#[test]
+fn noisy_device_suggests_a_wrong_baud_rate() {
+    with_watchdog("noisy", Duration::from_secs(30), || {
+        let (port, stop, h) = fake_device(|_| None, true);
+        let cfg = SerialConfig {
+            baud: 9600,
+            ..SerialConfig::default()
+        };
+        let e = SerialArm::open(&port, default_limits(), &cfg).expect_err("noise only");
+        stop.store(true, Ordering::Relaxed);
+        let _ = h.join();
+        println!("noisy device: {e}");
+        assert!(matches!(e, SerialArmError::NoAnswer { noise_bytes, .. } if noise_bytes > 0), "{e:?}");
+        assert!(e.to_string().contains("wrong baud rate"), "{e}");
+        assert!(e.to_string().contains("9600 baud"), "{e}");
+    });
+}
+
+#[test]
+fn firmware_version_mismatch_is_refused() {
+    with_watchdog("version", Duration::from_secs(30), || {
+        let (port, stop, h) = fake_device(
+            |f| matches!(f.msg, Message::Hello { .. }).then(|| hello_reply(f.seq, 99)),
+            false,
+        );
+        let e = SerialArm::open(&port, default_limits(), &SerialConfig::default())
+            .expect_err("mismatch");
+        stop.store(true, Ordering::Relaxed);
+        let _ = h.join();
+        println!("version mismatch: {e}");
+        assert!(matches!(e, SerialArmError::VersionMismatch { device: 99, host: 1, .. }), "{e:?}");
+        assert!(e.to_string().contains("9.9.9"));
+    });
+}
+
+#[test]
+fn refused_configuration_is_reported() {
+    with_watchdog("config", Duration::from_secs(30), || {
+        let (port, stop, h) = fake_device(
+            |f| match f.msg {
+                Message::Hello { .. } => Some(hello_reply(f.seq, 1)),
+                Message::Config(_) => Some(
+                    Frame::new(
+                        f.seq,
+                        Message::Status(Status {
+                            reply_to: MsgType::Config as u8,
+                            result: Outcome::BadValue,
+                            flags: StatusFlags(0),
+                            last_seq: 0,
+                            bad_frames: 0,
+                            rejected: 1,
+                            clamped: 0,
+                            seq_gaps: 0,
+                            watchdog_trips: 0,
+                            time_us: 0,
+                            out: Pulses::from([0, 0]),
+                        }),
+                    )
+                    .to_wire()
+                    .expect("encode"),
+                ),
+                _ => None,
+            },
+            false,
+        );
+        let e = SerialArm::open(&port, default_limits(), &SerialConfig::default())
+            .expect_err("refused");
+        stop.store(true, Ordering::Relaxed);
+        let _ = h.join();
+        assert!(matches!(e, SerialArmError::ConfigRefused { outcome: Outcome::BadValue, .. }), "{e:?}");
+        assert!(e.to_string().ends_with("refused the configuration: value out of range"), "{e}");
+    });
+}
