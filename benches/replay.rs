@@ -6,10 +6,7 @@
 use std::time::Instant;
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use mimic::arm::Arm;
-use mimic::detect::DetectConfig;
-use mimic::replay::{detect_video, plan, PlanConfig};
-use mimic::source::Trim;
+use mimic::pipeline::builtin::{replay, ReplayJob};
 use mimic::synth::{write_demo, Motion, SynthConfig};
 
 fn replay_720p(c: &mut Criterion) {
@@ -26,17 +23,13 @@ fn replay_720p(c: &mut Criterion) {
     };
     let truth = write_demo(&cfg, &video).unwrap();
     let duration = truth.len() as f64 / cfg.fps;
-    let arm = Arm::default_arm();
-    let run = || {
-        let (_, obs) = detect_video(
-            &video,
-            Trim::default(),
-            &DetectConfig::default(),
-            &mut |_| {},
-        )
-        .unwrap();
-        plan(&obs, &arm, &PlanConfig::default()).unwrap()
+    let job = ReplayJob {
+        video: video.clone(),
+        out: dir.join("out"),
+        ..ReplayJob::default()
     };
+    // The whole job as `mimic replay` runs it: decode, detect, stages 3–7, files.
+    let run = || replay(&job, None).unwrap();
     // One timed pass for a plain real-time factor next to criterion's statistics.
     let t = Instant::now();
     run();

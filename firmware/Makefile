@@ -7,6 +7,8 @@
 #   make -C firmware host-test    ... and run them on test/vectors.txt
 #   make -C firmware flash PORT=/dev/ttyACM0   upload with avrdude (Uno/Nano with optiboot)
 #   make -C firmware size         flash and RAM use
+#   make -C firmware arduino      compile the sketch as the Arduino IDE does (needs Debian's
+#                                 arduino-builder, arduino-core-avr, arduino-ctags; optional)
 #   make -C firmware clean
 #
 # Nothing here needs the Arduino IDE; the IDE opens mimic_arm/mimic_arm.ino.
@@ -45,7 +47,7 @@ SIM_LIBS   := $(SIMAVR_LIBS) -lutil
 HOST_CFLAGS := -O1 -g -std=c99 -Wall -Wextra -Werror -pedantic -I$(SRC)
 HOST_BUILD  := $(BUILD)/host
 
-.PHONY: all firmware sim host-build host-test flash size clean
+.PHONY: all firmware sim host-build host-test flash size arduino clean
 
 all: firmware sim
 
@@ -79,6 +81,21 @@ flash: $(BUILD)/mimic_arm.hex
 
 size: $(BUILD)/mimic_arm.elf
 	$(AVR_SIZE) -C --mcu=$(MCU) $< 2>/dev/null || $(AVR_SIZE) $<
+
+# Debian's arduino-builder ships the platform.txt it needs separately, and
+# Debian's Arduino core (1.8.7) expects DECIMAL_DIG from a newer avr-libc.
+ARDUINO_HW   ?= /usr/share/arduino/hardware/arduino
+ARDUINO_PLAT ?= /usr/share/arduino-builder/platform.txt
+ARDUINO_FQBN ?= arduino:avr:uno
+arduino: | $(BUILD)
+	rm -rf $(BUILD)/arduino-hw && mkdir -p $(BUILD)/arduino-hw $(BUILD)/arduino
+	ln -s $(ARDUINO_HW) $(BUILD)/arduino-hw/arduino
+	cp $(ARDUINO_PLAT) $(BUILD)/arduino-hw/platform.txt
+	arduino-builder -hardware $(BUILD)/arduino-hw -tools /usr/bin -fqbn $(ARDUINO_FQBN) \
+		-build-path $(abspath $(BUILD))/arduino -prefs=compiler.path=/usr/bin/ \
+		-prefs=compiler.cpp.extra_flags=-DDECIMAL_DIG=17 \
+		-prefs=tools.ctags.path=/usr/bin -prefs=tools.ctags.cmd.path=/usr/bin/arduino-ctags \
+		mimic_arm/mimic_arm.ino
 
 $(BUILD) $(HOST_BUILD):
 	mkdir -p $@

@@ -5,16 +5,16 @@ mod cli;
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::sync::Arc;
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use mimic::arm::Arm;
-use mimic::detect::DetectConfig;
 use mimic::outlier::Statistic;
-use mimic::output::Staged;
-use mimic::replay::{self, PlanConfig, Stopwatch, Summary};
+use mimic::pipeline::builtin::{self, ReplayJob};
+use mimic::replay::{self, PlanConfig, Summary};
 use mimic::source::{quiet_opencv_logs, Trim};
 use mimic::spline::Lambda;
 use mimic::synth::{self, Motion, SynthConfig};
@@ -163,10 +163,27 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("mimic: error: {e:#}");
+            eprintln!("mimic: error: {}", one_line(&e));
             ExitCode::FAILURE
         }
     }
+}
+
+/// The error and its causes on one line. Library errors often already quote
+/// their cause in their own message; a cause whose text is already there is
+/// not repeated. Line breaks inside messages (OpenCV's) become spaces.
+fn one_line(e: &anyhow::Error) -> String {
+    let mut out = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        if !out.contains(&text) {
+            if !out.is_empty() {
+                out.push_str(": ");
+            }
+            out.push_str(&text);
+        }
+    }
+    out.split_whitespace().collect::<Vec<_>>().join(" ")
 }
 
 fn load_arm(path: Option<&Path>) -> Result<Arm> {
@@ -209,47 +226,35 @@ fn progress_bar(len: u64, what: &str) -> ProgressBar {
     pb
 }
 
-/// The replay job into a staged output directory (committed by the caller).
-fn replay_into(staged: &Staged, video: &Path, trim: Trim, a: &PlanArgs) -> Result<Summary> {
-    let arm = load_arm(a.arm.as_deref())?;
+/// Runs the replay pipeline for `video` into `out`, with a progress bar.
+fn run_replay(video: &Path, trim: Trim, out: &Path, a: &PlanArgs) -> Result<Summary> {
+    // Flag problems with the command line before starting the pipeline.
     let cfg = plan_config(a)?;
-    let detect = DetectConfig {
+    let job = ReplayJob {
+        video: video.to_path_buf(),
+        trim,
+        out: out.to_path_buf(),
+        arm: a.arm.clone(),
         cascade: a.cascade.clone(),
-        ..DetectConfig::default()
+        outliers: Some(
+            match cfg.statistic {
+                Statistic::MeanStd => "mean_std",
+                Statistic::MedianMad => "median_mad",
+            }
+            .to_string(),
+        ),
+        k: Some(cfg.k),
+        lambda: a.lambda,
+        render: a.render,
     };
-    let clock = Stopwatch::start();
-    let expected = mimic::source::VideoSource::open(video, trim)?
-        .info()
-        .frame_count;
-    let pb = progress_bar(expected, "detect");
-    let (info, obs) = replay::detect_video(video, trim, &detect, &mut |n| pb.set_position(n))?;
+    let expected = mimic::source::VideoSource::open(video, trim)
+        .map(|s| s.info().frame_count)
+        .unwrap_or(0);
+    let pb = progress_bar(expected, "replay");
+    let bar = pb.clone();
+    let summary = builtin::replay(&job, Some(Arc::new(move |n| bar.set_position(n))));
     pb.finish_and_clear();
-    let detect_s = clock.seconds();
-    let plan = replay::plan(&obs, &arm, &cfg)?;
-    let plan_s = clock.seconds() - detect_s;
-
-    replay::write_outputs(staged, &plan, &info, &arm)?;
-    let wall_s = clock.seconds();
-    tracing::info!(
-        detect_s,
-        plan_s,
-        write_s = wall_s - detect_s - plan_s,
-        frames = obs.len(),
-        "replay timing"
-    );
-    if a.render {
-        let pb = progress_bar(obs.len() as u64, "render");
-        replay::render(staged, &plan, video, trim, &arm, &mut |n| pb.inc(n))?;
-        pb.finish_and_clear();
-    }
-    Ok(Summary {
-        video: info,
-        frames: obs.len(),
-        plan,
-        wall_s,
-        detect_s,
-        out_dir: staged.target().to_path_buf(),
-    })
+    Ok(summary?)
 }
 
 fn print_summary(s: &Summary) {
@@ -272,37 +277,50 @@ fn cmd_replay(a: ReplayArgs) -> Result<()> {
         from_s: a.from,
         to_s: a.to,
     };
-    // Fail on an unwritable output before decoding anything.
-    let staged = Staged::new(&out)?;
-    let summary = replay_into(&staged, &a.video, trim, &a.plan)?;
-    staged.commit()?;
+    let summary = run_replay(&a.video, trim, &out, &a.plan)?;
     print_summary(&summary);
     Ok(())
 }
 
 fn cmd_demo(a: DemoArgs) -> Result<()> {
-    let staged = Staged::new(&a.out)?;
     let cfg = SynthConfig {
         motion: a.motion,
         seconds: a.seconds,
         seed: a.seed,
         ..SynthConfig::default()
     };
-    let video = staged.path("demo.mp4");
+    // The demonstration is rendered beside the output and moved into it at
+    // the end, so the output directory still appears all at once.
+    let parent = a
+        .out
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    std::fs::create_dir_all(parent)
+        .with_context(|| format!("cannot write output directory {}", a.out.display()))?;
+    let scratch = tempdir_in(parent)?;
+    let video = scratch.join("demo.mp4");
     println!(
         "rendering a {:.0} s {} demonstration (seed {}) ...",
         a.seconds,
         a.motion.name(),
         a.seed
     );
-    let truth = synth::write_demo(&cfg, &video)?;
-    let summary = replay_into(&staged, &video, Trim::default(), &a.plan)?;
+    let result = (|| {
+        let truth = synth::write_demo(&cfg, &video)?;
+        let summary = run_replay(&video, Trim::default(), &a.out, &a.plan)?;
+        for f in ["demo.mp4", "demo.truth.csv"] {
+            std::fs::rename(scratch.join(f), a.out.join(f))
+                .with_context(|| format!("moving {f} into {}", a.out.display()))?;
+        }
+        Ok::<_, anyhow::Error>((truth, summary))
+    })();
+    let _ = std::fs::remove_dir_all(&scratch);
+    let (truth, summary) = result?;
     let acc = accuracy(&summary.plan, &truth, cfg.width as f64, cfg.height as f64);
-    staged.commit()?;
-    let video = a.out.join("demo.mp4");
     let summary = Summary {
         video: mimic::source::VideoInfo {
-            path: video,
+            path: a.out.join("demo.mp4"),
             ..summary.video
         },
         ..summary
@@ -313,6 +331,14 @@ fn cmd_demo(a: DemoArgs) -> Result<()> {
         acc.smooth_rmse_px, acc.smooth_rmse_pct, acc.raw_rmse_px
     );
     Ok(())
+}
+
+/// A fresh hidden directory inside `parent`.
+fn tempdir_in(parent: &Path) -> Result<PathBuf> {
+    let d = parent.join(format!(".mimic-demo-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir(&d).with_context(|| format!("cannot write {}", parent.display()))?;
+    Ok(d)
 }
 
 struct Accuracy {

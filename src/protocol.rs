@@ -667,7 +667,7 @@ impl Frame {
                 })
             }
             MsgType::Target => {
-                if body.is_empty() || body.len() > 2 * MAX_JOINTS || body.len() % 2 != 0 {
+                if body.is_empty() || body.len() > 2 * MAX_JOINTS || !body.len().is_multiple_of(2) {
                     return Err(bad_len);
                 }
                 Message::Target(read_pulses(body, 0, body.len() / 2))

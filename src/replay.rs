@@ -1,23 +1,20 @@
 //! The batch job: the paper's seven stages over a recorded video.
 //!
-//! [`detect_video`] runs stages 1–2 (decode and detect) with decoding on one
-//! thread and detection on another, connected by a small bounded channel that
-//! recycles frame buffers — on two cores this overlaps the two costs instead
-//! of adding them. [`plan`] runs stages 3–7 (outliers, spline, workspace, IK,
-//! servo commands) as a pure function of the detections, so it is tested
-//! without any video. [`run`] ties them together and writes the results.
+//! Stages 1–2 (decode, detect) run in the streaming engine
+//! (`pipelines/replay.toml`: the file source and the detector on their own
+//! threads, so decoding and detection overlap on two cores); its batch sink
+//! collects the detections and calls [`plan`], which runs stages 3–7
+//! (outliers, spline, workspace, IK, servo commands) as a pure function of
+//! them — tested without any video — and [`write_outputs`] writes the files.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use crossbeam_channel::{bounded, Receiver, Sender};
-use opencv::core::Mat;
-
 use crate::arm::Arm;
-use crate::detect::{DetectConfig, DetectError, Detection, HandDetector};
+use crate::detect::{DetectError, Detection};
 use crate::kinematics::{Joints, KinematicsError};
 use crate::outlier::{LinkDistanceFilter, OutlierError, Statistic};
-use crate::source::{FrameMeta, SourceError, Trim, VideoInfo, VideoSource};
+use crate::source::{FrameMeta, SourceError, Trim, VideoInfo};
 use crate::spline::{Lambda, PathSpline, SplineError};
 use crate::trajectory::Row;
 use crate::workspace::{scale_path, PathScaling, Workspace, WorkspaceError};
@@ -102,72 +99,6 @@ fn pct(e: f64, extent: f64) -> f64 {
     } else {
         0.0
     }
-}
-
-/// Decoder → detector hand-off: a frame and where it came from.
-type Decoded = Result<(FrameMeta, Mat), SourceError>;
-
-/// Stages 1–2 over a whole clip: every frame decoded and searched for the hand.
-/// `progress` is called with the number of frames done.
-pub fn detect_video(
-    path: &Path,
-    trim: Trim,
-    detect: &DetectConfig,
-    progress: &mut dyn FnMut(u64),
-) -> Result<(VideoInfo, Vec<Observation>), ReplayError> {
-    let mut source = VideoSource::open(path, trim)?;
-    let info = source.info().clone();
-    let mut detector = HandDetector::new(detect.clone())?;
-    // A few buffers in flight: enough to hide decode jitter, small in memory.
-    const IN_FLIGHT: usize = 4;
-    let (tx, rx): (Sender<Decoded>, Receiver<Decoded>) = bounded(IN_FLIGHT);
-    let (back_tx, back_rx) = bounded::<Mat>(IN_FLIGHT + 1);
-    for _ in 0..IN_FLIGHT {
-        let _ = back_tx.send(Mat::default());
-    }
-    let mut observations = Vec::with_capacity(info.frame_count as usize);
-    let result = std::thread::scope(|s| {
-        // Owned here so that an early error drops both channel ends before the
-        // scope joins the decoder: it then sees closed channels and returns.
-        let (rx, back_tx) = (rx, back_tx);
-        s.spawn(move || {
-            while let Ok(mut frame) = back_rx.recv() {
-                match source.read(&mut frame) {
-                    Ok(Some(meta)) => {
-                        if tx.send(Ok((meta, frame))).is_err() {
-                            return;
-                        }
-                    }
-                    Ok(None) => return,
-                    Err(e) => {
-                        let _ = tx.send(Err(e));
-                        return;
-                    }
-                }
-            }
-        });
-        for item in rx.iter() {
-            let (meta, frame) = item?;
-            let found = detector.detect(&frame, meta.index)?;
-            observations.push(Observation {
-                meta,
-                hand: found.hand,
-            });
-            progress(observations.len() as u64);
-            // The decoder may already have finished; a closed channel is fine.
-            let _ = back_tx.send(frame);
-        }
-        Ok::<(), ReplayError>(())
-    });
-    result?;
-    if observations.is_empty() {
-        return Err(if trim == Trim::default() {
-            SourceError::ZeroFrames(path.to_path_buf()).into()
-        } else {
-            ReplayError::EmptyWindow
-        });
-    }
-    Ok((info, observations))
 }
 
 /// Stages 3–7: outlier rejection, smoothing, workspace scaling, inverse

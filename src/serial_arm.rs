@@ -241,6 +241,9 @@ pub fn arm_limits(arm: &Arm) -> [PulseRange; JOINTS] {
     ]
 }
 
+/// A send later than this counts in [`LinkReport::late_sends`] (s).
+pub const LATE_SEND_S: f64 = 0.010;
+
 /// Samples kept at each end of a run for the drift estimate.
 pub const DRIFT_WINDOW: usize = 64;
 
@@ -371,6 +374,9 @@ pub enum LinkEvent {
     },
 }
 
+/// Receives [`LinkEvent`]s on the sending thread.
+pub type Observer = Box<dyn FnMut(&LinkEvent) + Send>;
+
 /// A period during which the link was down.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Outage {
@@ -395,6 +401,10 @@ pub struct LinkReport {
     pub skipped: u64,
     /// Lateness of the sends against their deadlines.
     pub lateness: Lateness,
+    /// Sends more than [`LATE_SEND_S`] late (a busy machine): such a frame
+    /// may reach the firmware within one 20 ms servo period of the next
+    /// one, and then only the later of the two is output.
+    pub late_sends: u64,
     /// Round trip target → acknowledgement: mean and max (s).
     pub ack_mean_s: f64,
     pub ack_max_s: f64,
@@ -464,7 +474,7 @@ pub struct SerialArm {
     ack_count: u64,
     clock: Option<DeviceClock>,
     down: Option<DownState>,
-    observer: Option<Box<dyn FnMut(&LinkEvent) + Send>>,
+    observer: Option<Observer>,
 }
 
 struct DownState {
@@ -651,6 +661,7 @@ impl SerialArm {
                 refused: 0,
                 skipped: 0,
                 lateness: Lateness::default(),
+                late_sends: 0,
                 ack_mean_s: 0.0,
                 ack_max_s: 0.0,
                 bad_frames_received: 0,
@@ -1087,7 +1098,12 @@ impl SerialArm {
                 -(deadline - done).as_secs_f64()
             };
             self.report.lateness.record(deadline, late);
-            tracing::trace!(seq, late_us = (late * 1e6) as i64, "target sent");
+            if late > LATE_SEND_S {
+                self.report.late_sends += 1;
+                tracing::debug!(seq, late_us = (late * 1e6) as i64, "target sent late");
+            } else {
+                tracing::trace!(seq, late_us = (late * 1e6) as i64, "target sent");
+            }
         }
         Ok(sent)
     }
@@ -1341,7 +1357,7 @@ pub fn play(
     port: &str,
     opts: &PlayOptions,
     cancel: Option<&AtomicBool>,
-    observer: Option<Box<dyn FnMut(&LinkEvent) + Send>>,
+    observer: Option<Observer>,
 ) -> Result<LinkReport, PlayError> {
     if !(opts.speed.is_finite() && opts.speed > 0.0) {
         return Err(PlayError::Speed { speed: opts.speed });

@@ -5,10 +5,7 @@
 mod common;
 
 use common::Scratch;
-use mimic::arm::Arm;
-use mimic::detect::DetectConfig;
-use mimic::replay::{detect_video, plan, PlanConfig};
-use mimic::source::Trim;
+use mimic::pipeline::builtin::{replay, ReplayJob};
 use mimic::synth::{write_demo, Motion, SynthConfig};
 
 fn check(motion: Motion, seed: u64) {
@@ -21,15 +18,15 @@ fn check(motion: Motion, seed: u64) {
     };
     let video = s.path("demo.mp4");
     let truth = write_demo(&cfg, &video).expect("render");
-    let (info, obs) = detect_video(
-        &video,
-        Trim::default(),
-        &DetectConfig::default(),
-        &mut |_| {},
-    )
-    .expect("detect");
-    assert_eq!(obs.len(), truth.len(), "every frame decoded");
-    let p = plan(&obs, &Arm::default_arm(), &PlanConfig::default()).expect("plan");
+    let job = ReplayJob {
+        video: video.clone(),
+        out: s.path("out"),
+        ..ReplayJob::default()
+    };
+    let summary = replay(&job, None).expect("replay");
+    assert_eq!(summary.frames, truth.len(), "every frame decoded");
+    assert!(s.path("out/trajectory.csv").is_file());
+    let (info, p) = (&summary.video, &summary.plan);
     let diag = ((info.width * info.width + info.height * info.height) as f64).sqrt();
     let mut se = 0.0;
     for (row, t) in p.rows.iter().zip(&truth) {
@@ -38,7 +35,7 @@ fn check(motion: Motion, seed: u64) {
         se += (sm[0] - t.x_px).powi(2) + (sm[1] - t.y_px).powi(2);
     }
     let rmse = (se / truth.len() as f64).sqrt();
-    let detected = p.detected as f64 / obs.len() as f64;
+    let detected = p.detected as f64 / summary.frames as f64;
     println!(
         "{}: detected {:.1} %, rejected {}, smooth RMSE {:.2} px = {:.3} % of diagonal, arm error max {:.3} %",
         motion.name(),

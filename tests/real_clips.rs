@@ -5,9 +5,7 @@
 mod common;
 
 use mimic::arm::Arm;
-use mimic::detect::DetectConfig;
-use mimic::replay::{detect_video, plan, PlanConfig};
-use mimic::source::Trim;
+use mimic::pipeline::builtin::{replay, ReplayJob};
 
 #[test]
 fn dev_clips_are_tracked_and_stay_in_the_workspace() {
@@ -23,22 +21,22 @@ fn dev_clips_are_tracked_and_stay_in_the_workspace() {
         .collect();
     clips.sort();
     assert!(!clips.is_empty(), "no clips in {}", dir.display());
+    let scratch = common::Scratch::new("real");
     for clip in clips {
-        let (info, obs) = detect_video(
-            &clip,
-            Trim::default(),
-            &DetectConfig::default(),
-            &mut |_| {},
-        )
-        .expect("detect");
-        let p = plan(&obs, &arm, &PlanConfig::default()).expect("plan");
-        let rate = p.detected as f64 / obs.len() as f64;
+        let job = ReplayJob {
+            video: clip.clone(),
+            out: scratch.path("out"),
+            ..ReplayJob::default()
+        };
+        let summary = replay(&job, None).expect("replay");
+        let (info, p) = (&summary.video, &summary.plan);
+        let rate = p.detected as f64 / summary.frames as f64;
         println!(
             "{}: {}x{} {} frames, detected {:.1} %, rejected {}, arm error max {:.3} %",
-            clip.file_name().unwrap().to_string_lossy(),
+            clip.file_name().unwrap_or_default().to_string_lossy(),
             info.width,
             info.height,
-            obs.len(),
+            summary.frames,
             100.0 * rate,
             p.rejected,
             p.error_max_pct()

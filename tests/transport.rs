@@ -386,6 +386,14 @@ fn a_vga_frame_arrives_intact_on_every_transport() {
                 ),
                 "{t}: oversize loan must fail"
             );
+            // An empty frame (the pipeline's end-of-stream marker).
+            publ.send_copy(header(5, (0, 0)), &[])
+                .unwrap_or_else(|e| panic!("{t}: empty frame: {e}"));
+            let frame = sub
+                .recv_timeout(LONG)
+                .unwrap_or_else(|e| panic!("{t}: {e}"))
+                .expect("a frame");
+            assert_eq!((frame.header().seq, frame.pixels().len()), (5, 0), "{t}");
         }
     });
 }
@@ -613,6 +621,55 @@ fn fifo_send_fails_after_its_timeout_when_nobody_reads() {
                 "{t}"
             );
             assert_eq!(sub.dropped(), 1, "{t}");
+        }
+    });
+}
+
+#[test]
+fn ports_of_different_contexts_and_threads_connect() {
+    watchdog(Duration::from_secs(60), || {
+        for t in Transport::ALL {
+            let name = format!("ctx_{}", t.name().replace('-', "_"));
+            let _files = DomainFiles::new(&name);
+            let service = svc(&name, "det");
+            let opts = PortOptions::fifo(8);
+            // Each stage thread makes its own context, as the engine does,
+            // and reports ready once connected (the start-up barrier).
+            let (svc2, name2) = (service.clone(), name.clone());
+            let (ready_tx, ready_rx) = mpsc::channel();
+            let consumer = thread::spawn(move || -> Result<Vec<u64>, TransportError> {
+                let c = Context::in_domain(t, "consumer", &domain(&name2))?;
+                let mut sub = c.subscriber::<DetectionMsg>(&svc2, &opts)?;
+                assert!(sub.connect(LONG)?, "{t}: a publisher appeared");
+                let _ = ready_tx.send(());
+                let mut seqs = Vec::new();
+                while seqs.len() < 20 {
+                    match sub.recv_timeout(LONG)? {
+                        Some(m) => seqs.push(m.seq),
+                        None => break,
+                    }
+                }
+                Ok(seqs)
+            });
+            let c = Context::in_domain(t, "producer", &domain(&name))
+                .unwrap_or_else(|e| panic!("{t}: {e}"));
+            let mut publ = c
+                .publisher::<DetectionMsg>(&service, &opts)
+                .unwrap_or_else(|e| panic!("{t}: {e}"));
+            assert!(
+                publ.wait_for_subscribers(1, LONG),
+                "{t}: the consumer subscribed"
+            );
+            ready_rx.recv_timeout(LONG).expect("the consumer is ready");
+            for seq in 0..20 {
+                publ.send(detection(seq))
+                    .unwrap_or_else(|e| panic!("{t}: {e}"));
+            }
+            let seqs = consumer
+                .join()
+                .unwrap_or_else(|_| panic!("{t}: consumer panicked"))
+                .unwrap_or_else(|e| panic!("{t}: {e}"));
+            assert_eq!(seqs, (0..20).collect::<Vec<_>>(), "{t}");
         }
     });
 }

@@ -2,7 +2,7 @@
 //! --mode processes`), `mirror` and `record`.
 
 use std::io::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::atomic::Ordering;
 use std::time::Duration;
 
@@ -14,27 +14,9 @@ use mimic::pipeline::runtime::{self, RunOptions, SinkOutcome};
 use mimic::pipeline::supervisor::{self, NodeSummary, Supervision};
 use mimic::pipeline::{Mode, Override, Pipeline};
 
-/// Pipelines built into the binary (identical to the files in `pipelines/`),
-/// so the thin fronts work from any directory.
-pub const BUILTIN: [(&str, &str); 3] = [
-    ("mirror", include_str!("../../pipelines/mirror.toml")),
-    ("replay", include_str!("../../pipelines/replay.toml")),
-    ("bench", include_str!("../../pipelines/bench.toml")),
-];
-
 /// Loads `builtin:NAME` or a pipeline file.
 pub fn load_pipeline(spec: &str, sets: &[Override]) -> Result<Pipeline> {
-    if let Some(name) = spec.strip_prefix("builtin:") {
-        let Some((_, text)) = BUILTIN.iter().find(|(n, _)| *n == name) else {
-            bail!("no built-in pipeline {name:?} (mirror, replay, bench)");
-        };
-        return Ok(Pipeline::parse(
-            text,
-            Path::new(&format!("pipelines/{name}.toml")),
-            sets,
-        )?);
-    }
-    Ok(Pipeline::load(Path::new(spec), sets)?)
+    Ok(mimic::pipeline::builtin::load(spec, sets)?)
 }
 
 fn parse_sets(sets: &[String]) -> Result<Vec<Override>> {
@@ -305,10 +287,7 @@ fn mirror_with(spec: &str, mut sets: Vec<String>, a: &MirrorArgs) -> Result<()> 
     Ok(())
 }
 
-/// A TOML string literal (so paths with spaces or quotes survive `--set`).
-pub fn toml_str(s: &str) -> String {
-    toml::Value::String(s.to_string()).to_string()
-}
+use mimic::pipeline::builtin::toml_str;
 
 #[derive(Args)]
 pub struct RecordArgs {

@@ -4,6 +4,7 @@
 //! [`config`] reads and validates pipeline files; [`stages`] lists the stage
 //! kinds, their ports and configuration.
 
+pub mod builtin;
 pub mod config;
 pub mod nodes;
 pub mod runtime;

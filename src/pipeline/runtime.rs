@@ -108,13 +108,24 @@ pub enum SinkOutcome {
 }
 
 /// Options for one run.
-#[derive(Clone, Debug)]
+#[derive(Clone)]
 pub struct RunOptions {
     /// iceoryx2 domain (isolates concurrent runs); services live under it.
     pub domain: String,
     /// Commands before latency is recorded (warm-up).
     pub warmup: u64,
     pub stop: Arc<AtomicBool>,
+    /// Called by a batch sink with the number of messages received so far.
+    pub progress: Option<Arc<dyn Fn(u64) + Send + Sync>>,
+}
+
+impl std::fmt::Debug for RunOptions {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RunOptions")
+            .field("domain", &self.domain)
+            .field("warmup", &self.warmup)
+            .finish_non_exhaustive()
+    }
 }
 
 impl RunOptions {
@@ -123,6 +134,7 @@ impl RunOptions {
             domain: domain.to_string(),
             warmup: 0,
             stop: Arc::new(AtomicBool::new(false)),
+            progress: None,
         }
     }
 }
@@ -137,11 +149,14 @@ pub fn transport_for(p: &Pipeline) -> Transport {
     }
 }
 
-/// The service of `node`'s output.
-fn service(p: &Pipeline, node: &str) -> String {
+/// The service of `node`'s output. Services are named after the run's
+/// domain too: two runs in one process (tests, a library user) must not
+/// meet on the same services.
+fn service(p: &Pipeline, domain: &str, node: &str) -> String {
     let output = p.node(node).map(|n| n.kind.output_name()).unwrap_or("out");
-    transport::service_name(&p.name, node, output)
-        .unwrap_or_else(|_| format!("mimic/{}/{}.{}", p.name, node, output))
+    let run = format!("{}-{}", p.name, domain);
+    transport::service_name(&run, node, output)
+        .unwrap_or_else(|_| format!("mimic/{run}/{node}.{output}"))
 }
 
 /// Frames and messages in flight per fifo connection: enough to ride out a
@@ -273,8 +288,8 @@ pub fn run_node(
         }
     };
     let stopped = || opts.stop.load(Ordering::Acquire);
-    let input_service = node.input.as_deref().map(|i| service(p, i));
-    let my_service = service(p, &node.id);
+    let input_service = node.input.as_deref().map(|i| service(p, &opts.domain, i));
+    let my_service = service(p, &opts.domain, &node.id);
 
     match &node.config {
         StageConfig::Camera(_) | StageConfig::File(_) | StageConfig::Synthetic(_) => {
@@ -574,7 +589,7 @@ where
         node: node.id.clone(),
         source,
     };
-    let input = service(p, node.input.as_deref().unwrap_or(""));
+    let input = service(p, &opts.domain, node.input.as_deref().unwrap_or(""));
     let out_queue = p
         .reader_of(&node.id)
         .map(|r| r.queue)
@@ -583,7 +598,7 @@ where
         .subscriber::<I>(&input, &policy(node.queue))
         .map_err(tr)?;
     let mut publisher = ctx
-        .publisher::<O>(&service(p, &node.id), &policy(out_queue))
+        .publisher::<O>(&service(p, &opts.domain, &node.id), &policy(out_queue))
         .map_err(tr)?;
     if let Some(r) = ready {
         r.store(true, Ordering::Release);

@@ -46,6 +46,8 @@ fn source_of(code: u8) -> DetSource {
 /// Collects a clip's detections and runs the batch stages at its end.
 pub struct BatchPlanSink {
     cfg: BatchPlanConfig,
+    /// Created at the start so an unwritable output fails before any decoding.
+    staged: Staged,
     obs: Vec<Observation>,
     size: (u32, u32),
     started: std::time::Instant,
@@ -63,6 +65,7 @@ impl BatchPlanSink {
         load_arm(cfg.arm.as_deref())?;
         statistic(&cfg.outliers)?;
         Ok(Self {
+            staged: Staged::new(Path::new(&cfg.out))?,
             cfg: cfg.clone(),
             obs: Vec::new(),
             size: (0, 0),
@@ -91,9 +94,17 @@ impl BatchPlanSink {
     /// Runs stages 3–7 and writes DIR (all files or none).
     pub fn finish(self, trim: Trim) -> Result<Summary, SinkError> {
         let arm = load_arm(self.cfg.arm.as_deref())?;
-        let staged = Staged::new(Path::new(&self.cfg.out))?;
+        let staged = self.staged;
         if self.obs.is_empty() {
-            return Err(SinkError::Replay(ReplayError::EmptyWindow));
+            return Err(SinkError::Replay(
+                if trim == Trim::default() && !self.cfg.video.is_empty() {
+                    ReplayError::Source(crate::source::SourceError::ZeroFrames(PathBuf::from(
+                        &self.cfg.video,
+                    )))
+                } else {
+                    ReplayError::EmptyWindow
+                },
+            ));
         }
         let video = if self.cfg.video.is_empty() {
             VideoInfo {

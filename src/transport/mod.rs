@@ -52,9 +52,10 @@
 //! publisher notifies its subscribers, so one already waiting in
 //! `recv_timeout` connects at once; a stage with several inputs may not be
 //! waiting on each. So a pipeline starts in two steps: every stage creates
-//! its ports and calls [`Subscriber::connect`] on each input (which waits for
-//! the publisher to exist), and only then do the sources start sending
-//! (a source can check [`Publisher::wait_for_subscribers`]).
+//! its ports, calls [`Subscriber::connect`] on each input (which waits for
+//! the publisher to exist and connects to it) and reports ready; only when
+//! all are ready do the sources start sending. ([`Publisher::wait_for_subscribers`]
+//! tells a source its subscribers exist, not that they are connected.)
 //!
 //! **Waiting** ([`Subscriber::recv_timeout`]) never spins: iceoryx2 ports
 //! sleep on an event service beside the data service, which every send
@@ -66,7 +67,7 @@
 //! price is an uncontended mutex per operation (measured: ≈0.15 µs per hop).
 //!
 //! **Service names** are `mimic/<pipeline>/<node>.<output>` ([`service_name`]).
-//! iceoryx2 services of one [domain](domain) see each other across processes;
+//! iceoryx2 services of one [`domain`] see each other across processes;
 //! local and crossbeam services are visible within the process.
 
 mod channel;
@@ -541,7 +542,9 @@ impl<T: Message> Publisher<T> {
     }
 
     /// Waits up to `timeout` until the service has at least `n` subscribers;
-    /// `false` if it has not. See "Start-up" in the module docs.
+    /// `false` if it has not. A subscriber that exists has not necessarily
+    /// connected yet: for a lossless fifo start, wait for the stages' own
+    /// "connected" signal (see "Start-up" in the module docs).
     pub fn wait_for_subscribers(&self, n: usize, timeout: Duration) -> bool {
         match &self.inner {
             PubInner::Ipc(p) => p.wait_for_subscribers(n, timeout),

@@ -95,7 +95,10 @@ pub fn with_watchdog<T: Send + 'static>(
             Err(p) => std::panic::resume_unwind(p),
         },
         Err(mpsc::RecvTimeoutError::Timeout) => {
-            panic!("{name}: watchdog: still running after {} s (hung?)", limit.as_secs())
+            panic!(
+                "{name}: watchdog: still running after {} s (hung?)",
+                limit.as_secs()
+            )
         }
     }
 }
@@ -187,10 +190,9 @@ impl Sim {
 
     /// Waits for the next `pty: PATH` line on the simulator's stdout.
     pub fn next_pty(&mut self, timeout: Duration) -> String {
-        let line = self
-            .lines
-            .recv_timeout(timeout)
-            .unwrap_or_else(|e| panic!("mimic-arm-sim printed no pty line ({e}): {}", self.stderr()));
+        let line = self.lines.recv_timeout(timeout).unwrap_or_else(|e| {
+            panic!("mimic-arm-sim printed no pty line ({e}): {}", self.stderr())
+        });
         line.strip_prefix("pty: ")
             .unwrap_or_else(|| panic!("unexpected first line from mimic-arm-sim: {line:?}"))
             .to_string()
@@ -231,7 +233,10 @@ impl Sim {
             std::thread::sleep(Duration::from_millis(10));
         };
         let err = self.stderr();
-        assert!(status.success(), "mimic-arm-sim exited with {status}: {err}");
+        assert!(
+            status.success(),
+            "mimic-arm-sim exited with {status}: {err}"
+        );
         (parse_stats(&err), self.pulses())
     }
 
@@ -261,7 +266,11 @@ fn parse_stats(stderr: &str) -> SimStats {
         line.split(key)
             .nth(1)
             .and_then(|r| r.split_whitespace().next())
-            .and_then(|w| w.trim_matches(|c: char| !c.is_ascii_digit() && c != '.').parse().ok())
+            .and_then(|w| {
+                w.trim_matches(|c: char| !c.is_ascii_digit() && c != '.')
+                    .parse()
+                    .ok()
+            })
             .unwrap_or(f64::NAN)
     };
     SimStats {
@@ -302,7 +311,10 @@ pub fn periods(pulses: &[Pulse]) -> Vec<Period> {
             Some((t, v)) if p.t_us.abs_diff(*t) < 1000 => v[ch] = Some(p.us),
             _ => {
                 if let Some((t, [Some(a), Some(b)])) = open.take() {
-                    out.push(Period { t_us: t, us: [a, b] });
+                    out.push(Period {
+                        t_us: t,
+                        us: [a, b],
+                    });
                 }
                 let mut v = [None, None];
                 v[ch] = Some(p.us);
@@ -311,7 +323,10 @@ pub fn periods(pulses: &[Pulse]) -> Vec<Period> {
         }
     }
     if let Some((t, [Some(a), Some(b)])) = open {
-        out.push(Period { t_us: t, us: [a, b] });
+        out.push(Period {
+            t_us: t,
+            us: [a, b],
+        });
     }
     out
 }
@@ -338,6 +353,35 @@ pub fn match_commands(commands: &[[u16; 2]], periods: &[Period]) -> Result<Vec<u
         }
     }
     Ok(found)
+}
+
+/// Finds commanded pulse pairs among the observed periods, in order and
+/// near their time: command k (at `t_s` from the first) is looked for from
+/// the previous match on, up to its scheduled distance from that match plus
+/// `slack_s`. Returns per command the index of the period showing it (a
+/// repeated command maps to the period of its predecessor), or `None`.
+pub fn match_commands_timed(
+    commands: &[(f64, [u16; 2])],
+    periods: &[Period],
+    slack_s: f64,
+) -> Vec<Option<usize>> {
+    let mut out = Vec::with_capacity(commands.len());
+    let mut last: Option<(usize, f64)> = None; // (period index, command time)
+    for &(t, c) in commands {
+        let from = last.map_or(0, |(i, _)| i);
+        let limit_us =
+            last.map(|(i, t_prev)| periods[i].t_us as f64 + ((t - t_prev) + slack_s) * 1e6);
+        let found = periods[from..]
+            .iter()
+            .take_while(|p| limit_us.is_none_or(|l| (p.t_us as f64) <= l))
+            .position(|p| p.whole_us() == c)
+            .map(|i| from + i);
+        if let Some(i) = found {
+            last = Some((i, t));
+        }
+        out.push(found);
+    }
+    out
 }
 
 /// Mean and maximum of a sample.

@@ -1,0 +1,137 @@
+//! The pipelines shipped in `pipelines/`, built into the library so the
+//! command-line fronts (`mimic replay`, `mimic mirror`, `mimic bench`) work
+//! from any directory, and a way to run the replay job as a library call.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use super::config::{ConfigError, Override, Pipeline};
+use super::runtime::{run_threads, RunError, RunOptions, SinkOutcome};
+use crate::replay::Summary;
+use crate::source::Trim;
+
+/// `(name, text)` of every built-in pipeline.
+pub const BUILTIN: [(&str, &str); 3] = [
+    ("mirror", include_str!("../../pipelines/mirror.toml")),
+    ("replay", include_str!("../../pipelines/replay.toml")),
+    ("bench", include_str!("../../pipelines/bench.toml")),
+];
+
+/// Why a pipeline could not be loaded.
+#[derive(Debug, thiserror::Error)]
+pub enum LoadError {
+    #[error("no built-in pipeline {0:?} (mirror, replay, bench)")]
+    NoBuiltin(String),
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+}
+
+/// Loads `builtin:NAME` or a pipeline file, applying `sets`.
+pub fn load(spec: &str, sets: &[Override]) -> Result<Pipeline, LoadError> {
+    if let Some(name) = spec.strip_prefix("builtin:") {
+        let (_, text) = BUILTIN
+            .iter()
+            .find(|(n, _)| *n == name)
+            .ok_or_else(|| LoadError::NoBuiltin(name.to_string()))?;
+        return Ok(Pipeline::parse(
+            text,
+            Path::new(&format!("pipelines/{name}.toml")),
+            sets,
+        )?);
+    }
+    Ok(Pipeline::load(Path::new(spec), sets)?)
+}
+
+/// A TOML string literal (so paths with spaces or quotes survive `--set`).
+pub fn toml_str(s: &str) -> String {
+    toml::Value::String(s.to_string()).to_string()
+}
+
+/// Settings of a replay beyond the video.
+#[derive(Clone, Debug, Default)]
+pub struct ReplayJob {
+    pub video: PathBuf,
+    pub trim: Trim,
+    pub out: PathBuf,
+    pub arm: Option<PathBuf>,
+    pub cascade: Option<PathBuf>,
+    /// "mean_std" or "median_mad".
+    pub outliers: Option<String>,
+    pub k: Option<f64>,
+    pub lambda: Option<f64>,
+    pub render: bool,
+}
+
+impl ReplayJob {
+    /// The `--set` overrides of `pipelines/replay.toml` for this job.
+    pub fn overrides(&self) -> Vec<String> {
+        let p = |p: &Path| toml_str(&p.display().to_string());
+        let mut s = vec![
+            format!("source.path={}", p(&self.video)),
+            format!("sink.out={}", p(&self.out)),
+            format!("sink.video={}", p(&self.video)),
+        ];
+        if let Some(f) = self.trim.from_s {
+            s.push(format!("source.from_s={f:?}"));
+        }
+        if let Some(t) = self.trim.to_s {
+            s.push(format!("source.to_s={t:?}"));
+        }
+        if let Some(a) = &self.arm {
+            s.push(format!("sink.arm={}", p(a)));
+        }
+        if let Some(c) = &self.cascade {
+            s.push(format!("detect.cascade={}", p(c)));
+        }
+        if let Some(o) = &self.outliers {
+            s.push(format!("sink.outliers={}", toml_str(o)));
+        }
+        if let Some(k) = self.k {
+            s.push(format!("sink.k={k:?}"));
+        }
+        if let Some(l) = self.lambda {
+            s.push(format!("sink.lambda={l:?}"));
+        }
+        if self.render {
+            s.push("sink.render=true".into());
+        }
+        s
+    }
+}
+
+/// Why a replay failed.
+#[derive(Debug, thiserror::Error)]
+pub enum JobError {
+    #[error(transparent)]
+    Load(#[from] LoadError),
+    #[error(transparent)]
+    Run(#[from] RunError),
+    #[error("{0}")]
+    Set(#[from] ConfigError),
+}
+
+/// Runs `pipelines/replay.toml` (threads mode) for `job`; `progress` sees
+/// the number of frames detected so far.
+pub fn replay(
+    job: &ReplayJob,
+    progress: Option<Arc<dyn Fn(u64) + Send + Sync>>,
+) -> Result<Summary, JobError> {
+    let sets: Vec<Override> = job
+        .overrides()
+        .iter()
+        .map(|s| s.parse())
+        .collect::<Result<_, ConfigError>>()?;
+    let p = load("builtin:replay", &sets)?;
+    static RUNS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let run = RUNS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let mut opts = RunOptions::new(&format!("mimicreplay{}x{run}", std::process::id()));
+    opts.progress = progress;
+    let (_, sink) = run_threads(&p, &opts)?;
+    match sink {
+        Some(SinkOutcome::Batch(s)) => Ok(*s),
+        _ => Err(JobError::Run(RunError::Other {
+            node: "sink".into(),
+            reason: "the replay pipeline ended without a plan".into(),
+        })),
+    }
+}
