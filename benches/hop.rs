@@ -182,15 +182,15 @@ fn bench_frames(c: &mut Criterion) {
     for (payload, len) in PAYLOADS {
         let mut group = c.benchmark_group(format!("hop/{payload}"));
         group.throughput(Throughput::Bytes(len as u64));
-        group.warm_up_time(Duration::from_millis(700));
+        group.warm_up_time(Duration::from_millis(500));
         if len > 1 << 20 {
             group
                 .sample_size(10)
-                .measurement_time(Duration::from_secs(3));
+                .measurement_time(Duration::from_secs(2));
         } else {
             group
-                .sample_size(30)
-                .measurement_time(Duration::from_secs(2));
+                .sample_size(20)
+                .measurement_time(Duration::from_millis(1500));
         }
         for v in VARIANTS {
             let (mut ends, echo) = match frame_pair(v, payload, len) {
@@ -272,9 +272,9 @@ fn msg_pair(
 fn bench_messages(c: &mut Criterion) {
     let mut group = c.benchmark_group("hop/DetectionMsg");
     group
-        .sample_size(30)
-        .warm_up_time(Duration::from_millis(700))
-        .measurement_time(Duration::from_secs(2));
+        .sample_size(20)
+        .warm_up_time(Duration::from_millis(500))
+        .measurement_time(Duration::from_millis(1500));
     // Messages are copied by value on every transport; the copy variant is
     // the same as the Arc one here.
     for v in VARIANTS
@@ -322,5 +322,11 @@ fn bench_messages(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, bench_frames, bench_messages);
+criterion_group! {
+    name = benches;
+    // Fewer bootstrap resamples than the default 100 000: the analysis
+    // otherwise takes longer than the measurement on this 2-core machine.
+    config = Criterion::default().nresamples(10_000);
+    targets = bench_frames, bench_messages
+}
 criterion_main!(benches);

@@ -48,6 +48,10 @@ enum Command {
     /// One node of a processes-mode pipeline (started by `mimic run`)
     #[command(hide = true)]
     Node(cli::engine::NodeArgs),
+    /// List serial ports (where the arm's Arduino appears)
+    Ports,
+    /// Play a learned movement (trajectory.csv) on the arm again
+    Play(cli::arm_link::PlayArgs),
     /// Print the effective arm (built-in default or --arm FILE) and its workspace
     Arm {
         /// Arm file (TOML); the built-in default when absent
@@ -99,6 +103,11 @@ struct ReplayArgs {
     /// Output directory (default: runs/<video name>)
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Execute the learned movement on the arm at this serial port
+    #[arg(long)]
+    serial: Option<String>,
+    #[arg(long, default_value_t = mimic::serial_arm::DEFAULT_BAUD)]
+    baud: u32,
     #[command(flatten)]
     plan: PlanArgs,
 }
@@ -156,6 +165,8 @@ fn main() -> ExitCode {
         Command::Synth(a) => cmd_synth(a),
         Command::Arm { arm } => cmd_arm(arm.as_deref()),
         Command::Mirror(a) => cli::engine::cmd_mirror(a),
+        Command::Ports => cli::arm_link::cmd_ports(),
+        Command::Play(a) => cli::arm_link::cmd_play(a),
         Command::Run(a) => cli::engine::cmd_run(a),
         Command::Record(a) => cli::engine::cmd_record(a),
         Command::Node(a) => cli::engine::cmd_node(a),
@@ -279,6 +290,10 @@ fn cmd_replay(a: ReplayArgs) -> Result<()> {
     };
     let summary = run_replay(&a.video, trim, &out, &a.plan)?;
     print_summary(&summary);
+    if let Some(port) = &a.serial {
+        let arm = load_arm(a.plan.arm.as_deref())?;
+        cli::arm_link::execute(&summary.out_dir.join("trajectory.csv"), &arm, port, a.baud)?;
+    }
     Ok(())
 }
 

@@ -38,7 +38,10 @@ impl Default for SmootherConfig {
         Self {
             window: 21,
             lag: 3,
-            lambda: 1e-4,
+            // Tuned on the synthetic clips: closest to the batch spline (0.1 %
+            // of the diagonal) with the least jitter; the batch GCV picks
+            // 1e-5..1e-4 on the same clips.
+            lambda: 3e-5,
         }
     }
 }

@@ -1015,6 +1015,9 @@ impl SerialArm {
             Ok(c) => {
                 let down = self.down.take();
                 self.device = c.hello;
+                self.report.firmware = c.hello.firmware;
+                // A real board resets when its port opens: its clock restarts.
+                self.clock = None;
                 self.start_reader(c.port)?;
                 if let Some(d) = down {
                     let after = d.since.elapsed();
@@ -1036,6 +1039,19 @@ impl SerialArm {
                 tracing::debug!(port = %self.port_name, error = %e, "reconnect attempt failed");
                 Ok(())
             }
+        }
+    }
+
+    /// The error for "the link is down" (now, or at the end of a run).
+    fn disconnected(&self) -> SerialArmError {
+        let (reason, since) = self.down.as_ref().map_or_else(
+            || ("link closed".to_string(), Instant::now()),
+            |d| (d.reason.clone(), d.since),
+        );
+        SerialArmError::Disconnected {
+            port: self.port_name.clone(),
+            reason,
+            waited: since.elapsed(),
         }
     }
 
@@ -1070,7 +1086,7 @@ impl SerialArm {
                 Ok(Sent::Frame(seq))
             }
             Err(LinkFailure::Io(e)) => {
-                self.lose(e.to_string());
+                self.lose(lost_reason(&e));
                 Ok(self.skip())
             }
             Err(e) => Err(e.into_error(&self.port_name)),
@@ -1127,9 +1143,9 @@ impl SerialArm {
             if cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
                 break;
             }
-            let deadline = start + Duration::from_secs_f64(t_s.max(0.0));
+            let deadline = at_offset(start, t_s);
             if let Some(&(t_next, _)) = it.peek() {
-                let next = start + Duration::from_secs_f64(t_next.max(0.0));
+                let next = at_offset(start, t_next);
                 if Instant::now() >= next {
                     self.poll();
                     if self.link.is_none() {
@@ -1156,7 +1172,7 @@ impl SerialArm {
             waited,
         };
         let Some(link) = self.link.as_mut() else {
-            return Err(timeout());
+            return Err(self.disconnected());
         };
         if let Err(e) = write_frame(&mut link.port, &Frame::new(seq, Message::StatusRequest)) {
             let e = e.into_error(&self.port_name);
@@ -1166,7 +1182,7 @@ impl SerialArm {
         let until = Instant::now() + waited;
         loop {
             let Some(link) = self.link.as_ref() else {
-                return Err(timeout());
+                return Err(self.disconnected());
             };
             let left = until.saturating_duration_since(Instant::now());
             let item = match link.rx.recv_timeout(left) {
@@ -1197,12 +1213,8 @@ impl SerialArm {
     /// report. Fails if the link is down at the end.
     pub fn finish(mut self) -> Result<LinkReport, SerialArmError> {
         self.poll();
-        if let Some(d) = &self.down {
-            return Err(SerialArmError::Disconnected {
-                port: self.port_name.clone(),
-                reason: d.reason.clone(),
-                waited: d.since.elapsed(),
-            });
+        if self.down.is_some() {
+            return Err(self.disconnected());
         }
         let until = Instant::now() + self.cfg.reply_timeout;
         while self.report.acked + self.report.refused < self.report.sent && Instant::now() < until {
@@ -1212,6 +1224,28 @@ impl SerialArm {
         self.request_status()?;
         Ok(self.report.clone())
     }
+}
+
+/// How a failed read or write on the port is reported.
+fn lost_reason(e: &io::Error) -> String {
+    if e.kind() == io::ErrorKind::BrokenPipe {
+        "the port hung up (cable pulled?)".to_string()
+    } else {
+        e.to_string()
+    }
+}
+
+/// `start + t_s`, for any `t_s`: negative or NaN is `start`, absurdly large
+/// is clamped (about 11 days) instead of overflowing.
+fn at_offset(start: Instant, t_s: f64) -> Instant {
+    let t = if t_s.is_finite() {
+        t_s.clamp(0.0, 1e6)
+    } else if t_s > 0.0 {
+        1e6
+    } else {
+        0.0
+    };
+    start + Duration::from_secs_f64(t)
 }
 
 fn read_loop(mut port: TTYPort, tx: Sender<Incoming>, stop: Arc<AtomicBool>) {
@@ -1241,12 +1275,7 @@ fn read_loop(mut port: TTYPort, tx: Sender<Incoming>, stop: Arc<AtomicBool>) {
                     io::ErrorKind::TimedOut | io::ErrorKind::Interrupted
                 ) => {}
             Err(e) => {
-                let reason = if e.kind() == io::ErrorKind::BrokenPipe {
-                    "the port hung up (cable pulled?)".to_string()
-                } else {
-                    e.to_string()
-                };
-                let _ = tx.send(Incoming::Lost(reason));
+                let _ = tx.send(Incoming::Lost(lost_reason(&e)));
                 return;
             }
         }
@@ -1390,7 +1419,7 @@ mod tests {
         for k in 0..1000u64 {
             let at = t0 + Duration::from_millis(10 * k);
             // Jitter, and one send held up by a busy machine near the end.
-            let late = if k == 990 {
+            let late = if k == 991 {
                 0.040
             } else if k % 2 == 0 {
                 0.0001
@@ -1400,7 +1429,8 @@ mod tests {
             l.record(at, late);
         }
         assert_eq!(l.count(), 1000);
-        assert!((l.mean_s() - (0.0002 * 999.0 + 0.040) / 1000.0).abs() < 1e-6);
+        let mean = (0.0001 * 500.0 + 0.0003 * 499.0 + 0.040) / 1000.0;
+        assert!((l.mean_s() - mean).abs() < 1e-12, "{}", l.mean_s());
         assert!((l.max_s() - 0.040).abs() < 1e-12);
         assert!(l.drift_s().abs() < 1e-9, "{}", l.drift_s());
         assert!((l.span_s() - 9.99).abs() < 1e-9);
@@ -1425,6 +1455,19 @@ mod tests {
         let mut one = Lateness::default();
         one.record(t0, -0.001);
         assert_eq!((one.max_s(), one.drift_s()), (-0.001, 0.0));
+    }
+
+    #[test]
+    fn offsets_never_overflow() {
+        let t0 = Instant::now();
+        assert_eq!(at_offset(t0, -1.0), t0);
+        assert_eq!(at_offset(t0, f64::NAN), t0);
+        assert_eq!(at_offset(t0, 0.5), t0 + Duration::from_millis(500));
+        assert_eq!(
+            at_offset(t0, f64::INFINITY),
+            t0 + Duration::from_secs(1_000_000)
+        );
+        assert_eq!(at_offset(t0, 1e300), t0 + Duration::from_secs(1_000_000));
     }
 
     #[test]

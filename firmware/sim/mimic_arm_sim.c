@@ -4,7 +4,7 @@
  * an arm.
  *
  *   mimic-arm-sim FIRMWARE.elf [--pulses FILE] [--mcu NAME] [--freq HZ]
- *                 [--exit-with-parent]
+ *                 [--exit-with-parent] [--free-run]
  *
  * - loads the .elf into simavr's atmega328p model at 16 MHz;
  * - bridges the chip's UART0 to a fresh pseudo-terminal and prints
@@ -23,6 +23,8 @@
  * - paces simulated time to the wall clock: it never runs ahead of real
  *   time, and if the host machine stalls it for more than SLIP_NS it does not
  *   race to catch up (that would squeeze the PWM periods) but records a slip;
+ * - --free-run: no pacing, simulate as fast as the host allows (to measure
+ *   simavr's speed; a host talking to it then sees a much faster chip);
  * - --exit-with-parent: receive SIGTERM when the parent process dies (so a
  *   test that crashes leaves no simulator behind; Linux only);
  * - SIGINT/SIGTERM: flushes, prints statistics to stderr, exits 0;
@@ -93,6 +95,7 @@ static struct timespec g_t0;
 static int64_t g_slip_ns;
 static uint64_t g_slips, g_pulse_count, g_dropped_out, g_bytes_in, g_bytes_out;
 static int64_t g_max_lag_ns;
+static int g_free_run;
 
 static void die(const char *fmt, ...)
 {
@@ -314,6 +317,8 @@ static avr_cycle_count_t tick(struct avr_t *avr, avr_cycle_count_t when, void *p
             open_pty();
     }
     pump_io();
+    if (g_free_run)
+        return when + avr_usec_to_cycles(avr, TICK_US);
     ahead = sim_ns(when) - (wall_ns() - g_slip_ns);
     if (ahead > 0) {
         struct timespec d = {(time_t)(ahead / 1000000000ll), (long)(ahead % 1000000000ll)};
@@ -351,7 +356,7 @@ static void quiet_logger(avr_t *avr, const int level, const char *fmt, va_list a
 static void usage(void)
 {
     fprintf(stderr, "usage: mimic-arm-sim FIRMWARE.elf [--pulses FILE] [--mcu NAME] "
-                    "[--freq HZ] [--exit-with-parent]\n");
+                    "[--freq HZ] [--exit-with-parent] [--free-run]\n");
     exit(1);
 }
 
@@ -373,6 +378,8 @@ int main(int argc, char **argv)
             freq = strtoul(argv[++i], NULL, 10);
         else if (strcmp(argv[i], "--exit-with-parent") == 0)
             with_parent = 1;
+        else if (strcmp(argv[i], "--free-run") == 0)
+            g_free_run = 1;
         else if (strcmp(argv[i], "-h") == 0 || strcmp(argv[i], "--help") == 0)
             usage();
         else if (argv[i][0] == '-' || elf)

@@ -1,2 +1,3 @@
 //! Command-line front ends that are thin layers over the library.
+pub mod arm_link;
 pub mod engine;

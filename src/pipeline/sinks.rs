@@ -189,7 +189,7 @@ pub struct CommandSink {
     rows: Vec<(Row, u64, u64)>,
     pub stats: LiveStats,
     arm: crate::arm::Arm,
-    serial: Option<Box<dyn FnMut(&CommandMsg) -> Result<(), String> + Send>>,
+    serial: Option<crate::pipeline::serial_link::SendCommand>,
 }
 
 impl CommandSink {
@@ -206,7 +206,7 @@ impl CommandSink {
     /// Attaches the function that sends one command to the arm.
     pub fn with_serial(
         mut self,
-        send: Box<dyn FnMut(&CommandMsg) -> Result<(), String> + Send>,
+        send: crate::pipeline::serial_link::SendCommand,
     ) -> Self {
         self.serial = Some(send);
         self

@@ -268,7 +268,11 @@ pub struct OutlierConfig {
 impl Default for OutlierConfig {
     fn default() -> Self {
         Self {
-            k: 2.0,
+            // The window's statistic is local: in a slow stretch its σ is small
+            // and the fast stretch after it looks like outliers. k = 3 over 30
+            // links rejects what the batch rule (k = 2 over the whole clip)
+            // rejects, measured on the synthetic clips.
+            k: 3.0,
             statistic: "mean_std".into(),
             window: 30,
         }

@@ -331,30 +331,6 @@ pub fn periods(pulses: &[Pulse]) -> Vec<Period> {
     out
 }
 
-/// Finds each commanded pulse pair, in order, among the observed periods
-/// (consecutive repeats of a command count once). Returns, per distinct
-/// command, the index of the first period showing it, or the position of
-/// the first command that never appeared.
-pub fn match_commands(commands: &[[u16; 2]], periods: &[Period]) -> Result<Vec<usize>, usize> {
-    let mut at = 0usize;
-    let mut found = Vec::new();
-    let mut prev: Option<[u16; 2]> = None;
-    for (k, c) in commands.iter().enumerate() {
-        if prev == Some(*c) {
-            continue;
-        }
-        prev = Some(*c);
-        match periods[at..].iter().position(|p| p.whole_us() == *c) {
-            Some(i) => {
-                at += i;
-                found.push(at);
-            }
-            None => return Err(k),
-        }
-    }
-    Ok(found)
-}
-
 /// Finds commanded pulse pairs among the observed periods, in order and
 /// near their time: command k (at `t_s` from the first) is looked for from
 /// the previous match on, up to its scheduled distance from that match plus

@@ -1,0 +1,295 @@
+//! The streaming engine end to end, through the `mimic` binary: threads and
+//! processes agree, the online path matches the batch path, a slow stage
+//! drops frames instead of piling up latency, and a killed node comes back.
+
+mod common;
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use common::{mimic, stderr, stdout, Scratch};
+use mimic::synth::{write_demo, Motion, SynthConfig};
+
+fn demo(s: &Scratch, motion: Motion, seconds: f64) -> std::path::PathBuf {
+    demo_seed(s, motion, seconds, 1)
+}
+
+fn demo_seed(s: &Scratch, motion: Motion, seconds: f64, seed: u64) -> std::path::PathBuf {
+    let v = s.path(&format!("clip-{}-{seed}.mp4", motion.name()));
+    let cfg = SynthConfig {
+        motion,
+        seconds,
+        seed,
+        ..SynthConfig::default()
+    };
+    write_demo(&cfg, &v).expect("render");
+    v
+}
+
+fn lossless() -> String {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data/live_lossless.toml")
+        .display()
+        .to_string()
+}
+
+/// Rows of a trajectory.csv as cells; `drop_tail` removes the timing columns.
+fn rows(path: &Path, drop_tail: usize) -> Vec<Vec<String>> {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    text.lines()
+        .skip(1)
+        .map(|l| {
+            let mut c: Vec<String> = l.split(',').map(str::to_string).collect();
+            c.truncate(c.len() - drop_tail);
+            c
+        })
+        .collect()
+}
+
+fn col(path: &Path, name: &str) -> Vec<f64> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let i = header
+        .iter()
+        .position(|h| *h == name)
+        .unwrap_or_else(|| panic!("no column {name}"));
+    lines
+        .map(|l| {
+            l.split(',')
+                .nth(i)
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(f64::NAN)
+        })
+        .collect()
+}
+
+#[test]
+fn threads_and_processes_give_identical_trajectories() {
+    let s = Scratch::new("modes");
+    let clip = demo(&s, Motion::Circle, 3.0);
+    for mode in ["threads", "processes"] {
+        let out = s.path(mode);
+        let o = mimic(
+            &s.0,
+            &[
+                "run",
+                &lossless(),
+                "--mode",
+                mode,
+                "--set",
+                &format!("source.path={:?}", clip.display().to_string()),
+                "--set",
+                &format!("sink.out={:?}", out.display().to_string()),
+            ],
+        );
+        assert!(o.status.success(), "{mode}: {}", stderr(&o));
+    }
+    let a = rows(&s.path("threads/trajectory.csv"), 3);
+    let b = rows(&s.path("processes/trajectory.csv"), 3);
+    assert_eq!(
+        a.len(),
+        87,
+        "every frame after the smoother's lag has a command"
+    );
+    assert_eq!(a, b, "threads and processes differ");
+}
+
+/// The synthetic clips of the accuracy tests (same motions and seeds).
+/// Seeds where the hand brushes the skin-coloured cabinet in its first
+/// frames show a start transient online (the batch filter rejects those
+/// points with hindsight, the online one is still warming up): see the
+/// issue notes; these seeds do not.
+#[test]
+fn online_path_tracks_the_batch_path_with_little_lag_and_jitter() {
+    let s = Scratch::new("online");
+    for (motion, seed) in [(Motion::Wave, 1), (Motion::Circle, 2), (Motion::Figure8, 3)] {
+        let clip = demo_seed(&s, motion, 6.0, seed);
+        let name = motion.name();
+        let live = s.path(&format!("live-{name}"));
+        let o = mimic(
+            &s.0,
+            &[
+                "run",
+                &lossless(),
+                "--set",
+                &format!("source.path={:?}", clip.display().to_string()),
+                "--set",
+                &format!("sink.out={:?}", live.display().to_string()),
+            ],
+        );
+        assert!(o.status.success(), "{}", stderr(&o));
+        let batch = format!("batch-{name}");
+        let o = mimic(
+            &s.0,
+            &["replay", &clip.display().to_string(), "--out", &batch],
+        );
+        assert!(o.status.success(), "{}", stderr(&o));
+        let lt = live.join("trajectory.csv");
+        let bt = s.path(&format!("{batch}/trajectory.csv"));
+        let (lf, lx, ly) = (
+            col(&lt, "frame"),
+            col(&lt, "smooth_x_px"),
+            col(&lt, "smooth_y_px"),
+        );
+        let (bx, by) = (col(&bt, "smooth_x_px"), col(&bt, "smooth_y_px"));
+        let (rx, ry) = (col(&bt, "raw_x_px"), col(&bt, "raw_y_px"));
+        let truth =
+            mimic::synth::read_truth_csv(&mimic::synth::truth_csv_path(&clip)).expect("truth");
+        // Live rows are for `frame`, the point's own frame: aligned by the lag.
+        let lag = col(&lt, "frame").len();
+        assert_eq!(lag + 3, bx.len(), "{name}: the lag is 3 frames");
+        let mut se = 0.0;
+        for (k, f) in lf.iter().enumerate() {
+            let i = *f as usize;
+            se += (lx[k] - bx[i]).powi(2) + (ly[k] - by[i]).powi(2);
+        }
+        let rmse = (se / lf.len() as f64).sqrt();
+        let diag = (640f64 * 640.0 + 480.0 * 480.0).sqrt();
+        // Jitter: RMS second difference of the deviation from the true path
+        // (the motion's own curvature is not jitter). `frames[k]` is the
+        // frame of sample k.
+        let jitter = |frames: &[f64], x: &[f64], y: &[f64]| {
+            let dev: Vec<(usize, f64, f64)> = frames
+                .iter()
+                .enumerate()
+                .filter(|(k, _)| x[*k].is_finite() && y[*k].is_finite())
+                .map(|(k, f)| {
+                    let t = &truth[*f as usize];
+                    (*f as usize, x[k] - t.x_px, y[k] - t.y_px)
+                })
+                .collect();
+            let d: Vec<f64> = dev
+                .windows(3)
+                .filter(|w| w[2].0 == w[0].0 + 2)
+                .map(|w| {
+                    (w[2].1 - 2.0 * w[1].1 + w[0].1).powi(2)
+                        + (w[2].2 - 2.0 * w[1].2 + w[0].2).powi(2)
+                })
+                .collect();
+            (d.iter().sum::<f64>() / d.len() as f64).sqrt()
+        };
+        let all: Vec<f64> = (0..rx.len()).map(|i| i as f64).collect();
+        let (j_raw, j_live) = (jitter(&all, &rx, &ry), jitter(&lf, &lx, &ly));
+        println!("{name}: online vs batch RMSE {rmse:.2} px = {:.3} % of the diagonal; jitter raw {j_raw:.2} px, online {j_live:.2} px", 100.0 * rmse / diag);
+        assert!(
+            100.0 * rmse / diag <= 0.5,
+            "{name}: online vs batch {rmse} px"
+        );
+        // The raw detections of these clips are already steady (about 2 px of
+        // second difference); the ×5 reduction on webcam-like noise is
+        // `online::tests::smooths_noise_and_follows_the_path`.
+        assert!(
+            j_raw >= 2.5 * j_live,
+            "{name}: jitter raw {j_raw} vs online {j_live}"
+        );
+    }
+}
+
+#[test]
+fn a_slow_stage_drops_frames_instead_of_growing_latency() {
+    let s = Scratch::new("slow");
+    let o = mimic(
+        &s.0,
+        &[
+            "run",
+            "builtin:bench",
+            "--mode",
+            "threads",
+            "--set",
+            "source.seconds=4.0",
+            "--set",
+            "detect.extra_delay_ms=70",
+            "--set",
+            "sink.out=\"out\"",
+        ],
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = stdout(&o);
+    let detect = text
+        .lines()
+        .find(|l| l.starts_with("detect "))
+        .unwrap_or_else(|| panic!("{text}"));
+    let cells: Vec<&str> = detect.split_whitespace().collect();
+    let dropped: u64 = cells[4].parse().unwrap();
+    assert!(
+        dropped >= 30,
+        "a 70 ms stage at 30 fps must drop about half: {detect}"
+    );
+    let lat = col(&s.path("out/trajectory.csv"), "latency_us");
+    let third = lat.len() / 3;
+    let median = |v: &[f64]| {
+        let mut v = v.to_vec();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let (first, last) = (median(&lat[..third]), median(&lat[2 * third..]));
+    println!(
+        "latency median first third {first:.0} us, last third {last:.0} us, dropped {dropped}"
+    );
+    // Latest-only queues: the newest frame is always next, so latency stays
+    // about one stage time; a growing queue would add ~35 ms every frame.
+    assert!(
+        last < 2.0 * first + 20_000.0,
+        "latency grows: {first} -> {last}"
+    );
+}
+
+#[test]
+fn a_killed_node_is_restarted_and_commands_continue() {
+    let s = Scratch::new("kill");
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_mimic"))
+        .args([
+            "run",
+            "builtin:bench",
+            "--mode",
+            "processes",
+            "--set",
+            "source.seconds=6.0",
+            "--set",
+            "sink.out=\"out\"",
+        ])
+        .current_dir(&s.0)
+        .env("MIMIC_LOG", "warn")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("start");
+    // Find the detect node's process and kill it hard, mid-run.
+    std::thread::sleep(Duration::from_secs(2));
+    let mut killed_at = None;
+    let t0 = Instant::now();
+    while killed_at.is_none() && t0.elapsed() < Duration::from_secs(3) {
+        for entry in std::fs::read_dir("/proc").unwrap().flatten() {
+            let cmdline = std::fs::read(entry.path().join("cmdline")).unwrap_or_default();
+            let args: Vec<&[u8]> = cmdline.split(|b| *b == 0).collect();
+            let is_detect = args
+                .windows(2)
+                .any(|w| w[0] == b"--node" && w[1] == b"detect");
+            let ours = args.iter().any(|a| *a == b"node") && is_detect;
+            if ours {
+                if let Ok(pid) = entry.file_name().to_string_lossy().parse::<i32>() {
+                    // SAFETY: kill(2) on a pid read from /proc; at worst it has exited.
+                    unsafe { libc::kill(pid, libc::SIGKILL) };
+                    killed_at = Some(mimic::clock::monotonic_ns());
+                }
+            }
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let out = child.wait_with_output().expect("wait");
+    let (so, se) = (
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr),
+    );
+    assert!(out.status.success(), "{so}\n{se}");
+    let killed_at = killed_at.expect("found the detect node") as f64;
+    assert!(so.contains("restarts)"), "no restart reported:\n{so}");
+    let emits = col(&s.path("out/trajectory.csv"), "emit_ns");
+    let after = emits.iter().filter(|e| **e > killed_at + 1e9).count();
+    println!("{after} commands more than 1 s after the kill\n{so}");
+    assert!(
+        after >= 30,
+        "the pipeline did not go on after the restart: {after}"
+    );
+}
