@@ -20,8 +20,8 @@ use mimic::msg::{
     ArmPointMsg, CommandMsg, DetectionMsg, FrameHeader, Message, PathPointMsg, PixelFormat,
 };
 use mimic::transport::{
-    census, cleanup_stale, service_name, Context, FrameSubscriber, PortOptions, Transport,
-    TransportError,
+    census, cleanup_stale, remove_domain, service_name, Context, FrameSubscriber, PortOptions,
+    Transport, TransportError,
 };
 
 const CHILD_ROLE: &str = "MIMIC_TRANSPORT_CHILD";
@@ -1002,5 +1002,8 @@ fn cleanup_removes_what_a_killed_process_left_behind() {
         assert!(left.is_empty(), "files left behind: {left:#?}");
         // Cleaning a clean domain is a no-op.
         assert_eq!(cleanup_stale(&dom).expect("cleanup"), Default::default());
+        // And the domain itself can go: nothing at all remains.
+        assert_eq!(remove_domain(&dom).ok(), Some(true));
+        assert_eq!(domain_files(&dom), Vec::<String>::new());
     });
 }

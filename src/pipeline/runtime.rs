@@ -308,7 +308,13 @@ pub fn run_node(
                 .map_err(tr)?;
             signal_ready();
             let mut seq = 0u64;
-            while !stopped() {
+            // A camera runs until stopped, or for `seconds` when set.
+            let limit = match &node.config {
+                StageConfig::Camera(c) if c.seconds > 0.0 => Some(Duration::from_secs_f64(c.seconds)),
+                _ => None,
+            };
+            let started = Instant::now();
+            while !stopped() && limit.is_none_or(|l| started.elapsed() < l) {
                 let mut loan = publisher.loan(FrameHeader::default(), len).map_err(tr)?;
                 // Decode/render straight into the loaned buffer: the frame is
                 // written once and never copied between stages.

@@ -20,8 +20,9 @@
 //! A supervisor should reap its children anyway.)
 //!
 //! What stays for good is one 16-byte file per domain, iceoryx2's node
-//! counter (`/dev/shm/iox2_<domain>_…global_mgmt`); it is shared by all
-//! processes of the domain and must not be removed while any is running.
+//! counter (`/dev/shm/iox2_<domain>_…global_mgmt`), shared by all processes
+//! of the domain. That is harmless for a fixed domain, but a test that uses
+//! a fresh domain per run should [`remove_domain`] when it is done.
 
 use core::time::Duration;
 use std::sync::Once;
@@ -183,4 +184,30 @@ pub fn cleanup_stale(domain: &str) -> Result<CleanupReport, TransportError> {
         }
     }
     Ok(report)
+}
+
+/// Removes what is left of a domain nobody uses any more: iceoryx2's
+/// per-domain node counter. Does nothing and returns `Ok(false)` while the
+/// domain has any node (alive, or dead and not yet cleaned up); `Ok(true)`
+/// once the counter is gone (or was never there).
+///
+/// For tests and tools that use a throw-away domain. It must not race with a
+/// process starting in the same domain (which would then share a counter
+/// with nobody), so call it only when no process will use the domain again.
+pub fn remove_domain(domain: &str) -> Result<bool, TransportError> {
+    if census(domain)? != NodeCensus::default() {
+        return Ok(false);
+    }
+    let config = iceoryx2_config(domain)?;
+    // SAFETY: iceoryx2 requires that no process uses the domain while its
+    // management segment is removed. The census just found no node in it —
+    // every iceoryx2 user of a domain has one, this process included — and
+    // the caller promises (see above) that none is being started.
+    unsafe { iceoryx2::testing::remove_global_mgmt_segment::<ipc_threadsafe::Service>(&config) }
+        .map(|_| true)
+        .map_err(|e| TransportError::Domain {
+            domain: domain.to_owned(),
+            op: "removing the management segment",
+            source: Box::new(e),
+        })
 }

@@ -83,7 +83,8 @@ use iceoryx2::node::Node;
 use iceoryx2::prelude::{ipc_threadsafe, local_threadsafe};
 
 pub use domain::{
-    census, cleanup_stale, iceoryx2_config, CleanupReport, NodeCensus, DEFAULT_DOMAIN,
+    census, cleanup_stale, iceoryx2_config, remove_domain, CleanupReport, NodeCensus,
+    DEFAULT_DOMAIN,
 };
 pub use error::{IoxError, TransportError};
 
