@@ -217,9 +217,29 @@ fn failed_run_keeps_previous_results() {
 #[test]
 fn missing_camera_is_a_clear_error() {
     let s = Scratch::new("camera");
-    let o = mimic(&s.0, &["mirror", "--device", "/dev/video-mimic-none", "--seconds", "1"]);
+    let o = mimic(
+        &s.0,
+        &[
+            "mirror",
+            "--device",
+            "/dev/video-mimic-none",
+            "--seconds",
+            "1",
+        ],
+    );
     assert_clear_failure(&o, "/dev/video-mimic-none: no such device");
-    let o = mimic(&s.0, &["record", "--device", "/dev/video-mimic-none", "--countdown", "0", "--out", "x.mp4"]);
+    let o = mimic(
+        &s.0,
+        &[
+            "record",
+            "--device",
+            "/dev/video-mimic-none",
+            "--countdown",
+            "0",
+            "--out",
+            "x.mp4",
+        ],
+    );
     assert_clear_failure(&o, "/dev/video-mimic-none: no such device");
     assert!(!s.path("x.mp4").exists());
 }
@@ -244,9 +264,26 @@ fn bad_pipeline_files_name_file_node_and_reason() {
 fn record_from_a_file_source_writes_a_replayable_video() {
     let s = Scratch::new("record");
     moving_hand_clip(&s.path("hand.mp4"));
-    let o = mimic(&s.0, &["record", "--source", "hand.mp4", "--seconds", "1", "--countdown", "0", "--out", "rec/demo.mp4"]);
+    let o = mimic(
+        &s.0,
+        &[
+            "record",
+            "--source",
+            "hand.mp4",
+            "--seconds",
+            "1",
+            "--countdown",
+            "0",
+            "--out",
+            "rec/demo.mp4",
+        ],
+    );
     assert!(o.status.success(), "{}", stderr(&o));
-    assert!(common::stdout(&o).contains("recorded 30 frames (320x240"), "{}", common::stdout(&o));
+    assert!(
+        common::stdout(&o).contains("recorded 30 frames (320x240"),
+        "{}",
+        common::stdout(&o)
+    );
     let o = mimic(&s.0, &["replay", "rec/demo.mp4", "--out", "run"]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(s.path("run/trajectory.csv").is_file());

@@ -44,8 +44,9 @@ pub struct NodeArgs {
     pub sets: Vec<String>,
     #[arg(long)]
     pub node: String,
+    /// The run this node belongs to (names its services)
     #[arg(long)]
-    pub domain: String,
+    pub run: String,
     #[arg(long)]
     pub report: PathBuf,
 }
@@ -64,8 +65,8 @@ pub fn run_pipeline(spec: &str, sets: &[String], mode: Option<Mode>) -> Result<R
         p.set_mode(m);
     }
     mimic::signals::install();
-    let domain = format!("mimic{}", std::process::id());
-    let opts = RunOptions::new(&domain);
+    let run_id = format!("r{}", std::process::id());
+    let opts = RunOptions::new(&run_id);
     let clock = std::time::Instant::now();
     let nodes = if p.mode == Mode::Processes || p.nodes.iter().any(|n| n.mode == Mode::Processes) {
         let exe = std::env::current_exe().context("locating the mimic executable")?;
@@ -96,7 +97,7 @@ pub fn run_pipeline(spec: &str, sets: &[String], mode: Option<Mode>) -> Result<R
                 std::thread::sleep(Duration::from_millis(20));
             }
         });
-        runtime::cleanup_stale(&domain);
+        runtime::cleanup_stale(mimic::transport::DEFAULT_DOMAIN);
         let result = runtime::run_threads(&p, &opts);
         opts.stop.store(true, Ordering::Release);
         let _ = watcher.join();
@@ -179,7 +180,7 @@ pub fn cmd_node(a: NodeArgs) -> Result<()> {
         .with_context(|| format!("pipeline has no node {:?}", a.node))?
         .clone();
     mimic::signals::install();
-    let opts = RunOptions::new(&a.domain);
+    let opts = RunOptions::new(&a.run);
     let stop = opts.stop.clone();
     std::thread::spawn(move || loop {
         if mimic::signals::requested() {

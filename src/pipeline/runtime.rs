@@ -110,8 +110,10 @@ pub enum SinkOutcome {
 /// Options for one run.
 #[derive(Clone)]
 pub struct RunOptions {
-    /// iceoryx2 domain (isolates concurrent runs); services live under it.
-    pub domain: String,
+    /// Names this run's services, so concurrent runs never meet. All runs
+    /// share one iceoryx2 domain, so a new run can clean up what a crashed
+    /// earlier one left behind.
+    pub run_id: String,
     /// Commands before latency is recorded (warm-up).
     pub warmup: u64,
     pub stop: Arc<AtomicBool>,
@@ -122,16 +124,16 @@ pub struct RunOptions {
 impl std::fmt::Debug for RunOptions {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("RunOptions")
-            .field("domain", &self.domain)
+            .field("run_id", &self.run_id)
             .field("warmup", &self.warmup)
             .finish_non_exhaustive()
     }
 }
 
 impl RunOptions {
-    pub fn new(domain: &str) -> Self {
+    pub fn new(run_id: &str) -> Self {
         Self {
-            domain: domain.to_string(),
+            run_id: run_id.to_string(),
             warmup: 0,
             stop: Arc::new(AtomicBool::new(false)),
             progress: None,
@@ -152,9 +154,9 @@ pub fn transport_for(p: &Pipeline) -> Transport {
 /// The service of `node`'s output. Services are named after the run's
 /// domain too: two runs in one process (tests, a library user) must not
 /// meet on the same services.
-fn service(p: &Pipeline, domain: &str, node: &str) -> String {
+fn service(p: &Pipeline, run_id: &str, node: &str) -> String {
     let output = p.node(node).map(|n| n.kind.output_name()).unwrap_or("out");
-    let run = format!("{}-{}", p.name, domain);
+    let run = format!("{}-{}", p.name, run_id);
     transport::service_name(&run, node, output)
         .unwrap_or_else(|_| format!("mimic/{run}/{node}.{output}"))
 }
@@ -168,6 +170,17 @@ fn policy(q: Queue) -> PortOptions {
         Queue::Latest => PortOptions::latest(),
         // A fifo writer waits for ever: in a batch job, a slow reader is normal.
         Queue::Fifo => PortOptions::fifo(FIFO_DEPTH).with_fifo_timeout(None),
+    }
+}
+
+/// Frames in flight per fifo frame connection: each one is a whole frame of
+/// shared memory per subscriber, so fewer than for small messages.
+const FRAME_FIFO_DEPTH: usize = 4;
+
+fn frame_policy(q: Queue) -> PortOptions {
+    match q {
+        Queue::Latest => PortOptions::latest(),
+        Queue::Fifo => PortOptions::fifo(FRAME_FIFO_DEPTH).with_fifo_timeout(None),
     }
 }
 
@@ -275,7 +288,7 @@ pub fn run_node(
         source,
     };
     let mut report = NodeReport::new(node);
-    let ctx = Context::in_domain(transport, &node.id, &opts.domain).map_err(tr)?;
+    let ctx = Context::in_domain(transport, &node.id, transport::DEFAULT_DOMAIN).map_err(tr)?;
     let out_opts = policy;
     // The queue policy belongs to the connection, which the reader declares.
     let out_queue = p
@@ -288,8 +301,8 @@ pub fn run_node(
         }
     };
     let stopped = || opts.stop.load(Ordering::Acquire);
-    let input_service = node.input.as_deref().map(|i| service(p, &opts.domain, i));
-    let my_service = service(p, &opts.domain, &node.id);
+    let input_service = node.input.as_deref().map(|i| service(p, &opts.run_id, i));
+    let my_service = service(p, &opts.run_id, &node.id);
 
     match &node.config {
         StageConfig::Camera(_) | StageConfig::File(_) | StageConfig::Synthetic(_) => {
@@ -304,13 +317,20 @@ pub fn run_node(
             let info = src.info();
             let len = (info.width * info.height * 3) as usize;
             let mut publisher = ctx
-                .frame_publisher(&my_service, &out_opts(out_queue), len)
+                .frame_publisher(&my_service, &frame_policy(out_queue), len)
                 .map_err(tr)?;
             signal_ready();
+            // Readers are started first and poll every POLL; give each a
+            // couple of periods to notice this publisher and connect
+            // (iceoryx2 holds a fifo publisher back only for subscribers that
+            // have connected), so the first frames are not lost.
+            std::thread::sleep(2 * POLL);
             let mut seq = 0u64;
             // A camera runs until stopped, or for `seconds` when set.
             let limit = match &node.config {
-                StageConfig::Camera(c) if c.seconds > 0.0 => Some(Duration::from_secs_f64(c.seconds)),
+                StageConfig::Camera(c) if c.seconds > 0.0 => {
+                    Some(Duration::from_secs_f64(c.seconds))
+                }
                 _ => None,
             };
             let started = Instant::now();
@@ -393,7 +413,7 @@ pub fn run_node(
             let mut sub = ctx
                 .frame_subscriber(
                     input_service.as_deref().unwrap_or(""),
-                    &out_opts(node.queue),
+                    &frame_policy(node.queue),
                 )
                 .map_err(tr)?;
             let mut publisher = ctx
@@ -595,7 +615,7 @@ where
         node: node.id.clone(),
         source,
     };
-    let input = service(p, &opts.domain, node.input.as_deref().unwrap_or(""));
+    let input = service(p, &opts.run_id, node.input.as_deref().unwrap_or(""));
     let out_queue = p
         .reader_of(&node.id)
         .map(|r| r.queue)
@@ -604,7 +624,7 @@ where
         .subscriber::<I>(&input, &policy(node.queue))
         .map_err(tr)?;
     let mut publisher = ctx
-        .publisher::<O>(&service(p, &opts.domain, &node.id), &policy(out_queue))
+        .publisher::<O>(&service(p, &opts.run_id, &node.id), &policy(out_queue))
         .map_err(tr)?;
     if let Some(r) = ready {
         r.store(true, Ordering::Release);

@@ -204,10 +204,7 @@ impl CommandSink {
     }
 
     /// Attaches the function that sends one command to the arm.
-    pub fn with_serial(
-        mut self,
-        send: crate::pipeline::serial_link::SendCommand,
-    ) -> Self {
+    pub fn with_serial(mut self, send: crate::pipeline::serial_link::SendCommand) -> Self {
         self.serial = Some(send);
         self
     }

@@ -136,11 +136,11 @@ struct Managed {
     report: PathBuf,
 }
 
-fn spawn(sup: &Supervision, id: &str, domain: &str, report: &Path) -> Result<Child, RunError> {
+fn spawn(sup: &Supervision, id: &str, run_id: &str, report: &Path) -> Result<Child, RunError> {
     let mut cmd = Command::new(&sup.exe);
     cmd.arg("node")
         .args(&sup.pipeline_args)
-        .args(["--node", id, "--domain", domain, "--report"])
+        .args(["--node", id, "--run", run_id, "--report"])
         .arg(report)
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
@@ -216,7 +216,7 @@ pub fn run_processes(
     opts: &RunOptions,
     sup: &Supervision,
 ) -> Result<Vec<NodeSummary>, RunError> {
-    super::runtime::cleanup_stale(&opts.domain);
+    super::runtime::cleanup_stale(crate::transport::DEFAULT_DOMAIN);
     std::fs::create_dir_all(&sup.report_dir).map_err(|e| RunError::Other {
         node: "supervisor".into(),
         reason: format!("cannot create {}: {e}", sup.report_dir.display()),
@@ -236,7 +236,7 @@ pub fn run_processes(
         .collect();
     for m in nodes.iter_mut() {
         let _ = std::fs::remove_file(&m.report);
-        match spawn(sup, &m.id, &opts.domain, &m.report) {
+        match spawn(sup, &m.id, &opts.run_id, &m.report) {
             Ok(c) => m.child = Some(c),
             Err(e) => {
                 terminate(&mut nodes, sup.grace);
@@ -255,9 +255,18 @@ pub fn run_processes(
             if let Some(at) = m.next_start {
                 if Instant::now() >= at {
                     m.next_start = None;
-                    super::runtime::cleanup_stale(&opts.domain);
-                    match spawn(sup, &m.id, &opts.domain, &m.report) {
+                    super::runtime::cleanup_stale(crate::transport::DEFAULT_DOMAIN);
+                    match spawn(sup, &m.id, &opts.run_id, &m.report) {
                         Ok(c) => m.child = Some(c),
+                        // A restart that dies before it is ready is one more failure.
+                        Err(e) if m.restarts < sup.max_restarts => {
+                            tracing::warn!(node = %m.id, error = %e, "restart failed; trying again");
+                            m.next_start = Some(
+                                Instant::now()
+                                    + sup.first_backoff * 2u32.saturating_pow(m.restarts),
+                            );
+                            m.restarts += 1;
+                        }
                         Err(e) => failure = Some(e),
                     }
                 }
@@ -294,7 +303,7 @@ pub fn run_processes(
         std::thread::sleep(Duration::from_millis(20));
     };
     terminate(&mut nodes, sup.grace);
-    super::runtime::cleanup_stale(&opts.domain);
+    super::runtime::cleanup_stale(crate::transport::DEFAULT_DOMAIN);
     outcome?;
     let mut summaries: Vec<NodeSummary> = nodes
         .iter()

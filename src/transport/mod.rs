@@ -176,6 +176,8 @@ pub struct PortOptions {
     /// the publisher `depth + max_borrowed` frame buffers of shared memory.
     pub max_subscribers: usize,
     /// Samples one subscriber may hold at once (received, not yet dropped).
+    /// iceoryx2 refuses a further receive; the crossbeam frame backends
+    /// size their buffer pool with it and refuse a further `loan`.
     pub max_borrowed: usize,
     /// Fifo only: how long a send may wait for a full subscriber before it
     /// fails with [`TransportError::FifoTimeout`]; `None` waits for ever.

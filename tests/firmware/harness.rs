@@ -79,6 +79,13 @@ pub fn with_watchdog<T: Send + 'static>(
     limit: Duration,
     f: impl FnOnce() -> T + Send + 'static,
 ) -> T {
+    // The link tests measure timing against a simulator running in real
+    // time; run them one at a time so they do not load the two cores for
+    // each other (the watchdog's clock starts once it is this test's turn).
+    static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _turn = ONE_AT_A_TIME
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
     let (tx, rx) = mpsc::channel();
     let handle = std::thread::Builder::new()
         .name(name.into())

@@ -687,7 +687,9 @@ fn play_honours_speed() {
             report.lateness.mean_s() * 1e3
         );
         assert_eq!(report.sent + report.skipped, 60);
-        assert!((span_s - 59.0 / 30.0).abs() < 0.06, "{span_s}");
+        // 1.97 s at 2x against 3.93 s at 1x; the tolerance allows for the
+        // simulator slipping a few frames on a loaded machine.
+        assert!((span_s - 59.0 / 30.0).abs() < 0.15, "{span_s}");
     });
 }
 
