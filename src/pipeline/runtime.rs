@@ -323,8 +323,11 @@ pub fn run_node(
             // Readers are started first and poll every POLL; give each a
             // couple of periods to notice this publisher and connect
             // (iceoryx2 holds a fifo publisher back only for subscribers that
-            // have connected), so the first frames are not lost.
-            std::thread::sleep(2 * POLL);
+            // have connected), so the first frames are not lost. Crossbeam
+            // connects at creation and needs no such pause.
+            if matches!(transport, Transport::Ipc | Transport::Local) {
+                std::thread::sleep(2 * POLL);
+            }
             let mut seq = 0u64;
             // A camera runs until stopped, or for `seconds` when set.
             let limit = match &node.config {
