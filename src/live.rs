@@ -10,7 +10,6 @@
 use std::path::PathBuf;
 
 use opencv::core::Mat;
-use opencv::prelude::*;
 
 use crate::camera::{Camera, CameraError, CameraRequest};
 use crate::clock::{monotonic_ns, sleep_until_ns};
@@ -237,18 +236,10 @@ impl FrameSource for SyntheticSource {
     }
 }
 
-/// Frame bytes of a continuous BGR Mat (what a frame message carries).
-pub fn bgr_bytes(m: &Mat) -> Option<&[u8]> {
-    if m.is_continuous() && m.typ() == opencv::core::CV_8UC3 {
-        m.data_bytes().ok()
-    } else {
-        None
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use opencv::prelude::*;
 
     #[test]
     fn paced_synthetic_source_keeps_its_deadlines() {
@@ -269,7 +260,10 @@ mod tests {
                 c.frame
             );
         }
-        assert_eq!(bgr_bytes(&m).map(|b| b.len()), Some(320 * 240 * 3));
+        assert_eq!(
+            (m.cols(), m.rows(), m.typ()),
+            (320, 240, opencv::core::CV_8UC3)
+        );
     }
 
     #[test]

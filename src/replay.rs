@@ -8,7 +8,6 @@
 //! them — tested without any video — and [`write_outputs`] writes the files.
 
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 use crate::arm::Arm;
 use crate::detect::{DetectError, Detection};
@@ -40,8 +39,6 @@ pub enum ReplayError {
     Ik { frame: u64, source: KinematicsError },
     #[error("frame {frame}: servo command: {reason}")]
     Servo { frame: u64, reason: String },
-    #[error("the decoder thread stopped unexpectedly")]
-    DecoderLost,
 }
 
 /// One frame's observation from stages 1–2.
@@ -352,18 +349,6 @@ pub fn summary_text(s: &Summary) -> String {
     );
     let _ = writeln!(t, "output           {}", s.out_dir.display());
     t
-}
-
-/// A timer for the summary.
-pub struct Stopwatch(Instant);
-
-impl Stopwatch {
-    pub fn start() -> Self {
-        Self(Instant::now())
-    }
-    pub fn seconds(&self) -> f64 {
-        self.0.elapsed().as_secs_f64()
-    }
 }
 
 #[cfg(test)]

@@ -23,7 +23,6 @@ use serde::{Deserialize, Serialize};
 
 use super::config::Pipeline;
 use super::runtime::{NodeReport, RunError, RunOptions, SinkOutcome};
-use super::stages::StageKind;
 
 /// Latency or service-time quantiles, µs.
 #[derive(Clone, Copy, Debug, Default, Serialize, Deserialize, PartialEq)]
@@ -324,9 +323,4 @@ pub fn run_processes(
         .collect();
     summaries.sort_by_key(|s| p.nodes.iter().position(|n| n.id == s.id));
     Ok(summaries)
-}
-
-/// Whether a stage kind ends a pipeline.
-pub fn is_sink(kind: StageKind) -> bool {
-    kind.output().is_none()
 }
