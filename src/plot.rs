@@ -72,6 +72,8 @@ fn fmt_tick(v: f64, step: f64) -> String {
     } else {
         (-step.log10()).ceil() as usize
     };
+    // A tick at zero reached from below is -0.0 in floating point; show "0".
+    let v = if v.abs() < step * 1e-6 { 0.0 } else { v };
     format!("{v:.decimals$}")
 }
 
@@ -168,7 +170,8 @@ impl Chart {
             text(img, &fmt_tick(v, sy), Point::new(a.x - 42, y + 4), 0.4)?;
             v += sy;
         }
-        text(img, title, Point::new(a.x, a.y - 10), 0.5)?;
+        // The title starts right of the y label, which sits above the axis.
+        text(img, title, Point::new(a.x + 40, a.y - 10), 0.5)?;
         text(
             img,
             xlabel,
@@ -313,6 +316,12 @@ mod tests {
         let dx = (up.px([1.0, 0.0]).x - up.px([0.0, 0.0]).x).abs();
         let dy = (up.px([0.0, 1.0]).y - up.px([0.0, 0.0]).y).abs();
         assert!((dx - dy).abs() <= 16, "{dx} vs {dy}");
+    }
+
+    #[test]
+    fn zero_tick_has_no_sign() {
+        assert_eq!(fmt_tick(-0.0, 100.0), "0");
+        assert_eq!(fmt_tick(-1e-12, 0.05), "0.00");
     }
 
     #[test]
