@@ -248,6 +248,14 @@ impl Arm {
     }
 
     /// Reads and validates an arm file.
+    /// The arm file at `path`, or the built-in default when there is none.
+    pub fn load_or_default(path: Option<&Path>) -> Result<Self, ArmError> {
+        match path {
+            Some(p) => Self::load(p),
+            None => Ok(Self::default_arm()),
+        }
+    }
+
     pub fn load(path: &Path) -> Result<Self, ArmError> {
         let text = std::fs::read_to_string(path).map_err(|source| ArmError::Io {
             path: path.to_path_buf(),

@@ -197,13 +197,6 @@ fn one_line(e: &anyhow::Error) -> String {
     out.split_whitespace().collect::<Vec<_>>().join(" ")
 }
 
-fn load_arm(path: Option<&Path>) -> Result<Arm> {
-    match path {
-        Some(p) => Arm::load(p).map_err(anyhow::Error::new),
-        None => Ok(Arm::default_arm()),
-    }
-}
-
 fn plan_config(a: &PlanArgs) -> Result<PlanConfig> {
     if !(a.k.is_finite() && a.k > 0.0) {
         bail!("--k must be a positive number, got {}", a.k);
@@ -291,7 +284,7 @@ fn cmd_replay(a: ReplayArgs) -> Result<()> {
     let summary = run_replay(&a.video, trim, &out, &a.plan)?;
     print_summary(&summary);
     if let Some(port) = &a.serial {
-        let arm = load_arm(a.plan.arm.as_deref())?;
+        let arm = Arm::load_or_default(a.plan.arm.as_deref())?;
         cli::arm_link::execute(&summary.out_dir.join("trajectory.csv"), &arm, port, a.baud)?;
     }
     Ok(())
@@ -430,7 +423,7 @@ fn cmd_synth(a: SynthArgs) -> Result<()> {
 }
 
 fn cmd_arm(path: Option<&Path>) -> Result<()> {
-    let arm = load_arm(path)?;
+    let arm = Arm::load_or_default(path)?;
     let ws = Workspace::new(&arm.kin)?;
     print!("{}", arm.to_toml());
     let bb = ws.bounding_box();

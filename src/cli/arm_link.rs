@@ -80,15 +80,8 @@ pub fn cmd_ports() -> Result<()> {
     Ok(())
 }
 
-pub fn load_arm(path: Option<&Path>) -> Result<Arm> {
-    match path {
-        Some(p) => Ok(Arm::load(p)?),
-        None => Ok(Arm::default_arm()),
-    }
-}
-
 pub fn cmd_play(a: PlayArgs) -> Result<()> {
-    let arm = load_arm(a.arm.as_deref())?;
+    let arm = Arm::load_or_default(a.arm.as_deref())?;
     mimic::signals::install();
     let cancel = std::sync::atomic::AtomicBool::new(false);
     let opts = PlayOptions {

@@ -46,10 +46,9 @@ pub enum NodeError {
 
 /// Loads the arm of a stage config (the built-in default when absent).
 pub fn load_arm(path: Option<&str>) -> Result<Arm, NodeError> {
-    match path.filter(|p| !p.is_empty()) {
-        Some(p) => Arm::load(std::path::Path::new(p)).map_err(|e| NodeError::Arm(e.to_string())),
-        None => Ok(Arm::default_arm()),
-    }
+    // An empty string (the pipeline files' "unset") means the default too.
+    Arm::load_or_default(path.filter(|p| !p.is_empty()).map(std::path::Path::new))
+        .map_err(|e| NodeError::Arm(e.to_string()))
 }
 
 pub fn statistic(name: &str) -> Result<Statistic, NodeError> {

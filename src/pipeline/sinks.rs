@@ -174,9 +174,7 @@ impl LiveStats {
     pub fn new(warmup: u64) -> Self {
         Self {
             commands: 0,
-            // 1 µs .. 60 s, 3 significant digits.
-            latency_us: Histogram::new_with_bounds(1, 60_000_000, 3)
-                .unwrap_or_else(|_| Histogram::new(3).expect("3 sig figs is valid")),
+            latency_us: crate::pipeline::runtime::histogram(),
             warmup,
         }
     }
