@@ -1,10 +1,13 @@
-//! Each stage on its own: detection per resolution, outlier filter, spline
-//! (batch and a live-size window), workspace scaling, inverse kinematics.
+//! Each stage on its own: detection per resolution, outlier filter (batch
+//! and the online sliding window, per point), spline (batch, a live-size
+//! window, and the online fixed-lag smoother per point), workspace
+//! scaling, inverse kinematics. Protocol encode/decode: `benches/protocol.rs`.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use mimic::arm::Arm;
 use mimic::detect::{DetectConfig, HandDetector};
-use mimic::outlier::LinkDistanceFilter;
+use mimic::online::{FixedLagSmoother, SmootherConfig};
+use mimic::outlier::{LinkDistanceFilter, OnlineLinkFilter, Statistic};
 use mimic::spline::{Lambda, PathSpline};
 use mimic::synth::{SynthConfig, SynthRenderer};
 use mimic::workspace::{scale_path, Workspace};
@@ -61,6 +64,22 @@ fn algorithms(c: &mut Criterion) {
     c.bench_function("outlier/batch_600", |b| {
         let f = LinkDistanceFilter::default();
         b.iter(|| f.reject(&frames, &p).unwrap())
+    });
+    c.bench_function("outlier/online_per_point", |b| {
+        let mut f = OnlineLinkFilter::new(3.0, Statistic::MeanStd, 30).unwrap();
+        let mut i = 0usize;
+        b.iter(|| {
+            i += 1;
+            f.push(i as u64, p[i % p.len()])
+        })
+    });
+    c.bench_function("spline/online_per_point", |b| {
+        let mut s = FixedLagSmoother::new(SmootherConfig::default()).unwrap();
+        let mut i = 0usize;
+        b.iter(|| {
+            i += 1;
+            s.push(i as u64, i as f64 / 30.0, Some(p[i % p.len()])).unwrap()
+        })
     });
     let x: Vec<f64> = p.iter().map(|q| q[0]).collect();
     let y: Vec<f64> = p.iter().map(|q| q[1]).collect();

@@ -15,7 +15,9 @@
 //! [`arm`] reads the arm file, [`replay`] runs the batch job, [`trajectory`],
 //! [`figures`], [`render`] and [`output`] write its results.
 
+pub mod affinity;
 pub mod arm;
+pub mod bench;
 pub mod camera;
 pub mod clock;
 pub mod detect;

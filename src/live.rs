@@ -25,6 +25,8 @@ pub enum LiveError {
     File(#[from] SourceError),
     #[error(transparent)]
     Synth(#[from] SynthError),
+    #[error("{0}")]
+    Config(String),
 }
 
 /// Size and nominal rate of a source.
@@ -44,6 +46,9 @@ pub struct Captured {
     pub t_ns: u64,
     /// CLOCK_MONOTONIC time of capture (release, for paced files).
     pub capture_ns: u64,
+    /// Time spent making the frame (decoding, rendering, converting), ns:
+    /// the source's service time, without waiting for the frame to be due.
+    pub work_ns: u64,
 }
 
 /// A source of BGR frames.
@@ -61,6 +66,8 @@ pub enum SourceSpec {
         path: PathBuf,
         realtime: bool,
         trim: Trim,
+        /// Release frames at this rate instead of the clip's own (paced only).
+        fps: Option<f64>,
     },
     Synthetic {
         cfg: SynthConfig,
@@ -76,7 +83,8 @@ pub fn open(spec: &SourceSpec) -> Result<Box<dyn FrameSource>, LiveError> {
             path,
             realtime,
             trim,
-        } => Box::new(FileSource::open(path, *realtime, *trim)?),
+            fps,
+        } => Box::new(FileSource::open(path, *realtime, *trim)?.with_rate(*fps)?),
         SourceSpec::Synthetic { cfg, realtime } => {
             Box::new(SyntheticSource::new(cfg.clone(), *realtime)?)
         }
@@ -113,6 +121,8 @@ impl FrameSource for CameraSource {
             frame,
             t_ns: capture_ns.saturating_sub(self.start_ns),
             capture_ns,
+            // Dequeued at capture_ns; the rest is the conversion to BGR.
+            work_ns: monotonic_ns().saturating_sub(capture_ns),
         }))
     }
 }
@@ -121,6 +131,9 @@ impl FrameSource for CameraSource {
 pub struct FileSource {
     src: VideoSource,
     realtime: bool,
+    /// Release rate when not the clip's own.
+    rate: Option<f64>,
+    released: u64,
     /// Monotonic time at which the first frame was released, and its source time.
     origin: Option<(u64, f64)>,
 }
@@ -130,8 +143,23 @@ impl FileSource {
         Ok(Self {
             src: VideoSource::open(path, trim)?,
             realtime,
+            rate: None,
+            released: 0,
             origin: None,
         })
+    }
+
+    /// Releases frames at `fps` instead of the clip's own rate (`None`: its own).
+    pub fn with_rate(mut self, fps: Option<f64>) -> Result<Self, LiveError> {
+        if let Some(f) = fps {
+            if !(f.is_finite() && f > 0.0) {
+                return Err(LiveError::Config(format!(
+                    "file source: fps must be a positive number, not {f}"
+                )));
+            }
+        }
+        self.rate = fps;
+        Ok(self)
     }
 }
 
@@ -141,22 +169,30 @@ impl FrameSource for FileSource {
         SourceInfo {
             width: i.width,
             height: i.height,
-            fps: i.fps,
+            fps: self.rate.unwrap_or(i.fps),
         }
     }
 
     fn next(&mut self, bgr: &mut Mat) -> Result<Option<Captured>, LiveError> {
+        let t0_ns = monotonic_ns();
         let Some(meta) = self.src.read(bgr)? else {
             return Ok(None);
         };
+        let work_ns = monotonic_ns().saturating_sub(t0_ns);
         let (start, t0) = *self.origin.get_or_insert((monotonic_ns(), meta.t_s));
         if self.realtime {
-            sleep_until_ns(start + ((meta.t_s - t0).max(0.0) * 1e9) as u64);
+            let due_s = match self.rate {
+                Some(fps) => self.released as f64 / fps,
+                None => (meta.t_s - t0).max(0.0),
+            };
+            sleep_until_ns(start + (due_s * 1e9) as u64);
         }
+        self.released += 1;
         Ok(Some(Captured {
             frame: meta.index,
             t_ns: (meta.t_s.max(0.0) * 1e9) as u64,
             capture_ns: monotonic_ns(),
+            work_ns,
         }))
     }
 }
@@ -222,7 +258,9 @@ impl FrameSource for SyntheticSource {
             self.start_ns = monotonic_ns();
         }
         let t_ns = (self.k as f64 / fps * 1e9) as u64;
+        let t0_ns = monotonic_ns();
         self.renderer.render(self.k, bgr)?;
+        let work_ns = monotonic_ns().saturating_sub(t0_ns);
         if self.realtime {
             sleep_until_ns(self.start_ns + t_ns);
         }
@@ -230,6 +268,7 @@ impl FrameSource for SyntheticSource {
             frame: self.k,
             t_ns,
             capture_ns: monotonic_ns(),
+            work_ns,
         };
         self.k += 1;
         Ok(Some(c))
@@ -277,6 +316,7 @@ mod tests {
             path: video,
             realtime: false,
             trim: Trim::default(),
+            fps: None,
         })
         .unwrap();
         assert_eq!(f.info().width, 320);

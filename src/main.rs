@@ -43,6 +43,8 @@ enum Command {
     Mirror(cli::engine::MirrorArgs),
     /// Run a pipeline file (threads or supervised processes)
     Run(cli::engine::RunArgs),
+    /// Measure latency: per-stage service times and end to end, at one or more frame rates
+    Bench(cli::bench::BenchArgs),
     /// Record a demonstration from the camera (or a file source) to a video file
     Record(cli::engine::RecordArgs),
     /// One node of a processes-mode pipeline (started by `mimic run`)
@@ -169,6 +171,7 @@ fn main() -> ExitCode {
         Command::Play(a) => cli::arm_link::cmd_play(a),
         Command::Run(a) => cli::engine::cmd_run(a),
         Command::Record(a) => cli::engine::cmd_record(a),
+        Command::Bench(a) => cli::bench::cmd_bench(a),
         Command::Node(a) => cli::engine::cmd_node(a),
     };
     match result {

@@ -116,6 +116,29 @@ impl Chart {
 
     /// Frame, grid ticks, axis labels and title.
     pub fn axes(&self, img: &mut Mat, title: &str, xlabel: &str, ylabel: &str) -> Result<()> {
+        self.draw_axes(img, title, xlabel, ylabel, None)
+    }
+
+    /// As [`Chart::axes`], with the x ticks given as `(value, label)`.
+    pub fn axes_with_x_ticks(
+        &self,
+        img: &mut Mat,
+        title: &str,
+        xlabel: &str,
+        ylabel: &str,
+        xticks: &[(f64, &str)],
+    ) -> Result<()> {
+        self.draw_axes(img, title, xlabel, ylabel, Some(xticks))
+    }
+
+    fn draw_axes(
+        &self,
+        img: &mut Mat,
+        title: &str,
+        xlabel: &str,
+        ylabel: &str,
+        xticks: Option<&[(f64, &str)]>,
+    ) -> Result<()> {
         let a = self.area;
         imgproc::rectangle(img, a, colour::dark(), 1, imgproc::LINE_8, 0)?;
         let font = imgproc::FONT_HERSHEY_SIMPLEX;
@@ -133,8 +156,19 @@ impl Chart {
             )
         };
         let sx = nice_step(self.x.1 - self.x.0);
-        let mut v = (self.x.0 / sx).ceil() * sx;
-        while v <= self.x.1 {
+        let ticks: Vec<(f64, String)> = match xticks {
+            Some(t) => t.iter().map(|(v, l)| (*v, l.to_string())).collect(),
+            None => {
+                let mut v = (self.x.0 / sx).ceil() * sx;
+                let mut t = Vec::new();
+                while v <= self.x.1 {
+                    t.push((v, fmt_tick(v, sx)));
+                    v += sx;
+                }
+                t
+            }
+        };
+        for (v, label) in ticks {
             let p = self.px([v, if self.y_up { self.y.0 } else { self.y.1 }]);
             let x = p.x / 16;
             imgproc::line(
@@ -146,13 +180,7 @@ impl Chart {
                 imgproc::LINE_8,
                 0,
             )?;
-            text(
-                img,
-                &fmt_tick(v, sx),
-                Point::new(x - 12, a.y + a.height + 16),
-                0.4,
-            )?;
-            v += sx;
+            text(img, &label, Point::new(x - 12, a.y + a.height + 16), 0.4)?;
         }
         let sy = nice_step(self.y.1 - self.y.0);
         let mut v = (self.y.0 / sy).ceil() * sy;
@@ -241,6 +269,12 @@ impl Chart {
 
     /// A legend box in the panel's top-right corner.
     pub fn legend(&self, img: &mut Mat, entries: &[(&str, Scalar)]) -> Result<()> {
+        let styled: Vec<(&str, Scalar, i32)> = entries.iter().map(|(l, c)| (*l, *c, 2)).collect();
+        self.legend_styled(img, &styled)
+    }
+
+    /// A legend whose entries also give their line thickness.
+    pub fn legend_styled(&self, img: &mut Mat, entries: &[(&str, Scalar, i32)]) -> Result<()> {
         let a = self.area;
         let (w, h) = (190, 8 + 18 * entries.len() as i32);
         let x0 = a.x + a.width - w - 6;
@@ -261,14 +295,14 @@ impl Chart {
             imgproc::LINE_8,
             0,
         )?;
-        for (i, (label, c)) in entries.iter().enumerate() {
+        for (i, (label, c, thickness)) in entries.iter().enumerate() {
             let y = y0 + 16 + 18 * i as i32;
             imgproc::line(
                 img,
                 Point::new(x0 + 8, y - 4),
                 Point::new(x0 + 30, y - 4),
                 *c,
-                2,
+                *thickness,
                 imgproc::LINE_AA,
                 0,
             )?;

@@ -293,3 +293,44 @@ fn a_killed_node_is_restarted_and_commands_continue() {
         "the pipeline did not go on after the restart: {after}"
     );
 }
+
+/// The single-thread floor calls the very stages the engine runs: on a
+/// lossless pipeline it must produce the engine's trajectory exactly.
+#[test]
+fn the_single_thread_floor_computes_what_the_engine_computes() {
+    use mimic::pipeline::runtime::{run_threads, RunOptions};
+    use mimic::pipeline::{floor::run_floor, Override, Pipeline};
+    let s = Scratch::new("floor");
+    let clip = demo(&s, Motion::Wave, 2.0);
+    let load = |out: &str| {
+        let sets: Vec<Override> = [
+            format!("source.path={:?}", clip.display().to_string()),
+            format!("sink.out={:?}", s.path(out).display().to_string()),
+        ]
+        .iter()
+        .map(|o| o.parse().unwrap())
+        .collect();
+        Pipeline::load(Path::new(&lossless()), &sets).unwrap()
+    };
+    let (floor_nodes, floor_sink) = run_floor(&load("floor"), &RunOptions::new("floor-a")).unwrap();
+    let (engine_nodes, _) = run_threads(&load("engine"), &RunOptions::new("floor-b")).unwrap();
+    let a = rows(&s.path("floor/trajectory.csv"), 3);
+    let b = rows(&s.path("engine/trajectory.csv"), 3);
+    assert_eq!(
+        a.len(),
+        57,
+        "every frame after the smoother's lag has a command"
+    );
+    assert_eq!(a, b, "floor and engine differ");
+    // Per-node counts agree too: the floor reports like the engine.
+    let counts = |n: &[mimic::pipeline::runtime::NodeReport]| {
+        n.iter()
+            .map(|r| (r.id.clone(), r.received, r.sent))
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(counts(&floor_nodes), counts(&engine_nodes));
+    assert!(matches!(
+        floor_sink,
+        Some(mimic::pipeline::runtime::SinkOutcome::Live { .. })
+    ));
+}

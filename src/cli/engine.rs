@@ -9,10 +9,11 @@ use std::time::Duration;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 
+use mimic::affinity::CoreList;
 use mimic::live::SourceSpec;
 use mimic::pipeline::runtime::{self, RunOptions, SinkOutcome};
 use mimic::pipeline::supervisor::{self, NodeSummary, Supervision};
-use mimic::pipeline::{Mode, Override, Pipeline};
+use mimic::pipeline::{Mode, Override, Pipeline, TransportKind};
 
 /// Loads `builtin:NAME` or a pipeline file.
 pub fn load_pipeline(spec: &str, sets: &[Override]) -> Result<Pipeline> {
@@ -49,6 +50,12 @@ pub struct NodeArgs {
     pub run: String,
     #[arg(long)]
     pub report: PathBuf,
+    /// Messages before service time and latency are recorded
+    #[arg(long, default_value_t = 0)]
+    pub warmup: u64,
+    /// Cores the pipeline's nodes are pinned to (this node takes its share)
+    #[arg(long)]
+    pub cores: Option<CoreList>,
 }
 
 /// The outcome of a run, for the fronts.
@@ -57,18 +64,61 @@ pub struct Ran {
     pub wall_s: f64,
 }
 
+/// How a run is set up beyond its pipeline file (benchmarks).
+#[derive(Clone, Debug, Default)]
+pub struct Tuning {
+    /// Run every node as a thread or as a process (overrides the file).
+    pub mode: Option<Mode>,
+    /// The in-process transport (threads mode; overrides the file).
+    pub transport: Option<TransportKind>,
+    /// Force the copying crossbeam transport (the baseline).
+    pub copy: bool,
+    /// Call the stages one after another in this thread (the floor).
+    pub floor: bool,
+    pub warmup: u64,
+    pub cores: CoreList,
+}
+
 /// Runs a pipeline in its mode; a unique iceoryx2 domain isolates the run.
 pub fn run_pipeline(spec: &str, sets: &[String], mode: Option<Mode>) -> Result<Ran> {
+    run_tuned(
+        spec,
+        sets,
+        &Tuning {
+            mode,
+            ..Tuning::default()
+        },
+    )
+}
+
+/// Runs a pipeline as `tuning` says.
+pub fn run_tuned(spec: &str, sets: &[String], tuning: &Tuning) -> Result<Ran> {
     let overrides = parse_sets(sets)?;
     let mut p = load_pipeline(spec, &overrides)?;
-    if let Some(m) = mode {
+    if let Some(m) = tuning.mode {
         p.set_mode(m);
     }
+    if let Some(t) = tuning.transport {
+        p.transport = t;
+    }
     mimic::signals::install();
-    let run_id = format!("r{}", std::process::id());
-    let opts = RunOptions::new(&run_id);
+    // Runs in one process one after another must not meet on old services.
+    static RUNS: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+    let run_id = format!(
+        "r{}-{}",
+        std::process::id(),
+        RUNS.fetch_add(1, Ordering::Relaxed)
+    );
+    let mut opts = RunOptions::new(&run_id);
+    opts.warmup = tuning.warmup;
+    opts.cores = tuning.cores.clone();
+    if tuning.copy {
+        opts.transport = Some(mimic::transport::Transport::CrossbeamCopy);
+    }
     let clock = std::time::Instant::now();
-    let nodes = if p.mode == Mode::Processes || p.nodes.iter().any(|n| n.mode == Mode::Processes) {
+    let in_processes =
+        p.mode == Mode::Processes || p.nodes.iter().any(|n| n.mode == Mode::Processes);
+    let nodes = if in_processes && !tuning.floor && !tuning.copy {
         let exe = std::env::current_exe().context("locating the mimic executable")?;
         let mut pipeline_args = vec![spec.to_string()];
         for s in sets {
@@ -76,9 +126,15 @@ pub fn run_pipeline(spec: &str, sets: &[String], mode: Option<Mode>) -> Result<R
             pipeline_args.push(s.clone());
         }
         let report_dir = std::env::temp_dir().join(format!("mimic-run-{}", std::process::id()));
+        let mut node_args = vec!["--warmup".to_string(), tuning.warmup.to_string()];
+        if !tuning.cores.is_empty() {
+            node_args.push("--cores".into());
+            node_args.push(tuning.cores.to_string());
+        }
         let sup = Supervision {
             exe,
             pipeline_args,
+            node_args,
             max_restarts: 5,
             first_backoff: Duration::from_millis(100),
             grace: Duration::from_secs(3),
@@ -98,7 +154,16 @@ pub fn run_pipeline(spec: &str, sets: &[String], mode: Option<Mode>) -> Result<R
             }
         });
         runtime::cleanup_stale(mimic::transport::DEFAULT_DOMAIN);
-        let result = runtime::run_threads(&p, &opts);
+        let result = if tuning.floor {
+            // Its own thread: the floor pins the thread it runs on.
+            std::thread::scope(|s| {
+                s.spawn(|| mimic::pipeline::floor::run_floor(&p, &opts))
+                    .join()
+                    .unwrap_or_else(|_| Err(runtime::RunError::Panic("floor".into())))
+            })
+        } else {
+            runtime::run_threads(&p, &opts)
+        };
         opts.stop.store(true, Ordering::Release);
         let _ = watcher.join();
         let (reports, sink) = result?;
@@ -180,7 +245,9 @@ pub fn cmd_node(a: NodeArgs) -> Result<()> {
         .with_context(|| format!("pipeline has no node {:?}", a.node))?
         .clone();
     mimic::signals::install();
-    let opts = RunOptions::new(&a.run);
+    let mut opts = RunOptions::new(&a.run);
+    opts.warmup = a.warmup;
+    opts.cores = a.cores.clone().unwrap_or_default();
     let stop = opts.stop.clone();
     std::thread::spawn(move || loop {
         if mimic::signals::requested() {
@@ -318,6 +385,7 @@ pub fn cmd_record(a: RecordArgs) -> Result<()> {
             path: p.clone(),
             realtime: true,
             trim: mimic::source::Trim::default(),
+            fps: None,
         },
         None => SourceSpec::Camera(mimic::camera::CameraRequest {
             device: a.device.clone().into(),

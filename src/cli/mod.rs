@@ -1,3 +1,4 @@
 //! Command-line front ends that are thin layers over the library.
 pub mod arm_link;
+pub mod bench;
 pub mod engine;

@@ -6,6 +6,7 @@
 
 pub mod builtin;
 pub mod config;
+pub mod floor;
 pub mod nodes;
 pub mod runtime;
 pub mod serial_link;

@@ -21,6 +21,7 @@ use super::config::{Mode, Node, Pipeline, Queue, TransportKind};
 use super::nodes::{DetectNode, IkNode, MapNode, NodeError, OutlierNode, SplineNode};
 use super::sinks::{BatchPlanSink, CommandSink, SinkError};
 use super::stages::{StageConfig, StageKind};
+use crate::affinity::{self, CoreList};
 use crate::live::{self, LiveError, SourceSpec};
 use crate::msg::{
     ArmPointMsg, CommandMsg, DetectionMsg, FrameHeader, Message, PathPointMsg, PixelFormat,
@@ -70,19 +71,45 @@ pub struct NodeReport {
     pub sent: u64,
     /// Input messages lost on latest-only queues (counted from seq gaps).
     pub dropped: u64,
+    /// Of those, the ones lost before the warm-up ended.
+    pub dropped_in_warmup: u64,
     /// Service time per message, µs (after the warm-up).
     pub service_us: Histogram<u64>,
 }
 
 impl NodeReport {
-    fn new(node: &Node) -> Self {
+    pub(crate) fn new(node: &Node) -> Self {
         Self {
             id: node.id.clone(),
             kind: node.kind,
             received: 0,
             sent: 0,
             dropped: 0,
+            dropped_in_warmup: 0,
             service_us: histogram(),
+        }
+    }
+
+    /// Records one message's service time, unless it is part of the warm-up
+    /// (the first `warmup` messages this node received).
+    /// Called after each receive: remembers the drops of the warm-up.
+    fn note_warmup_drops(&mut self, warmup: u64, dropped: u64) {
+        if self.received == warmup {
+            self.dropped_in_warmup = dropped;
+        }
+    }
+
+    /// Called at the end with the connection's drop count.
+    fn finish_drops(&mut self, warmup: u64, dropped: u64) {
+        self.dropped = dropped;
+        if self.received < warmup {
+            self.dropped_in_warmup = dropped;
+        }
+    }
+
+    pub(crate) fn served(&mut self, warmup: u64, us: u64) {
+        if self.received > warmup {
+            let _ = self.service_us.record(us.max(1));
         }
     }
 }
@@ -100,8 +127,7 @@ pub enum SinkOutcome {
     Batch(Box<Summary>),
     /// The live command sink: latency statistics and the trajectory path.
     Live {
-        commands: u64,
-        latency_us: Histogram<u64>,
+        stats: Box<super::sinks::LiveStats>,
         lag_frames: u32,
         trajectory: Option<std::path::PathBuf>,
     },
@@ -114,8 +140,12 @@ pub struct RunOptions {
     /// share one iceoryx2 domain, so a new run can clean up what a crashed
     /// earlier one left behind.
     pub run_id: String,
-    /// Commands before latency is recorded (warm-up).
+    /// Messages per node before service time and latency are recorded (warm-up).
     pub warmup: u64,
+    /// Cores to pin the nodes to ([`CoreList::core_for`] the node's index); empty = no pinning.
+    pub cores: CoreList,
+    /// Force this transport in threads mode (the copying baseline); `None`: the pipeline's.
+    pub transport: Option<Transport>,
     pub stop: Arc<AtomicBool>,
     /// Called by a batch sink with the number of messages received so far.
     pub progress: Option<Arc<dyn Fn(u64) + Send + Sync>>,
@@ -126,6 +156,8 @@ impl std::fmt::Debug for RunOptions {
         f.debug_struct("RunOptions")
             .field("run_id", &self.run_id)
             .field("warmup", &self.warmup)
+            .field("cores", &self.cores)
+            .field("transport", &self.transport)
             .finish_non_exhaustive()
     }
 }
@@ -135,6 +167,8 @@ impl RunOptions {
         Self {
             run_id: run_id.to_string(),
             warmup: 0,
+            cores: CoreList::default(),
+            transport: None,
             stop: Arc::new(AtomicBool::new(false)),
             progress: None,
         }
@@ -195,7 +229,7 @@ pub fn run_threads(
     p: &Pipeline,
     opts: &RunOptions,
 ) -> Result<(Vec<NodeReport>, Option<SinkOutcome>), RunError> {
-    let transport = transport_for(p);
+    let transport = opts.transport.unwrap_or_else(|| transport_for(p));
     let results = std::thread::scope(|s| {
         // Sinks first, sources last: every subscriber exists before data flows.
         let handles: Vec<_> = p
@@ -288,6 +322,17 @@ pub fn run_node(
         source,
     };
     let mut report = NodeReport::new(node);
+    if let Some(core) = p
+        .nodes
+        .iter()
+        .position(|n| n.id == node.id)
+        .and_then(|i| opts.cores.core_for(i))
+    {
+        affinity::pin_current_thread(core).map_err(|e| RunError::Other {
+            node: node.id.clone(),
+            reason: e.to_string(),
+        })?;
+    }
     let ctx = Context::in_domain(transport, &node.id, transport::DEFAULT_DOMAIN).map_err(tr)?;
     let out_opts = policy;
     // The queue policy belongs to the connection, which the reader declares.
@@ -341,7 +386,6 @@ pub fn run_node(
                 let mut loan = publisher.loan(FrameHeader::default(), len).map_err(tr)?;
                 // Decode/render straight into the loaned buffer: the frame is
                 // written once and never copied between stages.
-                let t0 = Instant::now();
                 let captured = {
                     let pixels = loan.pixels_mut();
                     // SAFETY: `pixels` is a live, exclusively borrowed buffer of
@@ -391,13 +435,19 @@ pub fn run_node(
                     stride: (info.width * 3) as u32,
                     format: PixelFormat::BGR8,
                 };
+                let t_send = Instant::now();
                 publisher.send(loan).map_err(tr)?;
                 seq += 1;
                 report.received += 1;
                 report.sent += 1;
-                let _ = report
-                    .service_us
-                    .record((t0.elapsed().as_micros() as u64).max(1));
+                // Making the frame plus handing it on; not the wait for it to be due.
+                let us = (c.work_ns / 1000).saturating_add(t_send.elapsed().as_micros() as u64);
+                report.served(opts.warmup, us);
+            }
+            // On a latest-only connection the end marker would replace a last
+            // frame not yet taken; it comes when the next frame would have.
+            if out_queue == Queue::Latest && !stopped() && info.fps > 0.0 {
+                std::thread::sleep(Duration::from_secs_f64(1.0 / info.fps.max(1.0)));
             }
             let end = publisher
                 .loan(
@@ -436,16 +486,15 @@ pub fn run_node(
                     break;
                 }
                 report.received += 1;
+                report.note_warmup_drops(opts.warmup, sub.dropped());
                 let t0 = Instant::now();
                 let d = stage.process(&h, frame.pixels()).map_err(ne)?;
                 drop(frame);
                 publisher.send(d).map_err(tr)?;
                 report.sent += 1;
-                let _ = report
-                    .service_us
-                    .record((t0.elapsed().as_micros() as u64).max(1));
+                report.served(opts.warmup, t0.elapsed().as_micros() as u64);
             }
-            report.dropped = sub.dropped();
+            report.finish_drops(opts.warmup, sub.dropped());
             Ok(NodeOutcome { report, sink: None })
         }
         StageConfig::OutlierOnline(cfg) => {
@@ -522,14 +571,13 @@ pub fn run_node(
                     sink.push(&c).map_err(se)
                 },
             )?;
-            let commands = sink.stats.commands;
-            let latency_us = sink.stats.latency_us.clone();
+            let mut stats = sink.stats.clone();
+            stats.finish();
             let trajectory = sink.finish().map_err(se)?;
             Ok(NodeOutcome {
                 report,
                 sink: Some(SinkOutcome::Live {
-                    commands,
-                    latency_us,
+                    stats: Box::new(stats),
                     lag_frames: lag,
                     trajectory,
                 }),
@@ -644,6 +692,7 @@ where
             break;
         }
         report.received += 1;
+        report.note_warmup_drops(opts.warmup, sub.dropped());
         let t0 = Instant::now();
         let out = f(m).map_err(|source| RunError::Node {
             node: node.id.clone(),
@@ -653,11 +702,9 @@ where
             publisher.send(o).map_err(tr)?;
             report.sent += 1;
         }
-        let _ = report
-            .service_us
-            .record((t0.elapsed().as_micros() as u64).max(1));
+        report.served(opts.warmup, t0.elapsed().as_micros() as u64);
     }
-    report.dropped = sub.dropped();
+    report.finish_drops(opts.warmup, sub.dropped());
     Ok(())
 }
 
@@ -693,18 +740,17 @@ where
             continue;
         };
         if m.is_end() {
-            report.dropped = sub.dropped();
+            report.finish_drops(opts.warmup, sub.dropped());
             return Ok(true);
         }
         report.received += 1;
+        report.note_warmup_drops(opts.warmup, sub.dropped());
         let t0 = Instant::now();
         f(m)?;
         report.sent += 1;
-        let _ = report
-            .service_us
-            .record((t0.elapsed().as_micros() as u64).max(1));
+        report.served(opts.warmup, t0.elapsed().as_micros() as u64);
     }
-    report.dropped = sub.dropped();
+    report.finish_drops(opts.warmup, sub.dropped());
     Ok(false)
 }
 
@@ -729,6 +775,7 @@ pub fn source_spec(cfg: &StageConfig) -> Result<SourceSpec, String> {
                     from_s: f.from_s,
                     to_s: f.to_s,
                 },
+                fps: f.fps,
             }
         }
         StageConfig::Synthetic(s) => SourceSpec::Synthetic {

@@ -166,8 +166,13 @@ pub struct LiveStats {
     pub commands: u64,
     /// End to end, µs: capture → command handed to the sink.
     pub latency_us: Histogram<u64>,
-    /// Latency samples recorded after the warm-up.
+    /// Commands handed on before latency is recorded.
     pub warmup: u64,
+    /// p50, p99 and max latency (µs) of each second of the measured window,
+    /// by capture time: shows whether latency grows with the run's length.
+    pub per_second: Vec<[u64; 3]>,
+    window: Histogram<u64>,
+    window_start_ns: Option<u64>,
 }
 
 impl LiveStats {
@@ -176,7 +181,44 @@ impl LiveStats {
             commands: 0,
             latency_us: crate::pipeline::runtime::histogram(),
             warmup,
+            per_second: Vec::new(),
+            window: crate::pipeline::runtime::histogram(),
+            window_start_ns: None,
         }
+    }
+
+    /// Counts one command handed on at `emit_ns` for a frame captured at
+    /// `capture_ns`, and records its latency after the warm-up.
+    pub fn record(&mut self, capture_ns: u64, emit_ns: u64) {
+        self.commands += 1;
+        if self.commands <= self.warmup {
+            return;
+        }
+        let us = (emit_ns.saturating_sub(capture_ns) / 1000).max(1);
+        let _ = self.latency_us.record(us);
+        let start = *self.window_start_ns.get_or_insert(capture_ns);
+        if capture_ns >= start + 1_000_000_000 {
+            self.close_window();
+            self.window_start_ns =
+                Some(start + (capture_ns - start) / 1_000_000_000 * 1_000_000_000);
+        }
+        let _ = self.window.record(us);
+    }
+
+    fn close_window(&mut self) {
+        if !self.window.is_empty() {
+            self.per_second.push([
+                self.window.value_at_quantile(0.5),
+                self.window.value_at_quantile(0.99),
+                self.window.max(),
+            ]);
+            self.window.reset();
+        }
+    }
+
+    /// Ends the last (possibly partial) window.
+    pub fn finish(&mut self) {
+        self.close_window();
     }
 }
 
@@ -212,10 +254,10 @@ impl CommandSink {
             send(c).map_err(SinkError::Other)?;
         }
         let emit_ns = monotonic_ns();
-        self.stats.commands += 1;
-        if self.cfg.latency && self.stats.commands > self.stats.warmup {
-            let us = emit_ns.saturating_sub(c.capture_ns) / 1000;
-            let _ = self.stats.latency_us.record(us.max(1));
+        if self.cfg.latency {
+            self.stats.record(c.capture_ns, emit_ns);
+        } else {
+            self.stats.commands += 1;
         }
         if !self.cfg.out.is_empty() {
             let t = c.track;

@@ -209,6 +209,8 @@ pub struct FileConfig {
     pub realtime: bool,
     pub from_s: Option<f64>,
     pub to_s: Option<f64>,
+    /// Release frames at this rate instead of the clip's own (with `realtime`).
+    pub fps: Option<f64>,
 }
 
 #[derive(Clone, Debug, Deserialize, PartialEq)]

@@ -51,6 +51,27 @@ impl Quantiles {
     }
 }
 
+/// The distribution of `h` as `[quantile, value]` points, spaced evenly in
+/// `-log10(1 - q)` from the median to 99.99 % (and the maximum, at q = 1),
+/// the way latency tails are read.
+pub fn spectrum(h: &hdrhistogram::Histogram<u64>) -> Vec<[f64; 2]> {
+    if h.is_empty() {
+        return Vec::new();
+    }
+    let mut pts: Vec<[f64; 2]> = (0..=35)
+        .map(|i| {
+            // From the median (0.301 nines) to 99.99 % (4 nines).
+            let median = std::f64::consts::LOG10_2;
+            let nines = median + i as f64 * (4.0 - median) / 35.0;
+            let q = 1.0 - 10f64.powf(-nines);
+            [q, h.value_at_quantile(q) as f64]
+        })
+        .collect();
+    pts.insert(0, [0.0, h.min() as f64]);
+    pts.push([1.0, h.max() as f64]);
+    pts
+}
+
 /// A node's report as it crosses the process boundary.
 #[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
 pub struct NodeSummary {
@@ -59,11 +80,18 @@ pub struct NodeSummary {
     pub received: u64,
     pub sent: u64,
     pub dropped: u64,
+    /// Of `dropped`, those before the warm-up ended.
+    #[serde(default)]
+    pub dropped_in_warmup: u64,
     pub restarts: u32,
     pub service_us: Quantiles,
     /// Live command sink only.
     pub commands: Option<u64>,
     pub latency_us: Option<Quantiles>,
+    /// `[quantile, µs]` points of the latency distribution (see [`spectrum`]).
+    pub latency_spectrum: Option<Vec<[f64; 2]>>,
+    /// `[p50, p99, max]` µs of each second of the run.
+    pub latency_per_second: Option<Vec<[u64; 3]>>,
     pub lag_frames: Option<u32>,
     pub trajectory: Option<String>,
     /// Batch plan sink only: the summary lines it printed.
@@ -78,19 +106,21 @@ impl NodeSummary {
             received: r.received,
             sent: r.sent,
             dropped: r.dropped,
+            dropped_in_warmup: r.dropped_in_warmup,
             restarts: 0,
             service_us: Quantiles::of(&r.service_us),
             ..NodeSummary::default()
         };
         match sink {
             Some(SinkOutcome::Live {
-                commands,
-                latency_us,
+                stats,
                 lag_frames,
                 trajectory,
             }) => {
-                s.commands = Some(*commands);
-                s.latency_us = Some(Quantiles::of(latency_us));
+                s.commands = Some(stats.commands);
+                s.latency_us = Some(Quantiles::of(&stats.latency_us));
+                s.latency_spectrum = Some(spectrum(&stats.latency_us));
+                s.latency_per_second = Some(stats.per_second.clone());
                 s.lag_frames = Some(*lag_frames);
                 s.trajectory = trajectory.as_ref().map(|p| p.display().to_string());
             }
@@ -119,6 +149,8 @@ pub struct Supervision {
     pub exe: PathBuf,
     /// Arguments that make a child load the same pipeline (file and `--set`s).
     pub pipeline_args: Vec<String>,
+    /// More arguments for every child (`--warmup`, `--cores`).
+    pub node_args: Vec<String>,
     pub max_restarts: u32,
     pub first_backoff: Duration,
     pub grace: Duration,
@@ -141,6 +173,7 @@ fn spawn(sup: &Supervision, id: &str, run_id: &str, report: &Path) -> Result<Chi
         .args(&sup.pipeline_args)
         .args(["--node", id, "--run", run_id, "--report"])
         .arg(report)
+        .args(&sup.node_args)
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit());

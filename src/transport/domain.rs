@@ -84,7 +84,14 @@ pub fn iceoryx2_config(domain: &str) -> Result<Config, TransportError> {
 /// is not useful to mimic's users).
 pub(crate) fn init_iceoryx2_logging() {
     static ONCE: Once = Once::new();
-    ONCE.call_once(|| set_log_level_from_env_or(LogLevel::Warn));
+    ONCE.call_once(|| {
+        // Without a config file iceoryx2 warns, on first use of its global
+        // config (dead-node cleanup uses it), that it takes the defaults —
+        // which is what mimic intends. Load it once quietly.
+        iceoryx2::prelude::set_log_level(LogLevel::Error);
+        let _ = Config::global_config();
+        set_log_level_from_env_or(LogLevel::Warn);
+    });
 }
 
 /// The nodes of a domain by state, as iceoryx2 sees them.

@@ -1,0 +1,640 @@
+//! `mimic bench`: what a run's reports say about latency, as a table, as
+//! JSON for scripts and as a figure.
+//!
+//! The measurements themselves are made by the engine: every node records
+//! its service time per message and the command sink records end-to-end
+//! latency (capture timestamp → command handed to the sink) in HDR
+//! histograms, skipping the warm-up. This module only turns the per-node
+//! summaries of one run into a [`RunResult`], and a set of them into a
+//! [`BenchReport`].
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use serde::Serialize;
+
+use crate::pipeline::supervisor::NodeSummary;
+use crate::plot::{self, colour, Chart};
+
+/// Quantiles of a latency distribution, µs.
+#[derive(Clone, Copy, Debug, Default, Serialize, PartialEq)]
+pub struct Latency {
+    pub count: u64,
+    pub p50: u64,
+    pub p90: u64,
+    pub p99: u64,
+    pub p999: u64,
+    pub max: u64,
+}
+
+/// One stage's service time (time to handle one message), µs.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct StageResult {
+    /// The node's id in the pipeline.
+    pub name: String,
+    /// Its stage kind.
+    pub stage: String,
+    /// The core it was pinned to, if pinned.
+    pub core: Option<usize>,
+    pub received: u64,
+    pub sent: u64,
+    pub dropped: u64,
+    pub p50_us: u64,
+    pub p99_us: u64,
+    pub max_us: u64,
+}
+
+/// One run at one frame rate in one mode.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct RunResult {
+    pub fps: f64,
+    /// `processes`, `threads` or `floor` (the stages called one after
+    /// another in one thread, no transport).
+    pub mode: String,
+    /// The transport between stages: `iceoryx2`, `crossbeam`, `crossbeam-copy` or `none`.
+    pub transport: String,
+    /// Frames the source produced (warm-up included).
+    pub frames_in: u64,
+    /// Commands the sink received.
+    pub frames_out: u64,
+    /// Frames lost on latest-only queues (a stage was still busy), warm-up included.
+    pub dropped: u64,
+    /// Of those, the ones lost after the warm-up.
+    pub dropped_measured: u64,
+    /// Frames neither dropped nor out: inside the smoother's lag when the
+    /// source ended, or before the first detection.
+    pub held: u64,
+    /// Leading commands excluded from latency, leading messages per stage
+    /// excluded from service times.
+    pub warmup_frames: u64,
+    pub e2e_us: Latency,
+    /// `[quantile, µs]` points of the end-to-end distribution.
+    pub e2e_spectrum: Vec<[f64; 2]>,
+    /// `[p50, p99, max]` end-to-end µs of each second of the measured window.
+    pub e2e_per_second_us: Vec<[u64; 3]>,
+    pub stages: Vec<StageResult>,
+    pub wall_s: f64,
+    /// The same stages at the same rate in the baseline modes (`--baseline`).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub baselines: Vec<RunResult>,
+    /// e2e p50 of this run over that of the single-thread floor.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub p50_ratio_to_floor: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub p99_ratio_to_floor: Option<f64>,
+}
+
+/// Why the reports of a run cannot be summarised.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum BenchError {
+    #[error("the run has no latency-recording sink report")]
+    NoLatency,
+    #[error("writing {path}: {reason}")]
+    Write { path: String, reason: String },
+}
+
+impl RunResult {
+    /// Summarises the per-node reports of one run. `cores[i]` is the core
+    /// of the pipeline's `i`-th node.
+    pub fn from_nodes(
+        fps: f64,
+        mode: &str,
+        transport: &str,
+        warmup_frames: u64,
+        nodes: &[NodeSummary],
+        cores: &[Option<usize>],
+        wall_s: f64,
+    ) -> Result<Self, BenchError> {
+        let sink = nodes
+            .iter()
+            .find(|n| n.latency_us.is_some())
+            .ok_or(BenchError::NoLatency)?;
+        let l = sink.latency_us.unwrap_or_default();
+        let frames_in = nodes
+            .iter()
+            .find(|n| matches!(n.stage.as_str(), "synthetic" | "file" | "camera"))
+            .or(nodes.first())
+            .map(|n| n.sent)
+            .unwrap_or(0);
+        let frames_out = sink.received;
+        let dropped: u64 = nodes.iter().map(|n| n.dropped).sum();
+        let dropped_measured: u64 = nodes
+            .iter()
+            .map(|n| n.dropped.saturating_sub(n.dropped_in_warmup))
+            .sum();
+        Ok(Self {
+            fps,
+            mode: mode.to_string(),
+            transport: transport.to_string(),
+            frames_in,
+            frames_out,
+            dropped,
+            dropped_measured,
+            held: frames_in.saturating_sub(frames_out + dropped),
+            warmup_frames,
+            e2e_us: Latency {
+                count: l.count,
+                p50: l.p50,
+                p90: l.p90,
+                p99: l.p99,
+                p999: l.p999,
+                max: l.max,
+            },
+            e2e_spectrum: sink.latency_spectrum.clone().unwrap_or_default(),
+            e2e_per_second_us: sink.latency_per_second.clone().unwrap_or_default(),
+            stages: nodes
+                .iter()
+                .enumerate()
+                .map(|(i, n)| StageResult {
+                    name: n.id.clone(),
+                    stage: n.stage.clone(),
+                    core: cores.get(i).copied().flatten(),
+                    received: n.received,
+                    sent: n.sent,
+                    dropped: n.dropped,
+                    p50_us: n.service_us.p50,
+                    p99_us: n.service_us.p99,
+                    max_us: n.service_us.max,
+                })
+                .collect(),
+            wall_s,
+            baselines: Vec::new(),
+            p50_ratio_to_floor: None,
+            p99_ratio_to_floor: None,
+        })
+    }
+
+    /// Adds the baseline runs and this run's ratios to the floor among them.
+    pub fn with_baselines(mut self, mut baselines: Vec<RunResult>) -> Self {
+        let floor = baselines.iter().find(|b| b.mode == "floor").cloned();
+        let ratio = |a: u64, b: u64| (b > 0).then(|| a as f64 / b as f64);
+        if let Some(f) = floor {
+            self.p50_ratio_to_floor = ratio(self.e2e_us.p50, f.e2e_us.p50);
+            self.p99_ratio_to_floor = ratio(self.e2e_us.p99, f.e2e_us.p99);
+            for b in &mut baselines {
+                b.p50_ratio_to_floor = ratio(b.e2e_us.p50, f.e2e_us.p50);
+                b.p99_ratio_to_floor = ratio(b.e2e_us.p99, f.e2e_us.p99);
+            }
+        }
+        self.baselines = baselines;
+        self
+    }
+
+    /// p99 of the first and of the second half of the measured seconds:
+    /// equal when latency does not grow with the run's length.
+    pub fn p99_halves(&self) -> Option<(u64, u64)> {
+        let s = &self.e2e_per_second_us;
+        if s.len() < 2 {
+            return None;
+        }
+        let half = s.len() / 2;
+        let worst = |w: &[[u64; 3]]| w.iter().map(|x| x[1]).max().unwrap_or(0);
+        Some((worst(&s[..half]), worst(&s[half..])))
+    }
+
+    /// The table printed for this run.
+    pub fn table(&self) -> String {
+        let mut t = String::new();
+        let _ = writeln!(
+            t,
+            "{:<10} {:<15} {:>4} {:>7} {:>7} {:>7} {:>9} {:>9} {:>9}",
+            "stage", "kind", "core", "in", "out", "dropped", "p50 us", "p99 us", "max us"
+        );
+        for s in &self.stages {
+            let _ = writeln!(
+                t,
+                "{:<10} {:<15} {:>4} {:>7} {:>7} {:>7} {:>9} {:>9} {:>9}",
+                s.name,
+                s.stage,
+                s.core.map(|c| c.to_string()).unwrap_or_else(|| "-".into()),
+                s.received,
+                s.sent,
+                s.dropped,
+                s.p50_us,
+                s.p99_us,
+                s.max_us
+            );
+        }
+        let e = self.e2e_us;
+        let _ = writeln!(
+            t,
+            "end to end: p50 {} us, p90 {} us, p99 {} us, p99.9 {} us, max {} us over {} commands (capture -> command handed to the sink)",
+            e.p50, e.p90, e.p99, e.p999, e.max, e.count
+        );
+        let _ = writeln!(
+            t,
+            "frames:     in {}, out {}, dropped {} ({} after the warm-up), held {} (in the smoother's lag at the end, or before the first detection)",
+            self.frames_in, self.frames_out, self.dropped, self.dropped_measured, self.held
+        );
+        if let Some((a, b)) = self.p99_halves() {
+            let _ = writeln!(
+                t,
+                "per second: worst p99 {a} us in the first half of the run, {b} us in the second"
+            );
+        }
+        t
+    }
+
+    /// The baselines' comparison, if any.
+    pub fn baseline_table(&self) -> String {
+        if self.baselines.is_empty() {
+            return String::new();
+        }
+        let mut t = String::new();
+        let _ = writeln!(
+            t,
+            "{:<28} {:>9} {:>9} {:>9} {:>8} {:>8}",
+            "compared at the same rate", "p50 us", "p99 us", "max us", "p50/floor", "p99/floor"
+        );
+        let ratio = |r: Option<f64>| r.map(|r| format!("{r:.2}")).unwrap_or_else(|| "-".into());
+        let row = |t: &mut String, label: String, r: &RunResult| {
+            let _ = writeln!(
+                t,
+                "{:<28} {:>9} {:>9} {:>9} {:>8} {:>8}",
+                label,
+                r.e2e_us.p50,
+                r.e2e_us.p99,
+                r.e2e_us.max,
+                ratio(r.p50_ratio_to_floor),
+                ratio(r.p99_ratio_to_floor)
+            );
+        };
+        row(&mut t, format!("{} ({})", self.mode, self.transport), self);
+        for b in &self.baselines {
+            let label = match b.mode.as_str() {
+                "floor" => "floor (one thread, no hops)".to_string(),
+                m => format!("{m} ({})", b.transport),
+            };
+            row(&mut t, label, b);
+        }
+        t
+    }
+}
+
+/// The machine a benchmark ran on.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct Machine {
+    pub cpu: String,
+    /// Cores this process may use.
+    pub cores_allowed: usize,
+    pub kernel: String,
+}
+
+impl Machine {
+    pub fn this() -> Self {
+        let cpu = std::fs::read_to_string("/proc/cpuinfo")
+            .ok()
+            .and_then(|s| {
+                s.lines()
+                    .find(|l| l.starts_with("model name"))
+                    .and_then(|l| l.split_once(':'))
+                    .map(|(_, v)| v.trim().to_string())
+            })
+            .unwrap_or_else(|| "unknown".into());
+        let kernel = std::fs::read_to_string("/proc/sys/kernel/osrelease")
+            .map(|s| format!("Linux {}", s.trim()))
+            .unwrap_or_else(|_| "unknown".into());
+        Self {
+            cpu,
+            cores_allowed: crate::affinity::allowed_cores()
+                .map(|c| c.0.len())
+                .unwrap_or(0),
+            kernel,
+        }
+    }
+}
+
+/// How often the machine itself stopped a busy core: gaps in a spinning
+/// thread's reading of the clock. A virtual machine whose host deschedules
+/// its vCPUs shows tens of milliseconds here, and every pipeline's tail
+/// latency inherits them; on a quiet bare-metal machine gaps stay in the
+/// tens of microseconds.
+#[derive(Clone, Debug, Default, Serialize, PartialEq)]
+pub struct Stalls {
+    pub core: Option<usize>,
+    pub seconds: f64,
+    pub over_1ms: u64,
+    pub over_5ms: u64,
+    pub over_10ms: u64,
+    pub worst_us: u64,
+}
+
+/// Spins one thread per core in `cores` (or one unpinned thread) for
+/// `seconds` and counts the gaps.
+pub fn stall_probe(cores: &[usize], seconds: f64) -> Vec<Stalls> {
+    let targets: Vec<Option<usize>> = if cores.is_empty() {
+        vec![None]
+    } else {
+        cores.iter().map(|&c| Some(c)).collect()
+    };
+    std::thread::scope(|s| {
+        let handles: Vec<_> = targets
+            .iter()
+            .map(|&core| {
+                s.spawn(move || {
+                    if let Some(c) = core {
+                        let _ = crate::affinity::pin_current_thread(c);
+                    }
+                    let end = crate::clock::monotonic_ns() + (seconds * 1e9) as u64;
+                    let mut st = Stalls {
+                        core,
+                        seconds,
+                        ..Stalls::default()
+                    };
+                    let mut last = crate::clock::monotonic_ns();
+                    while last < end {
+                        let now = crate::clock::monotonic_ns();
+                        let gap = now - last;
+                        last = now;
+                        if gap > 1_000_000 {
+                            st.over_1ms += 1;
+                            st.over_5ms += u64::from(gap > 5_000_000);
+                            st.over_10ms += u64::from(gap > 10_000_000);
+                        }
+                        st.worst_us = st.worst_us.max(gap / 1000);
+                    }
+                    st
+                })
+            })
+            .collect();
+        handles.into_iter().filter_map(|h| h.join().ok()).collect()
+    })
+}
+
+/// Everything `mimic bench` measured.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct BenchReport {
+    pub pipeline: String,
+    /// The source: `synthetic <motion> WxH` or a file's path.
+    pub source: String,
+    pub width: u32,
+    pub height: u32,
+    /// Measured seconds per run (after the warm-up).
+    pub seconds: f64,
+    pub warmup_s: f64,
+    pub cores: Vec<usize>,
+    pub machine: Machine,
+    /// The machine's own pauses, probed before the runs (empty if not probed).
+    pub stalls: Vec<Stalls>,
+    pub runs: Vec<RunResult>,
+}
+
+impl BenchReport {
+    pub fn write_json(&self, path: &Path) -> Result<(), BenchError> {
+        let werr = |reason: String| BenchError::Write {
+            path: path.display().to_string(),
+            reason,
+        };
+        let mut text = serde_json::to_string_pretty(self).map_err(|e| werr(e.to_string()))?;
+        text.push('\n');
+        crate::output::write_atomic(path, text.as_bytes()).map_err(|e| werr(e.to_string()))
+    }
+
+    /// The figure: end-to-end latency by percentile for every run (left) and
+    /// each second's p99 over the run (right).
+    pub fn write_plot(&self, path: &Path) -> Result<(), BenchError> {
+        let werr = |e: opencv::Error| BenchError::Write {
+            path: path.display().to_string(),
+            reason: e.message,
+        };
+        self.draw(path).map_err(werr)
+    }
+
+    fn draw(&self, path: &Path) -> plot::Result<()> {
+        let (w, h) = (1200, 520);
+        let mut img = plot::canvas(w, h)?;
+        let bgr = |b, g, r| opencv::core::Scalar::new(b, g, r, 0.0);
+        let palette = [
+            colour::blue(),
+            colour::red(),
+            colour::green(),
+            bgr(0.0, 140.0, 255.0),
+            bgr(160.0, 60.0, 140.0),
+            bgr(150.0, 150.0, 0.0),
+            colour::dark(),
+            bgr(40.0, 80.0, 140.0),
+        ];
+        let mut next = palette.iter().copied().cycle();
+        // Every distribution drawn: (label, colour, thickness, points).
+        let mut curves: Vec<(String, opencv::core::Scalar, i32, &RunResult)> = Vec::new();
+        for r in &self.runs {
+            let c = next.next().unwrap_or_else(colour::dark);
+            curves.push((format!("{} fps {}", r.fps, r.mode), c, 2, r));
+            for b in &r.baselines {
+                let name = if b.mode == "floor" {
+                    "floor"
+                } else {
+                    b.transport.as_str()
+                };
+                let c = next.next().unwrap_or_else(colour::dark);
+                curves.push((format!("{} fps {name}", r.fps), c, 1, b));
+            }
+        }
+        let nines = |q: f64| -(1.0 - q.min(0.99999)).log10();
+        let x_max = 4.0;
+        let y_max = curves
+            .iter()
+            .flat_map(|(_, _, _, r)| r.e2e_spectrum.iter().map(|p| p[1]))
+            .fold(1.0f64, f64::max)
+            / 1000.0;
+        let left = Chart::new(
+            opencv::core::Rect::new(70, 50, 500, 400),
+            (0.0, x_max),
+            (0.0, y_max),
+            true,
+            false,
+        );
+        let ticks = [
+            (nines(0.5), "50%"),
+            (1.0, "90%"),
+            (2.0, "99%"),
+            (3.0, "99.9%"),
+            (4.0, "99.99%"),
+        ];
+        left.axes_with_x_ticks(
+            &mut img,
+            "end-to-end latency by percentile (capture -> command)",
+            "percentile",
+            "ms",
+            &ticks,
+        )?;
+        for (_, c, t, r) in &curves {
+            let pts: Vec<[f64; 2]> = r
+                .e2e_spectrum
+                .iter()
+                .filter(|p| p[0] < 1.0)
+                .map(|p| [nines(p[0]).min(x_max), p[1] / 1000.0])
+                .collect();
+            left.line(&mut img, &pts, *c, *t)?;
+        }
+        let secs = self
+            .runs
+            .iter()
+            .map(|r| r.e2e_per_second_us.len())
+            .max()
+            .unwrap_or(0)
+            .max(2) as f64;
+        let y2 = self
+            .runs
+            .iter()
+            .flat_map(|r| r.e2e_per_second_us.iter().map(|p| p[1]))
+            .fold(1u64, u64::max) as f64
+            / 1000.0;
+        let right = Chart::new(
+            opencv::core::Rect::new(660, 50, 500, 400),
+            (1.0, secs),
+            (0.0, y2),
+            true,
+            false,
+        );
+        right.axes(&mut img, "p99 of each second of the run", "second", "ms")?;
+        let mut legend = Vec::new();
+        for (label, c, t, r) in &curves {
+            if *t == 2 {
+                let pts: Vec<[f64; 2]> = r
+                    .e2e_per_second_us
+                    .iter()
+                    .enumerate()
+                    .map(|(i, p)| [(i + 1) as f64, p[1] as f64 / 1000.0])
+                    .collect();
+                right.line(&mut img, &pts, *c, 2)?;
+                right.circles(&mut img, &pts, 2, *c)?;
+            }
+            legend.push((label.as_str(), *c, *t));
+        }
+        left.legend_styled(&mut img, &legend[..legend.len().min(12)])?;
+        let note = format!(
+            "{} | {} | warm-up {:.1} s excluded | thin lines: baselines",
+            self.source, self.machine.cpu, self.warmup_s
+        );
+        opencv::imgproc::put_text(
+            &mut img,
+            &note,
+            opencv::core::Point::new(70, h - 12),
+            opencv::imgproc::FONT_HERSHEY_SIMPLEX,
+            0.4,
+            colour::dark(),
+            1,
+            opencv::imgproc::LINE_AA,
+            false,
+        )?;
+        plot::save_png(path, &img)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pipeline::supervisor::Quantiles;
+
+    fn node(id: &str, received: u64, sent: u64, dropped: u64) -> NodeSummary {
+        NodeSummary {
+            id: id.into(),
+            stage: id.into(),
+            received,
+            sent,
+            dropped,
+            service_us: Quantiles {
+                count: received,
+                p50: 10,
+                p90: 20,
+                p99: 30,
+                p999: 40,
+                max: 50,
+            },
+            ..NodeSummary::default()
+        }
+    }
+
+    fn run(p50: u64) -> Vec<NodeSummary> {
+        let mut sink = node("sink", 90, 90, 0);
+        sink.latency_us = Some(Quantiles {
+            count: 60,
+            p50,
+            p90: p50 + 1,
+            p99: p50 + 2,
+            p999: p50 + 3,
+            max: p50 + 4,
+        });
+        sink.latency_per_second = Some(vec![[1, 5, 9], [1, 6, 9], [1, 7, 9]]);
+        vec![node("source", 100, 100, 0), node("detect", 95, 95, 5), sink]
+    }
+
+    #[test]
+    fn counts_frames_in_out_dropped_and_held() {
+        let r = RunResult::from_nodes(
+            30.0,
+            "processes",
+            "iceoryx2",
+            30,
+            &run(3000),
+            &[Some(0)],
+            1.0,
+        )
+        .unwrap();
+        assert_eq!(
+            (r.frames_in, r.frames_out, r.dropped, r.held),
+            (100, 90, 5, 5)
+        );
+        assert_eq!(r.e2e_us.p50, 3000);
+        assert_eq!(r.stages.len(), 3);
+        assert_eq!(r.stages[0].core, Some(0));
+        assert_eq!(r.stages[1].core, None);
+        assert_eq!(r.p99_halves(), Some((5, 7)));
+    }
+
+    #[test]
+    fn ratios_are_to_the_floor() {
+        let r =
+            RunResult::from_nodes(30.0, "processes", "iceoryx2", 0, &run(3000), &[], 1.0).unwrap();
+        let floor = RunResult::from_nodes(30.0, "floor", "none", 0, &run(2000), &[], 1.0).unwrap();
+        let copy =
+            RunResult::from_nodes(30.0, "threads", "crossbeam-copy", 0, &run(4000), &[], 1.0)
+                .unwrap();
+        let r = r.with_baselines(vec![floor, copy]);
+        assert_eq!(r.p50_ratio_to_floor, Some(1.5));
+        assert_eq!(r.baselines[0].p50_ratio_to_floor, Some(1.0));
+        assert_eq!(r.baselines[1].p50_ratio_to_floor, Some(2.0));
+        assert!(r.baseline_table().contains("floor (one thread, no hops)"));
+    }
+
+    #[test]
+    fn a_run_without_latency_is_refused() {
+        let nodes = vec![node("source", 1, 1, 0), node("sink", 1, 1, 0)];
+        assert_eq!(
+            RunResult::from_nodes(30.0, "threads", "crossbeam", 0, &nodes, &[], 1.0),
+            Err(BenchError::NoLatency)
+        );
+    }
+
+    #[test]
+    fn json_has_the_fields_scripts_read() {
+        let r =
+            RunResult::from_nodes(60.0, "threads", "crossbeam", 0, &run(1000), &[], 1.0).unwrap();
+        let rep = BenchReport {
+            pipeline: "bench".into(),
+            source: "synthetic wave".into(),
+            width: 640,
+            height: 480,
+            seconds: 1.0,
+            warmup_s: 0.5,
+            cores: vec![0, 1],
+            machine: Machine::this(),
+            stalls: stall_probe(&[], 0.05),
+            runs: vec![r],
+        };
+        let v = serde_json::to_value(&rep).unwrap();
+        let run = &v["runs"][0];
+        for k in ["fps", "mode", "frames_in", "frames_out", "dropped"] {
+            assert!(!run[k].is_null(), "{k} missing");
+        }
+        for k in ["p50", "p90", "p99", "p999", "max"] {
+            assert!(run["e2e_us"][k].is_u64(), "e2e_us.{k} missing");
+        }
+        for k in ["name", "p50_us", "p99_us", "max_us"] {
+            assert!(!run["stages"][0][k].is_null(), "stages[0].{k} missing");
+        }
+        assert!(run.get("baselines").is_none());
+        assert_eq!(v["stalls"][0]["seconds"], 0.05);
+    }
+}
