@@ -78,7 +78,8 @@ fn algorithms(c: &mut Criterion) {
         let mut i = 0usize;
         b.iter(|| {
             i += 1;
-            s.push(i as u64, i as f64 / 30.0, Some(p[i % p.len()])).unwrap()
+            s.push(i as u64, i as f64 / 30.0, Some(p[i % p.len()]))
+                .unwrap()
         })
     });
     let x: Vec<f64> = p.iter().map(|q| q[0]).collect();

@@ -180,16 +180,21 @@ impl RunResult {
         self
     }
 
-    /// p99 of the first and of the second half of the measured seconds:
-    /// equal when latency does not grow with the run's length.
+    /// The median over the seconds of each half of the measured window of
+    /// each second's p99: about equal when latency does not grow with the
+    /// run's length (a median, so one pause of the machine does not decide).
     pub fn p99_halves(&self) -> Option<(u64, u64)> {
         let s = &self.e2e_per_second_us;
         if s.len() < 2 {
             return None;
         }
         let half = s.len() / 2;
-        let worst = |w: &[[u64; 3]]| w.iter().map(|x| x[1]).max().unwrap_or(0);
-        Some((worst(&s[..half]), worst(&s[half..])))
+        let median = |w: &[[u64; 3]]| {
+            let mut v: Vec<u64> = w.iter().map(|x| x[1]).collect();
+            v.sort_unstable();
+            v[v.len() / 2]
+        };
+        Some((median(&s[..half]), median(&s[half..])))
     }
 
     /// The table printed for this run.
@@ -229,7 +234,7 @@ impl RunResult {
         if let Some((a, b)) = self.p99_halves() {
             let _ = writeln!(
                 t,
-                "per second: worst p99 {a} us in the first half of the run, {b} us in the second"
+                "per second: p99 of a second, median {a} us in the first half of the run, {b} us in the second"
             );
         }
         t
@@ -302,6 +307,39 @@ impl Machine {
             kernel,
         }
     }
+}
+
+/// A log10 range covering `[min, max]` (ms), widened to whole 1-2-5 steps.
+fn log_range(min: f64, max: f64) -> (f64, f64) {
+    let min = if min.is_finite() && min > 0.0 {
+        min
+    } else {
+        0.1
+    };
+    let max = max.max(min * 2.0);
+    (min.log10().floor(), max.log10().ceil())
+}
+
+/// Ticks at 1, 2 and 5 of each decade in a log10 range, labelled in ms.
+fn log_ticks(lo: f64, hi: f64) -> Vec<(f64, String)> {
+    let mut t = Vec::new();
+    let mut decade = lo.floor() as i32;
+    while (decade as f64) <= hi {
+        for m in [1.0, 2.0, 5.0] {
+            let v = m * 10f64.powi(decade);
+            let l = v.log10();
+            if l >= lo - 1e-9 && l <= hi + 1e-9 {
+                let label = if v >= 1.0 {
+                    format!("{v:.0}")
+                } else {
+                    format!("{v}")
+                };
+                t.push((l, label));
+            }
+        }
+        decade += 1;
+    }
+    t
 }
 
 /// How often the machine itself stopped a busy core: gaps in a spinning
@@ -432,38 +470,47 @@ impl BenchReport {
         }
         let nines = |q: f64| -(1.0 - q.min(0.99999)).log10();
         let x_max = 4.0;
-        let y_max = curves
+        // Latency on a log scale: the median and a tail 30× longer both show.
+        let ms_max = curves
             .iter()
             .flat_map(|(_, _, _, r)| r.e2e_spectrum.iter().map(|p| p[1]))
             .fold(1.0f64, f64::max)
             / 1000.0;
+        let ms_min = curves
+            .iter()
+            .flat_map(|(_, _, _, r)| r.e2e_spectrum.iter().map(|p| p[1]))
+            .fold(f64::INFINITY, f64::min)
+            / 1000.0;
+        let (lo, hi) = log_range(ms_min, ms_max);
         let left = Chart::new(
             opencv::core::Rect::new(70, 50, 500, 400),
             (0.0, x_max),
-            (0.0, y_max),
+            (lo, hi),
             true,
             false,
         );
-        let ticks = [
+        let xticks = [
             (nines(0.5), "50%"),
             (1.0, "90%"),
             (2.0, "99%"),
             (3.0, "99.9%"),
             (4.0, "99.99%"),
         ];
-        left.axes_with_x_ticks(
+        let ylabels = log_ticks(lo, hi);
+        let yticks: Vec<(f64, &str)> = ylabels.iter().map(|(v, l)| (*v, l.as_str())).collect();
+        left.axes_with_ticks(
             &mut img,
             "end-to-end latency by percentile (capture -> command)",
-            "percentile",
-            "ms",
-            &ticks,
+            ("percentile", "ms"),
+            Some(&xticks),
+            Some(&yticks),
         )?;
         for (_, c, t, r) in &curves {
             let pts: Vec<[f64; 2]> = r
                 .e2e_spectrum
                 .iter()
                 .filter(|p| p[0] < 1.0)
-                .map(|p| [nines(p[0]).min(x_max), p[1] / 1000.0])
+                .map(|p| [nines(p[0]).min(x_max), (p[1].max(1.0) / 1000.0).log10()])
                 .collect();
             left.line(&mut img, &pts, *c, *t)?;
         }
@@ -474,20 +521,31 @@ impl BenchReport {
             .max()
             .unwrap_or(0)
             .max(2) as f64;
-        let y2 = self
-            .runs
-            .iter()
-            .flat_map(|r| r.e2e_per_second_us.iter().map(|p| p[1]))
-            .fold(1u64, u64::max) as f64
-            / 1000.0;
+        let per_second = || {
+            self.runs
+                .iter()
+                .flat_map(|r| r.e2e_per_second_us.iter().map(|p| p[1] as f64 / 1000.0))
+        };
+        let (lo2, hi2) = log_range(
+            per_second().fold(f64::INFINITY, f64::min),
+            per_second().fold(0.0, f64::max),
+        );
         let right = Chart::new(
             opencv::core::Rect::new(660, 50, 500, 400),
             (1.0, secs),
-            (0.0, y2),
+            (lo2, hi2),
             true,
             false,
         );
-        right.axes(&mut img, "p99 of each second of the run", "second", "ms")?;
+        let ylabels2 = log_ticks(lo2, hi2);
+        let yticks2: Vec<(f64, &str)> = ylabels2.iter().map(|(v, l)| (*v, l.as_str())).collect();
+        right.axes_with_ticks(
+            &mut img,
+            "p99 of each second of the run",
+            ("second", "ms"),
+            None,
+            Some(&yticks2),
+        )?;
         let mut legend = Vec::new();
         for (label, c, t, r) in &curves {
             if *t == 2 {
@@ -495,14 +553,15 @@ impl BenchReport {
                     .e2e_per_second_us
                     .iter()
                     .enumerate()
-                    .map(|(i, p)| [(i + 1) as f64, p[1] as f64 / 1000.0])
+                    .map(|(i, p)| [(i + 1) as f64, (p[1].max(1) as f64 / 1000.0).log10()])
                     .collect();
                 right.line(&mut img, &pts, *c, 2)?;
                 right.circles(&mut img, &pts, 2, *c)?;
             }
             legend.push((label.as_str(), *c, *t));
         }
-        left.legend_styled(&mut img, &legend[..legend.len().min(12)])?;
+        // Top left: latency curves rise to the right.
+        left.legend_styled(&mut img, &legend[..legend.len().min(12)], true)?;
         let note = format!(
             "{} | {} | warm-up {:.1} s excluded | thin lines: baselines",
             self.source, self.machine.cpu, self.warmup_s
@@ -556,7 +615,14 @@ mod tests {
             p999: p50 + 3,
             max: p50 + 4,
         });
-        sink.latency_per_second = Some(vec![[1, 5, 9], [1, 6, 9], [1, 7, 9]]);
+        sink.latency_per_second = Some(vec![
+            [1, 5, 9],
+            [1, 90, 99],
+            [1, 6, 9],
+            [1, 7, 9],
+            [1, 8, 9],
+            [1, 7, 9],
+        ]);
         vec![node("source", 100, 100, 0), node("detect", 95, 95, 5), sink]
     }
 
@@ -580,7 +646,8 @@ mod tests {
         assert_eq!(r.stages.len(), 3);
         assert_eq!(r.stages[0].core, Some(0));
         assert_eq!(r.stages[1].core, None);
-        assert_eq!(r.p99_halves(), Some((5, 7)));
+        // Medians: the one bad second does not decide.
+        assert_eq!(r.p99_halves(), Some((6, 7)));
     }
 
     #[test]
@@ -605,6 +672,17 @@ mod tests {
             RunResult::from_nodes(30.0, "threads", "crossbeam", 0, &nodes, &[], 1.0),
             Err(BenchError::NoLatency)
         );
+    }
+
+    #[test]
+    fn log_ticks_cover_the_range_in_1_2_5_steps() {
+        let (lo, hi) = log_range(1.6, 44.0);
+        assert_eq!((lo, hi), (0.0, 2.0));
+        let labels: Vec<String> = log_ticks(lo, hi).into_iter().map(|t| t.1).collect();
+        assert_eq!(labels, ["1", "2", "5", "10", "20", "50", "100"]);
+        let (lo, hi) = log_range(0.3, 0.9);
+        let labels: Vec<String> = log_ticks(lo, hi).into_iter().map(|t| t.1).collect();
+        assert_eq!(labels, ["0.1", "0.2", "0.5", "1"]);
     }
 
     #[test]

@@ -116,19 +116,20 @@ impl Chart {
 
     /// Frame, grid ticks, axis labels and title.
     pub fn axes(&self, img: &mut Mat, title: &str, xlabel: &str, ylabel: &str) -> Result<()> {
-        self.draw_axes(img, title, xlabel, ylabel, None)
+        self.draw_axes(img, title, xlabel, ylabel, None, None)
     }
 
-    /// As [`Chart::axes`], with the x ticks given as `(value, label)`.
-    pub fn axes_with_x_ticks(
+    /// As [`Chart::axes`], with ticks given as `(value, label)` (`None`: automatic),
+    /// e.g. for a logarithmic axis.
+    pub fn axes_with_ticks(
         &self,
         img: &mut Mat,
         title: &str,
-        xlabel: &str,
-        ylabel: &str,
-        xticks: &[(f64, &str)],
+        labels: (&str, &str),
+        xticks: Option<&[(f64, &str)]>,
+        yticks: Option<&[(f64, &str)]>,
     ) -> Result<()> {
-        self.draw_axes(img, title, xlabel, ylabel, Some(xticks))
+        self.draw_axes(img, title, labels.0, labels.1, xticks, yticks)
     }
 
     fn draw_axes(
@@ -138,6 +139,7 @@ impl Chart {
         xlabel: &str,
         ylabel: &str,
         xticks: Option<&[(f64, &str)]>,
+        yticks: Option<&[(f64, &str)]>,
     ) -> Result<()> {
         let a = self.area;
         imgproc::rectangle(img, a, colour::dark(), 1, imgproc::LINE_8, 0)?;
@@ -183,8 +185,19 @@ impl Chart {
             text(img, &label, Point::new(x - 12, a.y + a.height + 16), 0.4)?;
         }
         let sy = nice_step(self.y.1 - self.y.0);
-        let mut v = (self.y.0 / sy).ceil() * sy;
-        while v <= self.y.1 {
+        let yt: Vec<(f64, String)> = match yticks {
+            Some(t) => t.iter().map(|(v, l)| (*v, l.to_string())).collect(),
+            None => {
+                let mut v = (self.y.0 / sy).ceil() * sy;
+                let mut t = Vec::new();
+                while v <= self.y.1 {
+                    t.push((v, fmt_tick(v, sy)));
+                    v += sy;
+                }
+                t
+            }
+        };
+        for (v, label) in yt {
             let y = self.px([self.x.0, v]).y / 16;
             imgproc::line(
                 img,
@@ -195,8 +208,7 @@ impl Chart {
                 imgproc::LINE_8,
                 0,
             )?;
-            text(img, &fmt_tick(v, sy), Point::new(a.x - 42, y + 4), 0.4)?;
-            v += sy;
+            text(img, &label, Point::new(a.x - 42, y + 4), 0.4)?;
         }
         // The title starts right of the y label, which sits above the axis.
         text(img, title, Point::new(a.x + 40, a.y - 10), 0.5)?;
@@ -270,14 +282,20 @@ impl Chart {
     /// A legend box in the panel's top-right corner.
     pub fn legend(&self, img: &mut Mat, entries: &[(&str, Scalar)]) -> Result<()> {
         let styled: Vec<(&str, Scalar, i32)> = entries.iter().map(|(l, c)| (*l, *c, 2)).collect();
-        self.legend_styled(img, &styled)
+        self.legend_styled(img, &styled, false)
     }
 
-    /// A legend whose entries also give their line thickness.
-    pub fn legend_styled(&self, img: &mut Mat, entries: &[(&str, Scalar, i32)]) -> Result<()> {
+    /// A legend whose entries also give their line thickness, in the
+    /// top-left corner with `left`, else the top-right.
+    pub fn legend_styled(
+        &self,
+        img: &mut Mat,
+        entries: &[(&str, Scalar, i32)],
+        left: bool,
+    ) -> Result<()> {
         let a = self.area;
         let (w, h) = (190, 8 + 18 * entries.len() as i32);
-        let x0 = a.x + a.width - w - 6;
+        let x0 = if left { a.x + 6 } else { a.x + a.width - w - 6 };
         let y0 = a.y + 6;
         imgproc::rectangle(
             img,

@@ -109,6 +109,8 @@ fn refuses_crossbeam_between_processes_and_missing_sources() {
     assert_refused(&o, "use it with --mode threads");
     let o = bench(&s, &["--source", "nope.mp4", "--probe", "0"]);
     assert_refused(&o, "--source nope.mp4: no such file");
+    let o = bench(&s, &["--source", "/dev/video99", "--probe", "0"]);
+    assert_refused(&o, "--source /dev/video99: no such camera");
     let o = bench(&s, &["--seconds", "0", "--probe", "0"]);
     assert_refused(&o, "--seconds must be a positive number");
 }

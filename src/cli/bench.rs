@@ -250,6 +250,12 @@ fn feed(a: &BenchArgs, p: &Pipeline, source: &str, seconds: f64) -> Result<Feed>
         return Ok(Feed::Synthetic { width, height });
     }
     if a.source.starts_with("/dev/video") {
+        if !Path::new(&a.source).exists() {
+            bail!(
+                "--source {}: no such camera (is a webcam connected? `ls /dev/video*` lists them)",
+                a.source
+            );
+        }
         let (width, height) = size.unwrap_or((640, 480));
         return Ok(Feed::Camera {
             device: a.source.clone(),
@@ -384,6 +390,8 @@ pub fn cmd_bench(a: BenchArgs) -> Result<()> {
         Vec::new()
     };
     let mut runs = Vec::new();
+    // A failure (or Ctrl-C) part-way keeps the rates already measured.
+    let mut failure: Option<anyhow::Error> = None;
     for &fps in &rates {
         let warmup_frames = (a.warmup * fps).round() as u64;
         let mut sets = a.sets.clone();
@@ -412,44 +420,54 @@ pub fn cmd_bench(a: BenchArgs) -> Result<()> {
             )
             .map_err(|e| anyhow::anyhow!("{fps} fps {mode}: {e}"))
         };
-        let mut run = one(&tuning, mode_name, transport_name)?;
-        if a.baseline {
-            eprintln!("running {fps} fps baselines: the single-thread floor, then threads over crossbeam-copy...");
-            let floor_cores = cores
-                .core_for(1)
-                .map(|c| CoreList(vec![c]))
-                .unwrap_or_default();
-            let floor = one(
-                &Tuning {
-                    floor: true,
-                    cores: floor_cores.clone(),
-                    ..tuning.clone()
-                },
-                "floor",
-                "none",
-            )?;
-            let floor = RunResult {
-                stages: floor
-                    .stages
-                    .into_iter()
-                    .map(|mut s| {
-                        s.core = floor_cores.core_for(0);
-                        s
-                    })
-                    .collect(),
-                ..floor
-            };
-            let copy = one(
-                &Tuning {
-                    mode: Some(Mode::Threads),
-                    copy: true,
-                    ..tuning.clone()
-                },
-                "threads",
-                "crossbeam-copy",
-            )?;
-            run = run.with_baselines(vec![floor, copy]);
-        }
+        let measured = (|| -> Result<RunResult> {
+            let mut run = one(&tuning, mode_name, transport_name)?;
+            if a.baseline {
+                eprintln!("running {fps} fps baselines: the single-thread floor, then threads over crossbeam-copy...");
+                let floor_cores = cores
+                    .core_for(1)
+                    .map(|c| CoreList(vec![c]))
+                    .unwrap_or_default();
+                let floor = one(
+                    &Tuning {
+                        floor: true,
+                        cores: floor_cores.clone(),
+                        ..tuning.clone()
+                    },
+                    "floor",
+                    "none",
+                )?;
+                let floor = RunResult {
+                    stages: floor
+                        .stages
+                        .into_iter()
+                        .map(|mut s| {
+                            s.core = floor_cores.core_for(0);
+                            s
+                        })
+                        .collect(),
+                    ..floor
+                };
+                let copy = one(
+                    &Tuning {
+                        mode: Some(Mode::Threads),
+                        copy: true,
+                        ..tuning.clone()
+                    },
+                    "threads",
+                    "crossbeam-copy",
+                )?;
+                run = run.with_baselines(vec![floor, copy]);
+            }
+            Ok(run)
+        })();
+        let run = match measured {
+            Ok(r) => r,
+            Err(e) => {
+                failure = Some(e);
+                break;
+            }
+        };
         println!();
         println!(
             "== {fps} fps, {mode_name} ({transport_name}): warm-up {warmup_frames} frames excluded"
@@ -458,7 +476,11 @@ pub fn cmd_bench(a: BenchArgs) -> Result<()> {
         print!("{}", run.baseline_table());
         runs.push(run);
     }
+    if runs.is_empty() {
+        return Err(failure.unwrap_or_else(|| anyhow::anyhow!("nothing was measured")));
+    }
     let (width, height) = feed.size();
+    let measured = runs.len();
     let report = BenchReport {
         pipeline: p.path.display().to_string(),
         source: label,
@@ -487,7 +509,18 @@ pub fn cmd_bench(a: BenchArgs) -> Result<()> {
     if json.is_none() && plot.is_none() {
         println!("(--json F writes these numbers to F and the latency figure to F with .png)");
     }
-    Ok(())
+    match failure {
+        Some(e) => Err(e.context(format!(
+            "stopped after {measured} of {} rates (the ones measured are reported above{})",
+            rates.len(),
+            if json.is_some() {
+                " and in the JSON"
+            } else {
+                ""
+            }
+        ))),
+        None => Ok(()),
+    }
 }
 
 /// Fails now if `path` could not be written later.

@@ -73,7 +73,9 @@ pub struct NodeReport {
     pub dropped: u64,
     /// Of those, the ones lost before the warm-up ended.
     pub dropped_in_warmup: u64,
-    /// Service time per message, µs (after the warm-up).
+    /// Service time per message, µs (after the warm-up): the stage's work
+    /// on it, from receiving it to its result, before publishing (a source:
+    /// making the frame, without waiting for it to be due).
     pub service_us: Histogram<u64>,
 }
 
@@ -435,14 +437,12 @@ pub fn run_node(
                     stride: (info.width * 3) as u32,
                     format: PixelFormat::BGR8,
                 };
-                let t_send = Instant::now();
                 publisher.send(loan).map_err(tr)?;
                 seq += 1;
                 report.received += 1;
                 report.sent += 1;
-                // Making the frame plus handing it on; not the wait for it to be due.
-                let us = (c.work_ns / 1000).saturating_add(t_send.elapsed().as_micros() as u64);
-                report.served(opts.warmup, us);
+                // Making the frame; not the wait for it to be due.
+                report.served(opts.warmup, c.work_ns / 1000);
             }
             // On a latest-only connection the end marker would replace a last
             // frame not yet taken; it comes when the next frame would have.
@@ -489,10 +489,11 @@ pub fn run_node(
                 report.note_warmup_drops(opts.warmup, sub.dropped());
                 let t0 = Instant::now();
                 let d = stage.process(&h, frame.pixels()).map_err(ne)?;
+                let us = t0.elapsed().as_micros() as u64;
                 drop(frame);
                 publisher.send(d).map_err(tr)?;
                 report.sent += 1;
-                report.served(opts.warmup, t0.elapsed().as_micros() as u64);
+                report.served(opts.warmup, us);
             }
             report.finish_drops(opts.warmup, sub.dropped());
             Ok(NodeOutcome { report, sink: None })
@@ -698,11 +699,12 @@ where
             node: node.id.clone(),
             source,
         })?;
+        let us = t0.elapsed().as_micros() as u64;
         if let Some(o) = out {
             publisher.send(o).map_err(tr)?;
             report.sent += 1;
         }
-        report.served(opts.warmup, t0.elapsed().as_micros() as u64);
+        report.served(opts.warmup, us);
     }
     report.finish_drops(opts.warmup, sub.dropped());
     Ok(())

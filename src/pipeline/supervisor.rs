@@ -201,10 +201,10 @@ fn spawn(sup: &Supervision, id: &str, run_id: &str, report: &Path) -> Result<Chi
             Err(RunError::Other {
                 node: id.to_string(),
                 reason: format!(
-                    "did not start (exit status {})",
+                    "did not start ({})",
                     status
                         .map(|s| s.to_string())
-                        .unwrap_or_else(|| "unknown".into())
+                        .unwrap_or_else(|| "exit status unknown".into())
                 ),
             })
         }

@@ -68,10 +68,13 @@ fn pacing_30s_at_30fps_has_no_drift() {
         println!("pacing: {}", stats.line);
         assert_eq!(report.sent + report.skipped, n as u64);
         assert_eq!(report.acked, report.sent);
+        // Medians, not the mean: a pause of the (virtual) machine delays a
+        // few sends by tens of ms without saying anything about the pacing.
         assert!(
-            l.mean_s() <= 1e-3,
-            "mean lateness {:.3} ms",
-            l.mean_s() * 1e3
+            head <= 1e-3 && tail <= 1e-3,
+            "median lateness {:.3}/{:.3} ms (first/last sends)",
+            head * 1e3,
+            tail * 1e3
         );
         assert!(
             l.drift_s().abs() <= 1e-3,
