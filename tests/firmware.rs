@@ -143,8 +143,13 @@ fn firmware_in_the_loop_follows_the_planned_path() {
             stats.line
         );
         assert_eq!(report.sent + report.skipped, rows.len() as u64);
+        // A frame whose command reached the simulator within the same 20 ms
+        // PWM period as the next one yields no pulse of its own. Host-side
+        // lateness explains most of those; a pause of the virtual machine
+        // that stalls the simulator while the host keeps its deadlines can
+        // bunch a few more, hence the 2 % allowance.
         assert!(
-            missing <= report.skipped + 2 * report.late_sends,
+            missing <= report.skipped + 2 * report.late_sends + rows.len() as u64 / 50,
             "{missing} commanded frames produced no pulse"
         );
         assert!(
