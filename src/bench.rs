@@ -16,16 +16,8 @@ use serde::Serialize;
 use crate::pipeline::supervisor::NodeSummary;
 use crate::plot::{self, colour, Chart};
 
-/// Quantiles of a latency distribution, µs.
-#[derive(Clone, Copy, Debug, Default, Serialize, PartialEq)]
-pub struct Latency {
-    pub count: u64,
-    pub p50: u64,
-    pub p90: u64,
-    pub p99: u64,
-    pub p999: u64,
-    pub max: u64,
-}
+/// Quantiles of a latency distribution, µs (`count`, `p50` … `p999`, `max`).
+pub use crate::pipeline::supervisor::Quantiles as Latency;
 
 /// One stage's service time (time to handle one message), µs.
 #[derive(Clone, Debug, Serialize, PartialEq)]
@@ -109,7 +101,7 @@ impl RunResult {
             .iter()
             .find(|n| n.latency_us.is_some())
             .ok_or(BenchError::NoLatency)?;
-        let l = sink.latency_us.unwrap_or_default();
+        let e2e_us = sink.latency_us.unwrap_or_default();
         let frames_in = nodes
             .iter()
             .find(|n| matches!(n.stage.as_str(), "synthetic" | "file" | "camera"))
@@ -132,14 +124,7 @@ impl RunResult {
             dropped_measured,
             held: frames_in.saturating_sub(frames_out + dropped),
             warmup_frames,
-            e2e_us: Latency {
-                count: l.count,
-                p50: l.p50,
-                p90: l.p90,
-                p99: l.p99,
-                p999: l.p999,
-                max: l.max,
-            },
+            e2e_us,
             e2e_spectrum: sink.latency_spectrum.clone().unwrap_or_default(),
             e2e_per_second_us: sink.latency_per_second.clone().unwrap_or_default(),
             stages: nodes
@@ -309,8 +294,11 @@ impl Machine {
     }
 }
 
-/// A log10 range covering `[min, max]` (ms), widened to whole 1-2-5 steps.
-fn log_range(min: f64, max: f64) -> (f64, f64) {
+/// A log10 range covering `values` (ms), widened to whole decades.
+fn log_range(values: impl Iterator<Item = f64>) -> (f64, f64) {
+    let (min, max) = values.fold((f64::INFINITY, 0.0f64), |(lo, hi), v| {
+        (lo.min(v), hi.max(v))
+    });
     let min = if min.is_finite() && min > 0.0 {
         min
     } else {
@@ -471,17 +459,11 @@ impl BenchReport {
         let nines = |q: f64| -(1.0 - q.min(0.99999)).log10();
         let x_max = 4.0;
         // Latency on a log scale: the median and a tail 30× longer both show.
-        let ms_max = curves
-            .iter()
-            .flat_map(|(_, _, _, r)| r.e2e_spectrum.iter().map(|p| p[1]))
-            .fold(1.0f64, f64::max)
-            / 1000.0;
-        let ms_min = curves
-            .iter()
-            .flat_map(|(_, _, _, r)| r.e2e_spectrum.iter().map(|p| p[1]))
-            .fold(f64::INFINITY, f64::min)
-            / 1000.0;
-        let (lo, hi) = log_range(ms_min, ms_max);
+        let (lo, hi) = log_range(
+            curves
+                .iter()
+                .flat_map(|(_, _, _, r)| r.e2e_spectrum.iter().map(|p| p[1] / 1000.0)),
+        );
         let left = Chart::new(
             opencv::core::Rect::new(70, 50, 500, 400),
             (0.0, x_max),
@@ -521,14 +503,10 @@ impl BenchReport {
             .max()
             .unwrap_or(0)
             .max(2) as f64;
-        let per_second = || {
+        let (lo2, hi2) = log_range(
             self.runs
                 .iter()
-                .flat_map(|r| r.e2e_per_second_us.iter().map(|p| p[1] as f64 / 1000.0))
-        };
-        let (lo2, hi2) = log_range(
-            per_second().fold(f64::INFINITY, f64::min),
-            per_second().fold(0.0, f64::max),
+                .flat_map(|r| r.e2e_per_second_us.iter().map(|p| p[1] as f64 / 1000.0)),
         );
         let right = Chart::new(
             opencv::core::Rect::new(660, 50, 500, 400),
@@ -676,11 +654,11 @@ mod tests {
 
     #[test]
     fn log_ticks_cover_the_range_in_1_2_5_steps() {
-        let (lo, hi) = log_range(1.6, 44.0);
+        let (lo, hi) = log_range([1.6, 44.0, 3.0].into_iter());
         assert_eq!((lo, hi), (0.0, 2.0));
         let labels: Vec<String> = log_ticks(lo, hi).into_iter().map(|t| t.1).collect();
         assert_eq!(labels, ["1", "2", "5", "10", "20", "50", "100"]);
-        let (lo, hi) = log_range(0.3, 0.9);
+        let (lo, hi) = log_range([0.3, 0.9].into_iter());
         let labels: Vec<String> = log_ticks(lo, hi).into_iter().map(|t| t.1).collect();
         assert_eq!(labels, ["0.1", "0.2", "0.5", "1"]);
     }

@@ -51,6 +51,23 @@ pub struct Captured {
     pub work_ns: u64,
 }
 
+impl Captured {
+    /// The header of this frame as frame number `seq` of a source of `info`'s
+    /// size, packed BGR.
+    pub fn header(&self, seq: u64, info: &SourceInfo) -> crate::msg::FrameHeader {
+        crate::msg::FrameHeader {
+            seq,
+            capture_ns: self.capture_ns,
+            frame: self.frame,
+            t_ns: self.t_ns,
+            width: info.width as u32,
+            height: info.height as u32,
+            stride: (info.width * 3) as u32,
+            format: crate::msg::PixelFormat::BGR8,
+        }
+    }
+}
+
 /// A source of BGR frames.
 pub trait FrameSource {
     fn info(&self) -> SourceInfo;

@@ -77,6 +77,21 @@ fn fmt_tick(v: f64, step: f64) -> String {
     format!("{v:.decimals$}")
 }
 
+/// The given ticks, or evenly spaced "nice" ones across `range`.
+fn ticks(range: (f64, f64), given: Option<&[(f64, &str)]>) -> Vec<(f64, String)> {
+    if let Some(t) = given {
+        return t.iter().map(|(v, l)| (*v, l.to_string())).collect();
+    }
+    let step = nice_step(range.1 - range.0);
+    let mut v = (range.0 / step).ceil() * step;
+    let mut t = Vec::new();
+    while v <= range.1 {
+        t.push((v, fmt_tick(v, step)));
+        v += step;
+    }
+    t
+}
+
 impl Chart {
     /// A panel at `area` (pixels) showing `x` × `y` (data), padded by 5 %.
     /// With `equal`, one data unit has the same length on both axes.
@@ -157,20 +172,7 @@ impl Chart {
                 false,
             )
         };
-        let sx = nice_step(self.x.1 - self.x.0);
-        let ticks: Vec<(f64, String)> = match xticks {
-            Some(t) => t.iter().map(|(v, l)| (*v, l.to_string())).collect(),
-            None => {
-                let mut v = (self.x.0 / sx).ceil() * sx;
-                let mut t = Vec::new();
-                while v <= self.x.1 {
-                    t.push((v, fmt_tick(v, sx)));
-                    v += sx;
-                }
-                t
-            }
-        };
-        for (v, label) in ticks {
+        for (v, label) in ticks(self.x, xticks) {
             let p = self.px([v, if self.y_up { self.y.0 } else { self.y.1 }]);
             let x = p.x / 16;
             imgproc::line(
@@ -184,20 +186,7 @@ impl Chart {
             )?;
             text(img, &label, Point::new(x - 12, a.y + a.height + 16), 0.4)?;
         }
-        let sy = nice_step(self.y.1 - self.y.0);
-        let yt: Vec<(f64, String)> = match yticks {
-            Some(t) => t.iter().map(|(v, l)| (*v, l.to_string())).collect(),
-            None => {
-                let mut v = (self.y.0 / sy).ceil() * sy;
-                let mut t = Vec::new();
-                while v <= self.y.1 {
-                    t.push((v, fmt_tick(v, sy)));
-                    v += sy;
-                }
-                t
-            }
-        };
-        for (v, label) in yt {
+        for (v, label) in ticks(self.y, yticks) {
             let y = self.px([self.x.0, v]).y / 16;
             imgproc::line(
                 img,

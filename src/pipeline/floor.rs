@@ -18,7 +18,7 @@ use super::nodes::{DetectNode, IkNode, MapNode, OutlierNode, SplineNode};
 use super::runtime::{source_spec, NodeReport, RunError, RunOptions, SinkOutcome};
 use super::sinks::CommandSink;
 use super::stages::StageConfig;
-use crate::msg::{ArmPointMsg, CommandMsg, DetectionMsg, FrameHeader, PathPointMsg, PixelFormat};
+use crate::msg::{ArmPointMsg, CommandMsg, DetectionMsg, PathPointMsg};
 
 /// A message between two stages of the chain.
 enum Msg {
@@ -148,16 +148,7 @@ pub fn run_floor(
         if frame.cols() != info.width || frame.rows() != info.height || !frame.is_continuous() {
             return Err(other(nodes[0], "the source changed frame size".into()));
         }
-        let header = FrameHeader {
-            seq,
-            capture_ns: c.capture_ns,
-            frame: c.frame,
-            t_ns: c.t_ns,
-            width: info.width as u32,
-            height: info.height as u32,
-            stride: (info.width * 3) as u32,
-            format: PixelFormat::BGR8,
-        };
+        let header = c.header(seq, &info);
         seq += 1;
         reports[0].received += 1;
         reports[0].sent += 1;

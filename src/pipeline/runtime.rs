@@ -23,9 +23,7 @@ use super::sinks::{BatchPlanSink, CommandSink, SinkError};
 use super::stages::{StageConfig, StageKind};
 use crate::affinity::{self, CoreList};
 use crate::live::{self, LiveError, SourceSpec};
-use crate::msg::{
-    ArmPointMsg, CommandMsg, DetectionMsg, FrameHeader, Message, PathPointMsg, PixelFormat,
-};
+use crate::msg::{ArmPointMsg, CommandMsg, DetectionMsg, FrameHeader, Message, PathPointMsg};
 use crate::replay::Summary;
 use crate::source::Trim;
 use crate::transport::{self, Context, PortOptions, Transport, TransportError};
@@ -427,16 +425,7 @@ pub fn run_node(
                     c
                 };
                 let Some(c) = captured else { break };
-                *loan.header_mut() = FrameHeader {
-                    seq,
-                    capture_ns: c.capture_ns,
-                    frame: c.frame,
-                    t_ns: c.t_ns,
-                    width: info.width as u32,
-                    height: info.height as u32,
-                    stride: (info.width * 3) as u32,
-                    format: PixelFormat::BGR8,
-                };
+                *loan.header_mut() = c.header(seq, &info);
                 publisher.send(loan).map_err(tr)?;
                 seq += 1;
                 report.received += 1;
