@@ -79,7 +79,8 @@ pub struct Tuning {
     pub cores: CoreList,
 }
 
-/// Runs a pipeline in its mode; a unique iceoryx2 domain isolates the run.
+/// Runs a pipeline in its mode; service names unique to the run keep it
+/// apart from any other in the shared iceoryx2 domain.
 pub fn run_pipeline(spec: &str, sets: &[String], mode: Option<Mode>) -> Result<Ran> {
     run_tuned(
         spec,

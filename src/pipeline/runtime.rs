@@ -90,8 +90,6 @@ impl NodeReport {
         }
     }
 
-    /// Records one message's service time, unless it is part of the warm-up
-    /// (the first `warmup` messages this node received).
     /// Called after each receive: remembers the drops of the warm-up.
     fn note_warmup_drops(&mut self, warmup: u64, dropped: u64) {
         if self.received == warmup {
@@ -107,6 +105,8 @@ impl NodeReport {
         }
     }
 
+    /// Records one message's service time, unless it is part of the warm-up
+    /// (the first `warmup` messages this node received).
     pub(crate) fn served(&mut self, warmup: u64, us: u64) {
         if self.received > warmup {
             let _ = self.service_us.record(us.max(1));
