@@ -74,6 +74,30 @@ pub struct RunResult {
     pub p50_ratio_to_floor: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub p99_ratio_to_floor: Option<f64>,
+    /// With `--repeat N`: every repeat at this rate (this object is the
+    /// median one by e2e p99) and the spread over them.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub repeats: Vec<RunResult>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub spread: Option<Spread>,
+}
+
+/// `[min, max]` over the repeats of one rate.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct Spread {
+    pub runs: usize,
+    pub e2e_p50_us: [u64; 2],
+    pub e2e_p99_us: [u64; 2],
+    pub dropped_measured: [u64; 2],
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub p50_ratio_to_floor: Option<[f64; 2]>,
+}
+
+fn span<T: PartialOrd + Copy>(v: impl Iterator<Item = T>) -> Option<[T; 2]> {
+    v.fold(None, |acc: Option<[T; 2]>, x| match acc {
+        None => Some([x, x]),
+        Some([lo, hi]) => Some([if x < lo { x } else { lo }, if x > hi { x } else { hi }]),
+    })
 }
 
 /// Why the reports of a run cannot be summarised.
@@ -146,7 +170,30 @@ impl RunResult {
             baselines: Vec::new(),
             p50_ratio_to_floor: None,
             p99_ratio_to_floor: None,
+            repeats: Vec::new(),
+            spread: None,
         })
+    }
+
+    /// One result for repeated runs at one rate: the median run by e2e p99
+    /// (a real run, so its counts, stages and ratios to its own floor stay
+    /// consistent), holding all of them and their spread.
+    pub fn median_of(mut reps: Vec<RunResult>) -> Option<RunResult> {
+        if reps.len() <= 1 {
+            return reps.pop();
+        }
+        let mut order: Vec<usize> = (0..reps.len()).collect();
+        order.sort_by_key(|&i| reps[i].e2e_us.p99);
+        let mut head = reps[order[(order.len() - 1) / 2]].clone();
+        head.spread = Some(Spread {
+            runs: reps.len(),
+            e2e_p50_us: span(reps.iter().map(|r| r.e2e_us.p50))?,
+            e2e_p99_us: span(reps.iter().map(|r| r.e2e_us.p99))?,
+            dropped_measured: span(reps.iter().map(|r| r.dropped_measured))?,
+            p50_ratio_to_floor: span(reps.iter().filter_map(|r| r.p50_ratio_to_floor)),
+        });
+        head.repeats = std::mem::take(&mut reps);
+        Some(head)
     }
 
     /// Adds the baseline runs and this run's ratios to the floor among them.
@@ -216,6 +263,23 @@ impl RunResult {
             "frames:     in {}, out {}, dropped {} ({} after the warm-up), held {} (in the smoother's lag at the end, or before the first detection)",
             self.frames_in, self.frames_out, self.dropped, self.dropped_measured, self.held
         );
+        if let Some(sp) = &self.spread {
+            let ratio = sp
+                .p50_ratio_to_floor
+                .map(|[a, b]| format!(", p50/floor {a:.2}-{b:.2}"))
+                .unwrap_or_default();
+            let _ = writeln!(
+                t,
+                "repeats:    {} runs, this is the median by e2e p99; over all: p50 {}-{} us, p99 {}-{} us, dropped after the warm-up {}-{}{ratio}",
+                sp.runs,
+                sp.e2e_p50_us[0],
+                sp.e2e_p50_us[1],
+                sp.e2e_p99_us[0],
+                sp.e2e_p99_us[1],
+                sp.dropped_measured[0],
+                sp.dropped_measured[1]
+            );
+        }
         if let Some((a, b)) = self.p99_halves() {
             let _ = writeln!(
                 t,
@@ -641,6 +705,27 @@ mod tests {
         assert_eq!(r.baselines[0].p50_ratio_to_floor, Some(1.0));
         assert_eq!(r.baselines[1].p50_ratio_to_floor, Some(2.0));
         assert!(r.baseline_table().contains("floor (one thread, no hops)"));
+    }
+
+    #[test]
+    fn repeats_report_the_median_run_and_the_spread() {
+        let at = |p50: u64| {
+            RunResult::from_nodes(30.0, "processes", "iceoryx2", 0, &run(p50), &[], 1.0).unwrap()
+        };
+        // p99 = p50 + 2 in `run`: the median by p99 is the 3000 run.
+        let m = RunResult::median_of(vec![at(5000), at(1000), at(3000)]).unwrap();
+        assert_eq!(m.e2e_us.p50, 3000);
+        assert_eq!(m.repeats.len(), 3);
+        let sp = m.spread.clone().unwrap();
+        assert_eq!(sp.runs, 3);
+        assert_eq!(sp.e2e_p50_us, [1000, 5000]);
+        assert_eq!(sp.e2e_p99_us, [1002, 5002]);
+        assert_eq!(sp.p50_ratio_to_floor, None);
+        assert!(m.table().contains("3 runs, this is the median"));
+        // One run stays as it is.
+        let one = RunResult::median_of(vec![at(2000)]).unwrap();
+        assert!(one.spread.is_none() && one.repeats.is_empty());
+        assert!(RunResult::median_of(Vec::new()).is_none());
     }
 
     #[test]

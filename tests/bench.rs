@@ -113,6 +113,8 @@ fn refuses_crossbeam_between_processes_and_missing_sources() {
     assert_refused(&o, "--source /dev/video99: no such camera");
     let o = bench(&s, &["--seconds", "0", "--probe", "0"]);
     assert_refused(&o, "--seconds must be a positive number");
+    let o = bench(&s, &["--repeat", "0", "--probe", "0"]);
+    assert_refused(&o, "--repeat must be between 1 and 100");
 }
 
 fn u(v: &Value) -> u64 {
@@ -300,6 +302,8 @@ fn a_video_file_is_replayed_at_the_requested_rate() {
             "0.2",
             "--probe",
             "0",
+            "--repeat",
+            "2",
             "--json",
             "b.json",
         ],
@@ -307,7 +311,20 @@ fn a_video_file_is_replayed_at_the_requested_rate() {
     assert!(o.status.success(), "{}", stderr(&o));
     let v: Value =
         serde_json::from_str(&std::fs::read_to_string(s.path("b.json")).unwrap()).unwrap();
+    assert_eq!(
+        v["runs"].as_array().unwrap().len(),
+        1,
+        "one object per rate"
+    );
     let r = &v["runs"][0];
+    // Two repeats; the object itself is one of them (the median by p99).
+    let reps = r["repeats"].as_array().unwrap();
+    assert_eq!(reps.len(), 2);
+    assert_eq!(u(&r["spread"]["runs"]), 2);
+    assert!(reps.iter().any(|x| x["e2e_us"] == r["e2e_us"]));
+    for x in reps {
+        check_run(x, &BENCH_STAGES);
+    }
     assert_eq!(r["fps"].as_f64(), Some(60.0));
     // The clip's frames up to 1.2 s of its own time, released at 60 fps.
     let n = u(&r["frames_in"]);

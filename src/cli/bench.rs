@@ -54,6 +54,9 @@ pub struct BenchArgs {
     /// Also run the single-thread floor and the copying crossbeam transport, and report ratios to the floor
     #[arg(long)]
     pub baseline: bool,
+    /// Run each rate this many times and report the median run (by e2e p99) with the spread
+    #[arg(long, default_value_t = 1)]
+    pub repeat: u32,
     /// Seconds of spinning on each core first, to count the machine's own pauses (0: skip)
     #[arg(long, default_value_t = 2.0, allow_hyphen_values = true)]
     pub probe: f64,
@@ -294,6 +297,9 @@ pub fn cmd_bench(a: BenchArgs) -> Result<()> {
     if !(a.seconds.is_finite() && a.seconds > 0.0) {
         bail!("--seconds must be a positive number, got {}", a.seconds);
     }
+    if !(1..=100).contains(&a.repeat) {
+        bail!("--repeat must be between 1 and 100, got {}", a.repeat);
+    }
     if !(a.probe.is_finite() && (0.0..=60.0).contains(&a.probe)) {
         bail!("--probe must be between 0 and 60 seconds, got {}", a.probe);
     }
@@ -420,7 +426,7 @@ pub fn cmd_bench(a: BenchArgs) -> Result<()> {
             )
             .map_err(|e| anyhow::anyhow!("{fps} fps {mode}: {e}"))
         };
-        let measured = (|| -> Result<RunResult> {
+        let measure_once = || -> Result<RunResult> {
             let mut run = one(&tuning, mode_name, transport_name)?;
             if a.baseline {
                 eprintln!("running {fps} fps baselines: the single-thread floor, then threads over crossbeam-copy...");
@@ -460,13 +466,23 @@ pub fn cmd_bench(a: BenchArgs) -> Result<()> {
                 run = run.with_baselines(vec![floor, copy]);
             }
             Ok(run)
-        })();
-        let run = match measured {
-            Ok(r) => r,
-            Err(e) => {
-                failure = Some(e);
-                break;
+        };
+        let mut reps = Vec::new();
+        for k in 0..a.repeat {
+            if a.repeat > 1 {
+                eprintln!("repeat {} of {} at {fps} fps", k + 1, a.repeat);
             }
+            match measure_once() {
+                Ok(r) => reps.push(r),
+                Err(e) => {
+                    failure = Some(e);
+                    break;
+                }
+            }
+        }
+        // The repeats done so far count even if a later one failed.
+        let Some(run) = RunResult::median_of(reps) else {
+            break;
         };
         println!();
         println!(
@@ -475,6 +491,9 @@ pub fn cmd_bench(a: BenchArgs) -> Result<()> {
         print!("{}", run.table());
         print!("{}", run.baseline_table());
         runs.push(run);
+        if failure.is_some() {
+            break;
+        }
     }
     if runs.is_empty() {
         return Err(failure.unwrap_or_else(|| anyhow::anyhow!("nothing was measured")));
