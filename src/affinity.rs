@@ -76,10 +76,19 @@ impl std::str::FromStr for CoreList {
             text: text.to_string(),
             reason: reason.to_string(),
         };
+        // Linux's cpu_set_t holds this many cores; a larger number is no core.
+        let max = 8 * std::mem::size_of::<libc::cpu_set_t>();
         let num = |s: &str| {
-            s.trim()
+            let n = s
+                .trim()
                 .parse::<usize>()
-                .map_err(|_| bad(&format!("{:?} is not a core number", s.trim())))
+                .map_err(|_| bad(&format!("{:?} is not a core number", s.trim())))?;
+            if n >= max {
+                return Err(bad(&format!(
+                    "core {n} is beyond the {max} cores Linux can name"
+                )));
+            }
+            Ok(n)
         };
         let mut cores = Vec::new();
         for part in text.split(',') {
@@ -177,7 +186,17 @@ mod tests {
         assert_eq!("0,1".parse::<CoreList>().unwrap().0, vec![0, 1]);
         assert_eq!("2-4,0".parse::<CoreList>().unwrap().0, vec![2, 3, 4, 0]);
         assert_eq!(" 3 ".parse::<CoreList>().unwrap().0, vec![3]);
-        for bad in ["", "0,,1", "a", "1-0", "0,0", "-1", "1.5"] {
+        for bad in [
+            "",
+            "0,,1",
+            "a",
+            "1-0",
+            "0,0",
+            "-1",
+            "1.5",
+            "0-4611686018427387904",
+            "5000",
+        ] {
             assert!(bad.parse::<CoreList>().is_err(), "{bad:?} accepted");
         }
     }

@@ -56,8 +56,8 @@ pub struct RunResult {
     /// Frames neither dropped nor out: inside the smoother's lag when the
     /// source ended, or before the first detection.
     pub held: u64,
-    /// Leading commands excluded from latency, leading messages per stage
-    /// excluded from service times.
+    /// Source frames `0..warmup_frames` whose messages are left out of
+    /// latency and service times (and whose drops are not in `dropped_measured`).
     pub warmup_frames: u64,
     pub e2e_us: Latency,
     /// `[quantile, µs]` points of the end-to-end distribution.
@@ -260,8 +260,13 @@ impl RunResult {
         );
         let _ = writeln!(
             t,
-            "frames:     in {}, out {}, dropped {} ({} after the warm-up), held {} (in the smoother's lag at the end, or before the first detection)",
-            self.frames_in, self.frames_out, self.dropped, self.dropped_measured, self.held
+            "frames:     in {}, out {}, dropped {} ({} of the {} after the warm-up), held {} (in the smoother's lag at the end, or before the first detection)",
+            self.frames_in,
+            self.frames_out,
+            self.dropped,
+            self.dropped_measured,
+            self.frames_in.saturating_sub(self.warmup_frames),
+            self.held
         );
         if let Some(sp) = &self.spread {
             let ratio = sp

@@ -307,7 +307,9 @@ mod tests {
             caps.push(c);
         }
         assert_eq!(caps.len(), 15);
-        let start = caps[0].capture_ns;
+        // The clock starts when frame 0 starts rendering (a slow first render
+        // must not make the later frames look early).
+        let start = caps[0].capture_ns - caps[0].work_ns;
         for c in &caps {
             // Never early; lateness is reported by benchmarks, not asserted here.
             assert!(

@@ -48,8 +48,10 @@ fn refuses_sizes_the_source_cannot_make() {
 #[test]
 fn refuses_cores_that_do_not_exist_or_are_not_allowed() {
     let s = Scratch::new("bench-cores");
-    let o = bench(&s, &["--cores", "4096", "--probe", "0"]);
-    assert_refused(&o, "core 4096 does not exist");
+    let o = bench(&s, &["--cores", "1000", "--probe", "0"]);
+    assert_refused(&o, "core 1000 does not exist");
+    let o = bench(&s, &["--cores", "0-4611686018427387904", "--probe", "0"]);
+    assert_refused(&o, "beyond the 1024 cores");
     let o = bench(&s, &["--cores", "0,,1", "--probe", "0"]);
     assert_refused(&o, "bad core list");
 
@@ -141,8 +143,15 @@ fn check_run(r: &Value, stages: &[&str]) {
     );
     assert_eq!(fin, fout + dropped + held, "frame accounting: {r}");
     assert!(u(&r["dropped_measured"]) <= dropped);
-    // The warm-up's commands are not in the latency statistics.
-    assert_eq!(u(&e["count"]), fout - u(&r["warmup_frames"]), "{r}");
+    // The warm-up's frames are not in the latency statistics: without drops
+    // every later frame has exactly one command (the smoother's lag is held
+    // at the start, inside the warm-up).
+    let measured = fin - u(&r["warmup_frames"]);
+    if dropped == 0 {
+        assert_eq!(u(&e["count"]), measured, "{r}");
+    } else {
+        assert!(u(&e["count"]) <= measured, "{r}");
+    }
     let names: Vec<&str> = r["stages"]
         .as_array()
         .unwrap()
@@ -297,7 +306,7 @@ fn a_video_file_is_replayed_at_the_requested_rate() {
             "--fps",
             "60",
             "--seconds",
-            "1",
+            "0.6",
             "--warmup",
             "0.2",
             "--probe",
@@ -326,12 +335,13 @@ fn a_video_file_is_replayed_at_the_requested_rate() {
         check_run(x, &BENCH_STAGES);
     }
     assert_eq!(r["fps"].as_f64(), Some(60.0));
-    // The clip's frames up to 1.2 s of its own time, released at 60 fps.
+    // 0.8 s of frames at 60 fps: the clip's first 1.6 s.
     let n = u(&r["frames_in"]);
-    assert!((35..=37).contains(&n), "{n} frames");
-    // At the clip's own 30 fps these frames would take at least 1.17 s to come out.
+    assert!((47..=49).contains(&n), "{n} frames");
+    assert_eq!(u(&r["warmup_frames"]), 12);
+    // At the clip's own 30 fps these frames would take at least 1.57 s to come out.
     assert!(
-        r["wall_s"].as_f64().unwrap() < 1.17,
+        r["wall_s"].as_f64().unwrap() < 1.55,
         "not released at 60 fps: {r}"
     );
     check_run(r, &BENCH_STAGES);

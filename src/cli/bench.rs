@@ -208,7 +208,8 @@ impl Feed {
                     toml_str(&path.display().to_string())
                 ));
                 s.push(format!("{id}.realtime=true"));
-                s.push(format!("{id}.to_s={seconds}"));
+                // `seconds` of frames at `fps`, in the clip's own time.
+                s.push(format!("{id}.to_s={}", seconds * fps / own));
                 if (fps - own).abs() > 1e-9 {
                     s.push(format!("{id}.fps={fps}"));
                 }
@@ -294,8 +295,11 @@ fn feed(a: &BenchArgs, p: &Pipeline, source: &str, seconds: f64) -> Result<Feed>
 }
 
 pub fn cmd_bench(a: BenchArgs) -> Result<()> {
-    if !(a.seconds.is_finite() && a.seconds > 0.0) {
-        bail!("--seconds must be a positive number, got {}", a.seconds);
+    if !(a.seconds.is_finite() && a.seconds > 0.0 && a.seconds + a.warmup.max(0.0) <= 86_400.0) {
+        bail!(
+            "--seconds must be a positive number (with --warmup, at most a day), got {}",
+            a.seconds
+        );
     }
     if !(1..=100).contains(&a.repeat) {
         bail!("--repeat must be between 1 and 100, got {}", a.repeat);
@@ -348,6 +352,28 @@ pub fn cmd_bench(a: BenchArgs) -> Result<()> {
     } else {
         parse_rates(&a.fps)?
     };
+    match &feed {
+        Feed::Camera { .. } => {
+            if let Some(f) = rates.iter().find(|f| f.fract() != 0.0 || **f < 1.0) {
+                bail!("--fps {f}: a camera is asked for whole frames per second");
+            }
+        }
+        Feed::File { path, fps: own, .. } => {
+            let clip_s = mimic::source::VideoSource::open(path, mimic::source::Trim::default())
+                .map(|v| v.info().frame_count as f64 / own.max(1e-9))
+                .unwrap_or(0.0);
+            for f in &rates {
+                let wanted = total_s * f / own;
+                if clip_s > 0.0 && wanted > clip_s + 1e-6 {
+                    eprintln!(
+                        "note: at {f} fps, {total_s} s needs {wanted:.1} s of {}, which has {clip_s:.1} s; that run is shorter",
+                        path.display()
+                    );
+                }
+            }
+        }
+        Feed::Synthetic { .. } => {}
+    }
     // Outputs are checked before minutes of measuring, not after.
     let json = a.json.clone();
     let plot = a
@@ -517,13 +543,26 @@ pub fn cmd_bench(a: BenchArgs) -> Result<()> {
         "machine: {} ({} cores allowed), {}",
         report.machine.cpu, report.machine.cores_allowed, report.machine.kernel
     );
+    // A write error is reported along with a failed run, not instead of it.
+    let mut write_errors = Vec::new();
     if let Some(j) = &json {
-        report.write_json(j)?;
-        println!("json:    {}", j.display());
+        match report.write_json(j) {
+            Ok(()) => println!("json:    {}", j.display()),
+            Err(e) => write_errors.push(e.to_string()),
+        }
     }
     if let Some(f) = &plot {
-        report.write_plot(f)?;
-        println!("figure:  {}", f.display());
+        match report.write_plot(f) {
+            Ok(()) => println!("figure:  {}", f.display()),
+            Err(e) => write_errors.push(e.to_string()),
+        }
+    }
+    if !write_errors.is_empty() {
+        let written = write_errors.join("; ");
+        return Err(match failure {
+            Some(e) => e.context(format!("{written}; and the run stopped early")),
+            None => anyhow::anyhow!(written),
+        });
     }
     if json.is_none() && plot.is_none() {
         println!("(--json F writes these numbers to F and the latency figure to F with .png)");

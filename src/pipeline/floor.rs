@@ -152,7 +152,7 @@ pub fn run_floor(
         seq += 1;
         reports[0].received += 1;
         reports[0].sent += 1;
-        reports[0].served(opts.warmup, c.work_ns / 1000);
+        reports[0].served(opts.warmup, header.seq, c.work_ns / 1000);
         let pixels = frame.data_bytes().map_err(|e| other(nodes[0], e.message))?;
         let mut msg: Option<Msg> = None;
         for (i, step) in steps.iter_mut().enumerate() {
@@ -164,19 +164,21 @@ pub fn run_floor(
             let (out, consumed) = match (step, msg.take()) {
                 (Step::Detect(s), None) => (
                     Some(Msg::Detection(
-                        s.process(&header, pixels).map_err(ne(node))?,
+                        s.process(&header, pixels).map_err(|e| ne(node)(e))?,
                     )),
                     false,
                 ),
                 (Step::Outlier(s), Some(Msg::Detection(m))) => {
                     (Some(Msg::Detection(s.process(m))), false)
                 }
-                (Step::Spline(s), Some(Msg::Detection(m))) => {
-                    (s.process(m).map_err(ne(node))?.map(Msg::Point), false)
-                }
-                (Step::Map(s), Some(Msg::Point(m))) => {
-                    (Some(Msg::Target(s.process(m).map_err(ne(node))?)), false)
-                }
+                (Step::Spline(s), Some(Msg::Detection(m))) => (
+                    s.process(m).map_err(|e| ne(node)(e))?.map(Msg::Point),
+                    false,
+                ),
+                (Step::Map(s), Some(Msg::Point(m))) => (
+                    Some(Msg::Target(s.process(m).map_err(|e| ne(node)(e))?)),
+                    false,
+                ),
                 (Step::Ik(s), Some(Msg::Target(m))) => (s.process(m).map(Msg::Command), false),
                 (Step::Sink(s), Some(Msg::Command(m))) => {
                     lag = (m.frame - m.track.point_frame) as u32;
@@ -194,7 +196,7 @@ pub fn run_floor(
                 }
             };
             let us = t0.elapsed().as_micros() as u64;
-            report.served(opts.warmup, us);
+            report.served(opts.warmup, header.seq, us);
             if consumed {
                 report.sent += 1;
             }

@@ -318,7 +318,10 @@ impl IkNode {
             Ok(j) => j,
             Err(e) => {
                 self.failures += 1;
-                tracing::warn!(frame = m.track.point_frame, error = %e, "unreachable target, holding");
+                // Once: on the hot path the rest are counted, not logged.
+                if self.failures == 1 {
+                    tracing::warn!(frame = m.track.point_frame, error = %e, "unreachable target, holding (further ones are only counted)");
+                }
                 self.prev?
             }
         };

@@ -90,25 +90,19 @@ impl NodeReport {
         }
     }
 
-    /// Called after each receive: remembers the drops of the warm-up.
-    fn note_warmup_drops(&mut self, warmup: u64, dropped: u64) {
-        if self.received == warmup {
+    /// Called after receiving the message of frame `seq`: remembers the
+    /// drops noticed during the warm-up (frames `0..warmup`).
+    fn note_warmup_drops(&mut self, warmup: u64, seq: u64, dropped: u64) {
+        if seq < warmup {
             self.dropped_in_warmup = dropped;
         }
     }
 
-    /// Called at the end with the connection's drop count.
-    fn finish_drops(&mut self, warmup: u64, dropped: u64) {
-        self.dropped = dropped;
-        if self.received < warmup {
-            self.dropped_in_warmup = dropped;
-        }
-    }
-
-    /// Records one message's service time, unless it is part of the warm-up
-    /// (the first `warmup` messages this node received).
-    pub(crate) fn served(&mut self, warmup: u64, us: u64) {
-        if self.received > warmup {
+    /// Records the service time of the message of frame `seq`, unless that
+    /// frame is part of the warm-up (frames `0..warmup` of the source: the
+    /// same frames for every stage, whatever was dropped before it).
+    pub(crate) fn served(&mut self, warmup: u64, seq: u64, us: u64) {
+        if seq >= warmup {
             let _ = self.service_us.record(us.max(1));
         }
     }
@@ -140,7 +134,7 @@ pub struct RunOptions {
     /// share one iceoryx2 domain, so a new run can clean up what a crashed
     /// earlier one left behind.
     pub run_id: String,
-    /// Messages per node before service time and latency are recorded (warm-up).
+    /// Source frames (by `seq`) left out of service times and latency (warm-up).
     pub warmup: u64,
     /// Cores to pin the nodes to ([`CoreList::core_for`] the node's index); empty = no pinning.
     pub cores: CoreList,
@@ -431,7 +425,7 @@ pub fn run_node(
                 report.received += 1;
                 report.sent += 1;
                 // Making the frame; not the wait for it to be due.
-                report.served(opts.warmup, c.work_ns / 1000);
+                report.served(opts.warmup, seq - 1, c.work_ns / 1000);
             }
             // On a latest-only connection the end marker would replace a last
             // frame not yet taken; it comes when the next frame would have.
@@ -475,16 +469,16 @@ pub fn run_node(
                     break;
                 }
                 report.received += 1;
-                report.note_warmup_drops(opts.warmup, sub.dropped());
+                report.note_warmup_drops(opts.warmup, h.seq, sub.dropped());
                 let t0 = Instant::now();
                 let d = stage.process(&h, frame.pixels()).map_err(ne)?;
                 let us = t0.elapsed().as_micros() as u64;
                 drop(frame);
                 publisher.send(d).map_err(tr)?;
                 report.sent += 1;
-                report.served(opts.warmup, us);
+                report.served(opts.warmup, h.seq, us);
             }
-            report.finish_drops(opts.warmup, sub.dropped());
+            report.dropped = sub.dropped();
             Ok(NodeOutcome { report, sink: None })
         }
         StageConfig::OutlierOnline(cfg) => {
@@ -682,7 +676,8 @@ where
             break;
         }
         report.received += 1;
-        report.note_warmup_drops(opts.warmup, sub.dropped());
+        let seq = m.seq();
+        report.note_warmup_drops(opts.warmup, seq, sub.dropped());
         let t0 = Instant::now();
         let out = f(m).map_err(|source| RunError::Node {
             node: node.id.clone(),
@@ -693,9 +688,9 @@ where
             publisher.send(o).map_err(tr)?;
             report.sent += 1;
         }
-        report.served(opts.warmup, us);
+        report.served(opts.warmup, seq, us);
     }
-    report.finish_drops(opts.warmup, sub.dropped());
+    report.dropped = sub.dropped();
     Ok(())
 }
 
@@ -731,17 +726,18 @@ where
             continue;
         };
         if m.is_end() {
-            report.finish_drops(opts.warmup, sub.dropped());
+            report.dropped = sub.dropped();
             return Ok(true);
         }
         report.received += 1;
-        report.note_warmup_drops(opts.warmup, sub.dropped());
+        let seq = m.seq();
+        report.note_warmup_drops(opts.warmup, seq, sub.dropped());
         let t0 = Instant::now();
         f(m)?;
         report.sent += 1;
-        report.served(opts.warmup, t0.elapsed().as_micros() as u64);
+        report.served(opts.warmup, seq, t0.elapsed().as_micros() as u64);
     }
-    report.finish_drops(opts.warmup, sub.dropped());
+    report.dropped = sub.dropped();
     Ok(false)
 }
 

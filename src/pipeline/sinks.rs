@@ -166,13 +166,14 @@ pub struct LiveStats {
     pub commands: u64,
     /// End to end, µs: capture → command handed to the sink.
     pub latency_us: Histogram<u64>,
-    /// Commands handed on before latency is recorded.
+    /// Source frames (by `seq`) whose commands are not in the latency.
     pub warmup: u64,
     /// p50, p99 and max latency (µs) of each second of the measured window,
     /// by capture time: shows whether latency grows with the run's length.
     pub per_second: Vec<[u64; 3]>,
     window: Histogram<u64>,
     window_start_ns: Option<u64>,
+    window_last_ns: u64,
 }
 
 impl LiveStats {
@@ -182,16 +183,21 @@ impl LiveStats {
             latency_us: crate::pipeline::runtime::histogram(),
             warmup,
             per_second: Vec::new(),
-            window: crate::pipeline::runtime::histogram(),
+            // Two significant digits are plenty for a second's quantiles,
+            // and keep the once-a-second reset small.
+            window: Histogram::new_with_bounds(1, 60_000_000, 2)
+                .unwrap_or_else(|_| crate::pipeline::runtime::histogram()),
             window_start_ns: None,
+            window_last_ns: 0,
         }
     }
 
-    /// Counts one command handed on at `emit_ns` for a frame captured at
-    /// `capture_ns`, and records its latency after the warm-up.
-    pub fn record(&mut self, capture_ns: u64, emit_ns: u64) {
+    /// Counts one command, for frame `seq` captured at `capture_ns` and
+    /// handed on at `emit_ns`, and records its latency unless the frame is
+    /// part of the warm-up.
+    pub fn record(&mut self, seq: u64, capture_ns: u64, emit_ns: u64) {
         self.commands += 1;
-        if self.commands <= self.warmup {
+        if seq < self.warmup {
             return;
         }
         let us = (emit_ns.saturating_sub(capture_ns) / 1000).max(1);
@@ -202,6 +208,7 @@ impl LiveStats {
             self.window_start_ns =
                 Some(start + (capture_ns - start) / 1_000_000_000 * 1_000_000_000);
         }
+        self.window_last_ns = capture_ns;
         let _ = self.window.record(us);
     }
 
@@ -216,9 +223,16 @@ impl LiveStats {
         }
     }
 
-    /// Ends the last (possibly partial) window.
+    /// Ends the last window, if it covers at least half a second (a short
+    /// tail would otherwise weigh as much as a full second) or is the only one.
     pub fn finish(&mut self) {
-        self.close_window();
+        let covered = self
+            .window_start_ns
+            .map(|s| self.window_last_ns.saturating_sub(s))
+            .unwrap_or(0);
+        if covered >= 500_000_000 || self.per_second.is_empty() {
+            self.close_window();
+        }
     }
 }
 
@@ -255,7 +269,7 @@ impl CommandSink {
         }
         let emit_ns = monotonic_ns();
         if self.cfg.latency {
-            self.stats.record(c.capture_ns, emit_ns);
+            self.stats.record(c.seq, c.capture_ns, emit_ns);
         } else {
             self.stats.commands += 1;
         }
