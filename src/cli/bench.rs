@@ -141,6 +141,8 @@ enum Feed {
         width: u32,
         height: u32,
         fps: f64,
+        /// The clip's length, s.
+        clip_s: f64,
     },
     Camera {
         device: String,
@@ -291,6 +293,7 @@ fn feed(a: &BenchArgs, p: &Pipeline, source: &str, seconds: f64) -> Result<Feed>
         width,
         height,
         fps: info.fps,
+        clip_s: info.frame_count as f64 / info.fps.max(1e-9),
     })
 }
 
@@ -358,13 +361,15 @@ pub fn cmd_bench(a: BenchArgs) -> Result<()> {
                 bail!("--fps {f}: a camera is asked for whole frames per second");
             }
         }
-        Feed::File { path, fps: own, .. } => {
-            let clip_s = mimic::source::VideoSource::open(path, mimic::source::Trim::default())
-                .map(|v| v.info().frame_count as f64 / own.max(1e-9))
-                .unwrap_or(0.0);
+        Feed::File {
+            path,
+            fps: own,
+            clip_s,
+            ..
+        } => {
             for f in &rates {
                 let wanted = total_s * f / own;
-                if clip_s > 0.0 && wanted > clip_s + 1e-6 {
+                if *clip_s > 0.0 && wanted > clip_s + 1e-6 {
                     eprintln!(
                         "note: at {f} fps, {total_s} s needs {wanted:.1} s of {}, which has {clip_s:.1} s; that run is shorter",
                         path.display()

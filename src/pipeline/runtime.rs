@@ -343,6 +343,13 @@ pub fn run_node(
     let input_service = node.input.as_deref().map(|i| service(p, &opts.run_id, i));
     let my_service = service(p, &opts.run_id, &node.id);
 
+    // The closures differ in type per stage, so a macro, not a closure, wraps them.
+    macro_rules! run_transform {
+        ($f:expr) => {{
+            transform(p, node, &ctx, opts, ready, &mut report, $f)?;
+            Ok(NodeOutcome { report, sink: None })
+        }};
+    }
     match &node.config {
         StageConfig::Camera(_) | StageConfig::File(_) | StageConfig::Synthetic(_) => {
             let spec = source_spec(&node.config).map_err(|reason| RunError::Other {
@@ -481,57 +488,24 @@ pub fn run_node(
             report.dropped = sub.dropped();
             Ok(NodeOutcome { report, sink: None })
         }
+        // A message → message stage: its wrapper and the loop around it.
         StageConfig::OutlierOnline(cfg) => {
             let mut stage = OutlierNode::new(cfg).map_err(ne)?;
-            transform(
-                p,
-                node,
-                &ctx,
-                opts,
-                ready,
-                &mut report,
-                |m: DetectionMsg| Ok(Some(stage.process(m))),
-            )?;
-            Ok(NodeOutcome { report, sink: None })
+            run_transform!(|m: DetectionMsg| Ok(Some(stage.process(m))))
         }
         StageConfig::SplineOnline(cfg) => {
             let mut stage = SplineNode::new(cfg).map_err(ne)?;
-            transform(
-                p,
-                node,
-                &ctx,
-                opts,
-                ready,
-                &mut report,
-                |m: DetectionMsg| stage.process(m),
-            )?;
-            Ok(NodeOutcome { report, sink: None })
+            run_transform!(|m: DetectionMsg| stage.process(m))
         }
         StageConfig::WorkspaceMap(cfg) => {
             let mut stage = MapNode::new(cfg).map_err(ne)?;
-            transform(
-                p,
-                node,
-                &ctx,
-                opts,
-                ready,
-                &mut report,
-                |m: PathPointMsg| stage.process(m).map(Some),
-            )?;
-            Ok(NodeOutcome { report, sink: None })
+            run_transform!(|m: PathPointMsg| stage.process(m).map(Some))
         }
         StageConfig::Ik(cfg) => {
             let mut stage = IkNode::new(cfg).map_err(ne)?;
-            transform(
-                p,
-                node,
-                &ctx,
-                opts,
-                ready,
-                &mut report,
-                |m: ArmPointMsg| -> Result<Option<CommandMsg>, NodeError> { Ok(stage.process(m)) },
-            )?;
-            Ok(NodeOutcome { report, sink: None })
+            run_transform!(|m: ArmPointMsg| -> Result<Option<CommandMsg>, NodeError> {
+                Ok(stage.process(m))
+            })
         }
         StageConfig::Commands(cfg) => {
             let se = |source| RunError::Sink {
