@@ -143,6 +143,14 @@ const APPEARANCE_ISOLATED: f64 = 0.55;
 /// 9.3 % at 0.5, 8–10 % at 0.3, 6.3 % at 0.15 but with coverage down to 0.88
 /// (the fist over akstheme's face falls below the confidence floor).
 const APPEARANCE_IN_FACE: f64 = 0.3;
+/// While the landmark network tracks a hand, the model-free detectors run
+/// beside it on one frame in this many (and on every frame it loses the
+/// hand). Running them on every frame cost a sixth of the CPU of a 1280×720
+/// landmark replay on two cores (task-clock 6.6 s → 5.6 s for 378 frames
+/// with one frame in 8), all of it competing with the network; one in 8
+/// keeps the skin model learning from the network's palm and the face
+/// tracker current.
+const MODEL_FREE_EVERY: u32 = 8;
 /// Confidence from which a skin detection teaches the colour model.
 const ADAPT_CONFIDENCE: f64 = 0.35;
 
@@ -177,6 +185,8 @@ pub struct HandDetector {
     statics: Vec<Candidate>,
     /// Radius of the last fused detection (full-frame pixels).
     last_radius: f64,
+    /// Frames since the model-free detectors last ran.
+    since_model_free: u32,
 }
 
 impl HandDetector {
@@ -212,6 +222,7 @@ impl HandDetector {
             grey: Mat::default(),
             statics: Vec::new(),
             last_radius: 0.0,
+            since_model_free: 0,
         })
     }
 
@@ -243,6 +254,53 @@ impl HandDetector {
     /// The skin model as adapted so far.
     pub fn skin_model(&self) -> &skin::SkinModel {
         &self.skin.model
+    }
+
+    /// The model-free static candidates of the current working image: the
+    /// cascade's hits, or skin blobs with faces masked out.
+    fn model_free(&mut self, w: i32, h: i32, sx: f64, sy: f64) -> Result<(), DetectError> {
+        let to_full = |x: f64, y: f64| (x * sx - 0.5, y * sy - 0.5);
+        let wu = w as usize;
+        if let Some(c) = self.cascade.as_mut() {
+            for hit in c.detect(&self.grey)? {
+                let (x, y) = to_full(hit.x, hit.y);
+                self.statics.push(Candidate {
+                    source: Source::Cascade,
+                    x,
+                    y,
+                    radius: hit.radius * sx,
+                    appearance: 1.0,
+                    motion: self.motion.motion_near(wu, hit.x, hit.y, 1.5 * hit.radius),
+                });
+            }
+        } else {
+            let area_ref = 0.01 * (w * h) as f64;
+            let protect = self
+                .fusion
+                .as_ref()
+                .and_then(|f| f.tracked())
+                .map(|(_, x, y)| {
+                    let r = self.last_radius * skin::PROTECT_RADII / sx;
+                    ((x + 0.5) / sx, (y + 0.5) / sy, r)
+                });
+            let faces = self.faces.update(&self.grey)?;
+            self.skin
+                .detect(&self.small, self.motion.history(), protect, faces)?;
+            let faces = self.skin.faces();
+            for blob in self.skin.blobs() {
+                let p = blob.palm;
+                let (x, y) = to_full(p.x, p.y);
+                self.statics.push(Candidate {
+                    source: Source::Skin,
+                    x,
+                    y,
+                    radius: p.radius * sx,
+                    appearance: skin_appearance(&p, blob.area, area_ref, faces),
+                    motion: self.motion.motion_near(wu, p.x, p.y, 1.2 * p.radius),
+                });
+            }
+        }
+        Ok(())
     }
 
     /// Detects the hand in one BGR frame.
@@ -285,50 +343,30 @@ impl HandDetector {
 
         self.motion.update(&self.grey)?;
         self.statics.clear();
-        let wu = w as usize;
-        if let Some(c) = self.cascade.as_mut() {
-            for hit in c.detect(&self.grey)? {
-                let (x, y) = to_full(hit.x, hit.y);
-                self.statics.push(Candidate {
-                    source: Source::Cascade,
-                    x,
-                    y,
-                    radius: hit.radius * sx,
-                    appearance: 1.0,
-                    motion: self.motion.motion_near(wu, hit.x, hit.y, 1.5 * hit.radius),
-                });
-            }
-        } else {
-            let area_ref = 0.01 * (w * h) as f64;
-            let protect = self
-                .fusion
-                .as_ref()
-                .and_then(|f| f.tracked())
-                .map(|(_, x, y)| {
-                    let r = self.last_radius * skin::PROTECT_RADII / sx;
-                    ((x + 0.5) / sx, (y + 0.5) / sy, r)
-                });
-            let faces = self.faces.update(&self.grey)?;
-            self.skin
-                .detect(&self.small, self.motion.history(), protect, faces)?;
-            let faces = self.skin.faces();
-            for blob in self.skin.blobs() {
-                let p = blob.palm;
-                let (x, y) = to_full(p.x, p.y);
-                self.statics.push(Candidate {
-                    source: Source::Skin,
-                    x,
-                    y,
-                    radius: p.radius * sx,
-                    appearance: skin_appearance(&p, blob.area, area_ref, faces),
-                    motion: self.motion.motion_near(wu, p.x, p.y, 1.2 * p.radius),
-                });
-            }
+        // While the network runs on a crop, the model-free detectors would
+        // mostly be thrown away (its hand wins), and on two cores they slow
+        // it down. So they run beside it only every few frames, to keep the
+        // skin model learning from the network's palm and their memories
+        // current, and after it on a frame where it loses the hand.
+        let deferred = self.tracker.as_ref().is_some_and(|t| t.running())
+            && self.since_model_free + 1 < MODEL_FREE_EVERY;
+        let mut model_free = !deferred;
+        if model_free {
+            self.model_free(w, h, sx, sy)?;
         }
         // The network ran while the model-free detectors did.
         let found = match self.tracker.as_mut() {
             Some(t) => t.finish()?,
             None => None,
+        };
+        if deferred && found.is_none() {
+            self.model_free(w, h, sx, sy)?;
+            model_free = true;
+        }
+        self.since_model_free = if model_free {
+            0
+        } else {
+            self.since_model_free + 1
         };
         let lm_candidate = found.map(|hand| {
             let (x, y) = ((hand.palm[0] + 0.5) / sx, (hand.palm[1] + 0.5) / sy);
@@ -338,7 +376,9 @@ impl HandDetector {
                 y: hand.palm[1],
                 radius: hand.radius,
                 appearance: hand.presence as f64,
-                motion: self.motion.motion_near(wu, x, y, 1.2 * hand.radius / sx),
+                motion: self
+                    .motion
+                    .motion_near(w as usize, x, y, 1.2 * hand.radius / sx),
             }
         });
         let fusion = self
@@ -380,7 +420,8 @@ impl HandDetector {
                 Source::Landmarks => true,
                 Source::Cascade | Source::Motion => false,
             };
-            if teaches {
+            // The skin model samples the image its detector last saw.
+            if teaches && model_free {
                 self.skin
                     .adapt_at((d.x + 0.5) / sx, (d.y + 0.5) / sy, d.radius / sx)?;
             }

@@ -238,6 +238,12 @@ impl LandmarkTracker {
         self.roi.is_some()
     }
 
+    /// Whether a landmark inference is running (between [`start`](Self::start)
+    /// and [`finish`](Self::finish)).
+    pub fn running(&self) -> bool {
+        self.pending.is_some()
+    }
+
     /// The crop the next frame's landmarks will be looked for in.
     pub fn roi(&self) -> Option<RotRect> {
         self.roi
