@@ -96,16 +96,22 @@ pub struct PlanTiming {
     pub limits: [JointMotion; 2],
     /// Within limits as demonstrated, or time-scaled by a factor.
     pub scaling: TimeScaling,
+    /// Intervals lengthened at the start and at the end so that the arm
+    /// starts from rest and stops within its accelerations
+    /// ([`crate::timing::ramp_ends`]).
+    pub ramp_intervals: [usize; 2],
     /// Elbow branch changes inside the movement (only where the path forces
     /// one).
     pub branch_changes: usize,
     /// Peak |speed| per joint as demonstrated (video time), °/s.
     pub demonstrated_peak_speed_deg_s: [f64; 2],
-    /// Peak |acceleration| per joint as demonstrated, °/s².
+    /// Peak |acceleration| per joint as demonstrated (between the first and
+    /// the last frame), °/s².
     pub demonstrated_peak_accel_deg_s2: [f64; 2],
     /// Peak |speed| per joint as planned (arm time), °/s.
     pub peak_speed_deg_s: [f64; 2],
-    /// Peak |acceleration| per joint as planned, °/s².
+    /// Peak |acceleration| per joint as planned, the start from rest and the
+    /// stop included, °/s².
     pub peak_accel_deg_s2: [f64; 2],
     /// Length of the movement on the arm, s.
     pub duration_s: f64,
@@ -129,6 +135,7 @@ impl PlanTiming {
         JointTimingInfo {
             timing: self.scaling.to_string(),
             time_scale: self.scaling.factor(),
+            ramp_intervals: self.ramp_intervals,
             branch_changes: self.branch_changes,
             peak_speed_deg_s: self.peak_speed_deg_s,
             peak_accel_deg_s2: self.peak_accel_deg_s2,
@@ -149,6 +156,10 @@ pub struct JointTimingInfo {
     pub timing: String,
     /// The factor the time axis was stretched by (1 within limits).
     pub time_scale: f64,
+    /// Intervals eased at the start and at the end (absent in summaries of
+    /// mimic before 0.1's easing: read as none).
+    #[serde(default)]
+    pub ramp_intervals: [usize; 2],
     pub branch_changes: usize,
     pub peak_speed_deg_s: [f64; 2],
     pub peak_accel_deg_s2: [f64; 2],
@@ -296,9 +307,10 @@ pub fn plan(obs: &[Observation], arm: &Arm, cfg: &PlanConfig) -> Result<Plan, Re
     let timing = PlanTiming {
         limits: arm.joint_motion,
         scaling: timed.scaling,
+        ramp_intervals: timed.ramp_intervals,
         branch_changes: branches.changes,
         demonstrated_peak_speed_deg_s: timed.demonstrated.peak_speed_deg_s,
-        demonstrated_peak_accel_deg_s2: timed.demonstrated.peak_accel_deg_s2,
+        demonstrated_peak_accel_deg_s2: timed.demonstrated.peak_accel_interior_deg_s2,
         peak_speed_deg_s: timed.planned.peak_speed_deg_s,
         peak_accel_deg_s2: timed.planned.peak_accel_deg_s2,
         duration_s: match (timed.t_arm_s.first(), timed.t_arm_s.last()) {
@@ -489,15 +501,28 @@ pub fn summary_text(s: &Summary) -> String {
         j.limits[0].max_accel_deg_s2,
         j.limits[1].max_accel_deg_s2
     );
+    let eased = match j.ramp_intervals {
+        [0, 0] => String::new(),
+        [a, b] => {
+            let frames = |n: usize| {
+                if n == 1 {
+                    "1 frame".to_string()
+                } else {
+                    format!("{n} frames")
+                }
+            };
+            format!("; eased in over {} and out over {}", frames(a), frames(b))
+        }
+    };
     let _ = match j.scaling {
         TimeScaling::WithinLimits => writeln!(
             t,
-            "joint timing     within limits ({:.2} s on the arm, as demonstrated)",
+            "joint timing     within limits ({:.2} s on the arm{eased})",
             j.duration_s
         ),
         TimeScaling::Scaled { factor } => writeln!(
             t,
-            "joint timing     time-scaled x{factor:.3}: demonstrated peaks {:.0} / {:.0} deg/s, {:.0} / {:.0} deg/s2; {:.2} s on the arm{}",
+            "joint timing     time-scaled x{factor:.3}: demonstrated peaks {:.0} / {:.0} deg/s, {:.0} / {:.0} deg/s2; {:.2} s on the arm{eased}{}",
             j.demonstrated_peak_speed_deg_s[0],
             j.demonstrated_peak_speed_deg_s[1],
             j.demonstrated_peak_accel_deg_s2[0],

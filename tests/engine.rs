@@ -341,7 +341,7 @@ fn kill_and_check(id: &str) {
     let t = s.path("out/trajectory.csv");
     let restart = col(&t, "restart");
     let emit = col(&t, "emit_frame");
-    assert!(restart.iter().any(|r| *r == 0.0), "no rows before the kill");
+    assert!(restart.contains(&0.0), "no rows before the kill");
     assert!(
         restart
             .iter()

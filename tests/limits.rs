@@ -89,6 +89,7 @@ fn read(path: &Path) -> Joints {
 /// Measured numbers of one trajectory, for the report.
 struct Checked {
     branch_changes: usize,
+    ramps: [usize; 2],
     peak_speed: [f64; 2],
     peak_accel: [f64; 2],
     factor: f64,
@@ -114,17 +115,39 @@ fn check(what: &str, path: &Path, limits: [JointMotion; 2]) -> Checked {
             sign = s;
         }
     }
-    // The arm's time is the video's stretched by one factor.
-    let span = |t: &[f64]| t[n - 1] - t[0];
-    let factor = span(&j.t_arm_s) / span(&j.t_s);
-    assert!(factor >= 1.0 - 1e-6, "{what}: factor {factor}");
-    for i in 0..n {
-        let want = j.t_s[0] + factor * (j.t_s[i] - j.t_s[0]);
+    // The arm's time is the video's stretched by one factor, except for a
+    // few intervals at each end that are lengthened more so that the arm
+    // eases in from rest and out to a stop.
+    let ratio: Vec<f64> = (1..n)
+        .map(|i| (j.t_arm_s[i] - j.t_arm_s[i - 1]) / (j.t_s[i] - j.t_s[i - 1]))
+        .collect();
+    let factor = ratio.iter().copied().fold(f64::INFINITY, f64::min);
+    assert!(factor >= 1.0 - 1e-4, "{what}: factor {factor}");
+    // Times have 6 decimals: an interval's ratio is exact to ~1e-6 / dt.
+    let eased: Vec<bool> = ratio.iter().map(|r| *r > factor * 1.01).collect();
+    let ramps = [
+        eased.iter().take_while(|&&e| e).count(),
+        eased.iter().rev().take_while(|&&e| e).count(),
+    ];
+    let inside = &eased[ramps[0]..eased.len() - ramps[1].min(eased.len() - ramps[0])];
+    assert!(
+        inside.iter().all(|e| !e),
+        "{what}: intervals other than the first {} and last {} are stretched by more than x{factor}: {:?}",
+        ramps[0],
+        ramps[1],
+        eased.iter().enumerate().filter(|(_, e)| **e).map(|(i, _)| i).collect::<Vec<_>>()
+    );
+    for (i, r) in ratio.iter().enumerate() {
         assert!(
-            (j.t_arm_s[i] - want).abs() <= 2e-6 * factor.max(1.0) + 1e-6,
-            "{what}: row {i}: t_arm_s {} is not t_s stretched by {factor}",
-            j.t_arm_s[i]
+            !eased[i] || *r >= factor,
+            "{what}: interval {i} is shorter than stretched by {factor}"
         );
+        if !eased[i] {
+            assert!(
+                (r - factor).abs() <= 2e-4 * factor,
+                "{what}: interval {i}: x{r} is not x{factor}"
+            );
+        }
     }
     // Rates recomputed from the cells: angles have 4 decimals (±5e-5°), times
     // 6 (±5e-7 s); the tolerances are those roundings carried through.
@@ -161,11 +184,23 @@ fn check(what: &str, path: &Path, limits: [JointMotion; 2]) -> Checked {
         }
     }
     assert!(j.speed[0].is_none(), "{what}: the first row has no speed");
-    for i in 1..n - 1 {
-        let dt = 0.5 * (t[i + 1] - t[i - 1]);
-        let tol = (v_tol[i] + v_tol[i + 1]) / dt;
+    // The arm is at rest before the first row and after the last: the start
+    // and the stop count, as from an interval of no length.
+    for i in 0..n {
+        let (v0, tol0, d0) = if i == 0 {
+            ([0.0; 2], 0.0, 0.0)
+        } else {
+            (v[i], v_tol[i], t[i] - t[i - 1])
+        };
+        let (v1, tol1, d1) = if i == n - 1 {
+            ([0.0; 2], 0.0, 0.0)
+        } else {
+            (v[i + 1], v_tol[i + 1], t[i + 1] - t[i])
+        };
+        let dt = 0.5 * (d0 + d1);
+        let tol = (tol0 + tol1) / dt;
         for k in 0..2 {
-            let a = (v[i + 1][k] - v[i][k]) / dt;
+            let a = (v1[k] - v0[k]) / dt;
             peak_accel[k] = peak_accel[k].max(a.abs());
             let max = limits[k].max_accel_deg_s2;
             assert!(
@@ -181,12 +216,13 @@ fn check(what: &str, path: &Path, limits: [JointMotion; 2]) -> Checked {
         }
     }
     println!(
-        "{what:<18} branch changes {branch_changes}, peak speed {:.0} / {:.0} deg/s, peak accel {:.0} / {:.0} deg/s2, time scale x{factor:.3}",
-        peak_speed[0], peak_speed[1], peak_accel[0], peak_accel[1]
+        "{what:<18} branch changes {branch_changes}, peak speed {:.0} / {:.0} deg/s, peak accel {:.0} / {:.0} deg/s2, time scale x{factor:.3}, eased {} / {} intervals",
+        peak_speed[0], peak_speed[1], peak_accel[0], peak_accel[1], ramps[0], ramps[1]
     );
     assert_eq!(branch_changes, 0, "{what}: the elbow changes branch");
     Checked {
         branch_changes,
+        ramps,
         peak_speed,
         peak_accel,
         factor,
@@ -198,6 +234,7 @@ fn check_summary(what: &str, dir: &Path, c: &Checked) {
     let info = mimic::eval::RunInfo::read(dir).expect("summary.json");
     let j = info.joints.expect("summary.json has the joint timing");
     assert_eq!(j.branch_changes, c.branch_changes, "{what}");
+    assert_eq!(j.ramp_intervals, c.ramps, "{what}: {j:?}");
     assert!(
         (j.time_scale - c.factor).abs() <= 1e-4 * c.factor,
         "{what}: {j:?}"
