@@ -40,6 +40,7 @@ pub mod protocol;
 pub mod record;
 pub mod render;
 pub mod replay;
+pub mod rng;
 pub mod serial_arm;
 pub mod servo;
 pub mod signals;

@@ -340,10 +340,8 @@ mod tests {
 
     /// Deterministic pseudo-noise in [-1, 1].
     fn noise(i: u64) -> f64 {
-        let mut z = i.wrapping_mul(0x9E37_79B9_7F4A_7C15);
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        ((z ^ (z >> 31)) as f64 / u64::MAX as f64) * 2.0 - 1.0
+        let z = crate::rng::mix(i.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        (z as f64 / u64::MAX as f64) * 2.0 - 1.0
     }
 
     fn lagged(lag: usize) -> SmootherConfig {

@@ -609,25 +609,7 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
 
-    /// Deterministic test data without a rand dependency (SplitMix64).
-    struct Rng(u64);
-    impl Rng {
-        fn next_u64(&mut self) -> u64 {
-            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = self.0;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            z ^ (z >> 31)
-        }
-        fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
-            lo + (hi - lo) * (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-        }
-        fn normal(&mut self) -> f64 {
-            let u = self.uniform(f64::EPSILON, 1.0);
-            let v = self.uniform(0.0, 1.0);
-            (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
-        }
-    }
+    use crate::rng::SplitMix64 as Rng;
 
     const BOTH: [Statistic; 2] = [Statistic::MeanStd, Statistic::MedianMad];
 
@@ -655,8 +637,8 @@ mod tests {
     /// Moves point `i` 100–200 px away in a random direction.
     fn kick(rng: &mut Rng, p: &mut [f64; 2]) {
         let (r, a) = (
-            rng.uniform(100.0, 200.0),
-            rng.uniform(0.0, std::f64::consts::TAU),
+            rng.range(100.0, 200.0),
+            rng.range(0.0, std::f64::consts::TAU),
         );
         p[0] += r * a.cos();
         p[1] += r * a.sin();
@@ -678,7 +660,7 @@ mod tests {
         let spikes = [1usize, 57, 60, 140, 146, 230, 299];
         for stat in BOTH {
             for seed in 0..20 {
-                let mut rng = Rng(seed);
+                let mut rng = Rng::new(seed);
                 let mut points = wave(&mut rng, &frames, 1.5);
                 for &s in &spikes {
                     kick(&mut rng, &mut points[s]);
@@ -696,7 +678,7 @@ mod tests {
         let frames: Vec<u64> = (0..200).collect();
         for stat in BOTH {
             for run in [2usize, 3, 5] {
-                let mut rng = Rng(run as u64);
+                let mut rng = Rng::new(run as u64);
                 let mut points = wave(&mut rng, &frames, 1.5);
                 // The detector locks onto a face for `run` frames.
                 for p in &mut points[90..90 + run] {
@@ -713,7 +695,7 @@ mod tests {
             }
             // Longer than max_run: it could as well be where the hand really
             // went, so the rule leaves it alone (its inner points are fine).
-            let mut rng = Rng(9);
+            let mut rng = Rng::new(9);
             let mut points = wave(&mut rng, &frames, 1.5);
             for p in &mut points[90..96] {
                 *p = [600.0 + rng.normal(), 80.0 + rng.normal()];
@@ -743,7 +725,7 @@ mod tests {
         for stat in BOTH {
             let mut total = 0;
             for seed in 0..20 {
-                let points = wave(&mut Rng(100 + seed), &frames, 2.0);
+                let points = wave(&mut Rng::new(100 + seed), &frames, 2.0);
                 total += rejected(
                     &LinkDistanceFilter::new(stat)
                         .reject(&frames, &points)
@@ -769,7 +751,7 @@ mod tests {
         for stat in BOTH {
             let mut total = 0;
             for seed in 0..50 {
-                let points = still(&mut Rng(200 + seed), 300, 2.0);
+                let points = still(&mut Rng::new(200 + seed), 300, 2.0);
                 let kept = LinkDistanceFilter::new(stat)
                     .reject(&frames, &points)
                     .unwrap();
@@ -785,7 +767,7 @@ mod tests {
             );
         }
         // One pass of MeanStd, checked against the rule computed by hand.
-        let points = still(&mut Rng(7), 300, 2.0);
+        let points = still(&mut Rng::new(7), 300, 2.0);
         let one_pass = LinkDistanceFilter {
             max_iterations: 1,
             ..Default::default()
@@ -816,7 +798,7 @@ mod tests {
     #[test]
     fn a_single_real_jump_is_kept() {
         let frames: Vec<u64> = (0..100).collect();
-        let mut points = still(&mut Rng(3), 100, 1.0);
+        let mut points = still(&mut Rng::new(3), 100, 1.0);
         for p in &mut points[50..] {
             p[0] += 300.0;
         }
@@ -836,8 +818,8 @@ mod tests {
         let (mut exact, mut raw_wrong) = (0, 0);
         for stat in BOTH {
             for seed in 0..10 {
-                let mut rng = Rng(400 + seed);
-                let frames: Vec<u64> = (0..400).filter(|_| rng.uniform(0.0, 1.0) > 0.3).collect();
+                let mut rng = Rng::new(400 + seed);
+                let frames: Vec<u64> = (0..400).filter(|_| rng.range(0.0, 1.0) > 0.3).collect();
                 let mut points = wave(&mut rng, &frames, 1.5);
                 let spikes: Vec<usize> = (1..6).map(|i| i * frames.len() / 6).collect();
                 for &s in &spikes {
@@ -868,7 +850,7 @@ mod tests {
         // The last detection after ten missed frames, where the motion
         // (3 px/frame) has taken it: an ordinary speed, kept.
         let frames: Vec<u64> = (0..100).chain([110]).collect();
-        let mut rng = Rng(4);
+        let mut rng = Rng::new(4);
         let points: Vec<[f64; 2]> = frames
             .iter()
             .map(|&f| {
@@ -993,7 +975,7 @@ mod tests {
         for stat in BOTH {
             let mut false_alarms = 0;
             for seed in 0..20 {
-                let mut rng = Rng(300 + seed);
+                let mut rng = Rng::new(300 + seed);
                 let mut points = wave(&mut rng, &frames, 2.0);
                 for &s in &spikes {
                     kick(&mut rng, &mut points[s]);
@@ -1019,7 +1001,7 @@ mod tests {
     fn online_follows_a_real_jump_after_max_rejections() {
         let frames: Vec<u64> = (0..200).collect();
         for stat in BOTH {
-            let mut rng = Rng(5);
+            let mut rng = Rng::new(5);
             let mut points = wave(&mut rng, &frames, 1.0);
             for p in &mut points[100..] {
                 p[0] += 300.0;
@@ -1048,7 +1030,7 @@ mod tests {
     #[test]
     fn online_judges_gaps_per_frame_and_ignores_invalid_input() {
         let mut f = OnlineLinkFilter::new(2.0, Statistic::MedianMad, 30).unwrap();
-        let mut rng = Rng(6);
+        let mut rng = Rng::new(6);
         // 3 px/frame with jitter.
         for fr in 0..50u64 {
             f.push(
@@ -1071,7 +1053,7 @@ mod tests {
         let mut g = OnlineLinkFilter::new(2.0, Statistic::MedianMad, 30)
             .unwrap()
             .with_per_frame(false);
-        let mut rng = Rng(6);
+        let mut rng = Rng::new(6);
         for fr in 0..50u64 {
             g.push(
                 fr,
@@ -1091,9 +1073,9 @@ mod tests {
     fn online_push_does_not_allocate() {
         let mut f = OnlineLinkFilter::new(2.0, Statistic::MedianMad, 30).unwrap();
         let (ring, scratch) = (f.ring.as_ptr(), f.scratch.capacity());
-        let mut rng = Rng(8);
+        let mut rng = Rng::new(8);
         for fr in 0..10_000u64 {
-            f.push(fr, [rng.uniform(0.0, 640.0), rng.uniform(0.0, 480.0)]);
+            f.push(fr, [rng.range(0.0, 640.0), rng.range(0.0, 480.0)]);
         }
         assert_eq!(f.ring.as_ptr(), ring);
         assert_eq!(f.ring.len(), 30);

@@ -829,30 +829,12 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
 
-    /// Deterministic test data without a rand dependency (SplitMix64).
-    struct Rng(u64);
-    impl Rng {
-        fn next_u64(&mut self) -> u64 {
-            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = self.0;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            z ^ (z >> 31)
-        }
-        fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
-            lo + (hi - lo) * (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-        }
-        fn normal(&mut self) -> f64 {
-            let u = self.uniform(f64::EPSILON, 1.0);
-            let v = self.uniform(0.0, 1.0);
-            (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
-        }
-    }
+    use crate::rng::SplitMix64 as Rng;
 
     /// ~30 fps timestamps with jitter.
     fn times(rng: &mut Rng, n: usize, start: f64) -> Vec<f64> {
         (0..n)
-            .map(|i| start + (i as f64 + rng.uniform(-0.3, 0.3)) / 30.0)
+            .map(|i| start + (i as f64 + rng.range(-0.3, 0.3)) / 30.0)
             .collect()
     }
 
@@ -954,19 +936,19 @@ mod tests {
     }
 
     fn random_problem(rng: &mut Rng, n: usize) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
-        let mut t = vec![rng.uniform(-1.0, 1.0)];
+        let mut t = vec![rng.range(-1.0, 1.0)];
         for _ in 1..n {
             let last = t[t.len() - 1];
-            t.push(last + rng.uniform(0.01, 0.2));
+            t.push(last + rng.range(0.01, 0.2));
         }
-        let y = (0..n).map(|_| rng.uniform(-5.0, 5.0)).collect();
-        let w = (0..n).map(|_| rng.uniform(0.2, 3.0)).collect();
+        let y = (0..n).map(|_| rng.range(-5.0, 5.0)).collect();
+        let w = (0..n).map(|_| rng.range(0.2, 3.0)).collect();
         (t, y, w)
     }
 
     #[test]
     fn banded_trace_matches_dense_inverse() {
-        let mut rng = Rng(1);
+        let mut rng = Rng::new(1);
         for n in 3..=12 {
             let (t, _, w) = random_problem(&mut rng, n);
             let mut ws = SplineWorkspace::new();
@@ -999,7 +981,7 @@ mod tests {
 
     #[test]
     fn fit_edf_and_gcv_match_dense_smoother_matrix() {
-        let mut rng = Rng(2);
+        let mut rng = Rng::new(2);
         for n in [3, 4, 5, 8, 15] {
             let (t, y, w) = random_problem(&mut rng, n);
             for lambda in [1e-5, 1e-2, 10.0] {
@@ -1160,7 +1142,7 @@ mod tests {
 
     #[test]
     fn outside_the_data_the_end_values_are_held() {
-        let mut rng = Rng(3);
+        let mut rng = Rng::new(3);
         let t = times(&mut rng, 20, 1.0);
         let y = noisy_sine(&mut rng, &t, 3.0);
         let s = SmoothingSpline::fit(&t, &y, None, Lambda::Gcv).unwrap();
@@ -1177,7 +1159,7 @@ mod tests {
 
     #[test]
     fn derivative_matches_finite_differences() {
-        let mut rng = Rng(4);
+        let mut rng = Rng::new(4);
         let t = times(&mut rng, 40, 0.0);
         let y = noisy_sine(&mut rng, &t, 5.0);
         let s = SmoothingSpline::fit(&t, &y, None, Lambda::Fixed(1e-4)).unwrap();
@@ -1207,10 +1189,10 @@ mod tests {
 
     #[test]
     fn huge_lambda_gives_the_least_squares_line_and_tiny_interpolates() {
-        let mut rng = Rng(5);
+        let mut rng = Rng::new(5);
         let t = times(&mut rng, 50, 3.0);
         let y = noisy_sine(&mut rng, &t, 10.0);
-        let w: Vec<f64> = (0..50).map(|_| rng.uniform(0.5, 2.0)).collect();
+        let w: Vec<f64> = (0..50).map(|_| rng.range(0.5, 2.0)).collect();
         let line = ls_line(&t, &y, &w);
         let s = SmoothingSpline::fit(&t, &y, Some(&w), Lambda::Fixed(1e12)).unwrap();
         for (&ti, &f) in t.iter().zip(s.fitted()) {
@@ -1226,10 +1208,10 @@ mod tests {
 
     #[test]
     fn gcv_search_range_spans_interpolation_to_line() {
-        let mut rng = Rng(6);
+        let mut rng = Rng::new(6);
         for n in [3, 5, 15, 60, 300] {
             let t = times(&mut rng, n, 0.0);
-            let w: Vec<f64> = (0..n).map(|_| rng.uniform(0.3, 3.0)).collect();
+            let w: Vec<f64> = (0..n).map(|_| rng.range(0.3, 3.0)).collect();
             let mut ws = SplineWorkspace::new();
             ws.setup(&t, Some(&w));
             ws.set_rhs(0, &t);
@@ -1253,7 +1235,7 @@ mod tests {
 
     #[test]
     fn gcv_finds_the_minimum_and_denoises() {
-        let mut rng = Rng(7);
+        let mut rng = Rng::new(7);
         let t = times(&mut rng, 120, 0.0);
         let truth: Vec<f64> = t.iter().map(|&t| 100.0 * (4.0 * t).sin()).collect();
         let y: Vec<f64> = truth.iter().map(|v| v + 8.0 * rng.normal()).collect();
@@ -1282,7 +1264,7 @@ mod tests {
 
     #[test]
     fn gcv_choice_is_invariant_to_units_of_time_and_weight() {
-        let mut rng = Rng(8);
+        let mut rng = Rng::new(8);
         let t = times(&mut rng, 60, 0.0);
         let y = noisy_sine(&mut rng, &t, 6.0);
         let a = SmoothingSpline::fit(&t, &y, None, Lambda::Gcv).unwrap();
@@ -1298,7 +1280,7 @@ mod tests {
 
     #[test]
     fn path_spline_shares_lambda_and_minimises_the_joint_score() {
-        let mut rng = Rng(9);
+        let mut rng = Rng::new(9);
         let t = times(&mut rng, 80, 0.0);
         let x: Vec<f64> = t
             .iter()
@@ -1333,7 +1315,7 @@ mod tests {
 
     #[test]
     fn refit_reuses_buffers_and_keeps_state_on_error() {
-        let mut rng = Rng(10);
+        let mut rng = Rng::new(10);
         let t = times(&mut rng, 40, 0.0);
         let y = noisy_sine(&mut rng, &t, 5.0);
         let mut ws = SplineWorkspace::new();

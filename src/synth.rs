@@ -335,45 +335,7 @@ pub struct TruthRow {
 // Deterministic randomness
 // ---------------------------------------------------------------------------
 
-/// SplitMix64: tiny, fast, good enough for scene parameters and noise offsets,
-/// and identical on every platform (unlike depending on a crate's version).
-#[derive(Clone, Debug)]
-struct SplitMix64 {
-    state: u64,
-}
-
-impl SplitMix64 {
-    fn new(seed: u64) -> Self {
-        Self { state: seed }
-    }
-
-    fn next_u64(&mut self) -> u64 {
-        self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in [0, 1).
-    fn unit(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-
-    fn range(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * self.unit()
-    }
-
-    fn chance(&mut self, p: f64) -> bool {
-        self.unit() < p
-    }
-
-    fn pick<T: Copy>(&mut self, items: &[T]) -> T {
-        // Callers pass non-empty constant slices.
-        let i = (self.unit() * items.len() as f64) as usize;
-        items[i.min(items.len() - 1)]
-    }
-}
+use crate::rng::SplitMix64;
 
 /// A generator for one (seed, purpose, index) triple, so per-frame and
 /// per-window randomness is random-access.
