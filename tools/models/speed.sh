@@ -1,0 +1,47 @@
+#!/usr/bin/env bash
+# Developer tool: mimic's landmark replay against MediaPipe Hands' own Python
+# solution on the same clip, side by side, interleaved (timings on a shared
+# machine drift; alternating the two keeps the ratio fair).
+#
+#   tools/models/speed.sh CLIP.mp4 [ROUNDS] [-- extra mimic replay args]
+#
+# Needs the developer venv of tools/models/README.md: PYTHON (default
+# python3) must import mediapipe. mimic is target/release/mimic (build it
+# first). Prints each round and the medians: mimic's whole replay wall time
+# (model loading, decoding, detection, plan and outputs) against MediaPipe's
+# decode + inference loop (its import and model loading not counted), both
+# for the full model in video/tracking mode, and the throughput ratio.
+set -euo pipefail
+here="$(cd "$(dirname "$0")" && pwd)"
+root="$(cd "$here/../.." && pwd)"
+clip="${1:?usage: speed.sh CLIP.mp4 [ROUNDS] [-- mimic replay args]}"
+shift
+rounds=5
+if [[ $# -gt 0 && $1 != -- ]]; then rounds="$1"; shift; fi
+[[ ${1:-} == -- ]] && shift
+py="${PYTHON:-python3}"
+mimic="$root/target/release/mimic"
+[[ -x $mimic ]] || { echo "speed.sh: build first: cargo build --release" >&2; exit 1; }
+"$py" -c 'import mediapipe' 2>/dev/null ||
+  { echo "speed.sh: $py cannot import mediapipe (see tools/models/README.md, the developer venv)" >&2; exit 1; }
+out="$(mktemp -d)"
+trap 'rm -rf "$out"' EXIT
+ours=() theirs=()
+for ((i = 1; i <= rounds; i++)); do
+  s=$(date +%s.%N)
+  "$mimic" replay "$clip" --detector landmarks --out "$out/run" --force "$@" >/dev/null 2>"$out/err" ||
+    { cat "$out/err" >&2; exit 1; }
+  e=$(date +%s.%N)
+  ours+=("$(awk -v a="$s" -v b="$e" 'BEGIN {print b - a}')")
+  mp=$("$py" "$here/mediapipe_reference.py" "$clip" 2>/dev/null | sed -n 's/^ *wall \([0-9.]*\) s.*/\1/p')
+  [[ -n $mp ]] || { echo "speed.sh: mediapipe_reference.py printed no wall time" >&2; exit 1; }
+  theirs+=("$mp")
+  printf 'round %d: mimic %.2f s, MediaPipe %.2f s\n' "$i" "${ours[-1]}" "$mp"
+done
+median() { printf '%s\n' "$@" | sort -g | awk '{a[NR]=$1} END {print (NR%2) ? a[(NR+1)/2] : (a[NR/2]+a[NR/2+1])/2}'; }
+m=$(median "${ours[@]}")
+p=$(median "${theirs[@]}")
+frames=$(sed -n 's/.*"frames": \([0-9]*\).*/\1/p' "$out/run/summary.json" | head -1)
+awk -v r="$rounds" -v n="$frames" -v m="$m" -v p="$p" 'BEGIN {
+  printf "median over %d rounds, %d frames: mimic %.2f s (%.0f fps), MediaPipe %.2f s (%.0f fps): mimic x%.2f\n", r, n, m, n / m, p, n / p, p / m
+}'
