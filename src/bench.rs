@@ -14,7 +14,6 @@ use std::path::Path;
 use serde::Serialize;
 
 use crate::pipeline::supervisor::NodeSummary;
-use crate::plot::{self, colour, Chart};
 
 /// Quantiles of a latency distribution, µs (`count`, `p50` … `p999`, `max`).
 pub use crate::pipeline::supervisor::Quantiles as Latency;
@@ -367,42 +366,6 @@ impl Machine {
     }
 }
 
-/// A log10 range covering `values` (ms), widened to whole decades.
-fn log_range(values: impl Iterator<Item = f64>) -> (f64, f64) {
-    let (min, max) = values.fold((f64::INFINITY, 0.0f64), |(lo, hi), v| {
-        (lo.min(v), hi.max(v))
-    });
-    let min = if min.is_finite() && min > 0.0 {
-        min
-    } else {
-        0.1
-    };
-    let max = max.max(min * 2.0);
-    (min.log10().floor(), max.log10().ceil())
-}
-
-/// Ticks at 1, 2 and 5 of each decade in a log10 range, labelled in ms.
-fn log_ticks(lo: f64, hi: f64) -> Vec<(f64, String)> {
-    let mut t = Vec::new();
-    let mut decade = lo.floor() as i32;
-    while (decade as f64) <= hi {
-        for m in [1.0, 2.0, 5.0] {
-            let v = m * 10f64.powi(decade);
-            let l = v.log10();
-            if l >= lo - 1e-9 && l <= hi + 1e-9 {
-                let label = if v >= 1.0 {
-                    format!("{v:.0}")
-                } else {
-                    format!("{v}")
-                };
-                t.push((l, label));
-            }
-        }
-        decade += 1;
-    }
-    t
-}
-
 /// How often the machine itself stopped a busy core: gaps in a spinning
 /// thread's reading of the clock. A virtual machine whose host deschedules
 /// its vCPUs shows tens of milliseconds here, and every pipeline's tail
@@ -489,146 +452,17 @@ impl BenchReport {
         crate::output::write_atomic(path, text.as_bytes()).map_err(|e| werr(e.to_string()))
     }
 
-    /// The figure: end-to-end latency by percentile for every run (left) and
-    /// each second's p99 over the run (right).
+    /// The figure (`crate::figures::bench`): latency by percentile, each
+    /// second's p99 and each stage's service time, against the frame budget
+    /// and the live target; written as PNG, with the same figure as `.svg`
+    /// and its series as `.csv` beside it.
     pub fn write_plot(&self, path: &Path) -> Result<(), BenchError> {
-        let werr = |e: opencv::Error| BenchError::Write {
-            path: path.display().to_string(),
-            reason: e.message,
-        };
-        self.draw(path).map_err(werr)
-    }
-
-    fn draw(&self, path: &Path) -> plot::Result<()> {
-        let (w, h) = (1200, 520);
-        let mut img = plot::canvas(w, h)?;
-        let bgr = |b, g, r| opencv::core::Scalar::new(b, g, r, 0.0);
-        let palette = [
-            colour::blue(),
-            colour::red(),
-            colour::green(),
-            bgr(0.0, 140.0, 255.0),
-            bgr(160.0, 60.0, 140.0),
-            bgr(150.0, 150.0, 0.0),
-            colour::dark(),
-            bgr(40.0, 80.0, 140.0),
-        ];
-        let mut next = palette.iter().copied().cycle();
-        // Every distribution drawn: (label, colour, thickness, points).
-        let mut curves: Vec<(String, opencv::core::Scalar, i32, &RunResult)> = Vec::new();
-        for r in &self.runs {
-            let c = next.next().unwrap_or_else(colour::dark);
-            curves.push((format!("{} fps {} {}", r.fps, r.detector, r.mode), c, 2, r));
-            for b in &r.baselines {
-                let name = if b.mode == "floor" {
-                    "floor"
-                } else {
-                    b.transport.as_str()
-                };
-                let c = next.next().unwrap_or_else(colour::dark);
-                curves.push((format!("{} fps {} {name}", r.fps, r.detector), c, 1, b));
-            }
-        }
-        let nines = |q: f64| -(1.0 - q.min(0.99999)).log10();
-        let x_max = 4.0;
-        // Latency on a log scale: the median and a tail 30× longer both show.
-        let (lo, hi) = log_range(
-            curves
-                .iter()
-                .flat_map(|(_, _, _, r)| r.e2e_spectrum.iter().map(|p| p[1] / 1000.0)),
-        );
-        let left = Chart::new(
-            opencv::core::Rect::new(70, 50, 500, 400),
-            (0.0, x_max),
-            (lo, hi),
-            true,
-            false,
-        );
-        let xticks = [
-            (nines(0.5), "50%"),
-            (1.0, "90%"),
-            (2.0, "99%"),
-            (3.0, "99.9%"),
-            (4.0, "99.99%"),
-        ];
-        let ylabels = log_ticks(lo, hi);
-        let yticks: Vec<(f64, &str)> = ylabels.iter().map(|(v, l)| (*v, l.as_str())).collect();
-        left.axes_with_ticks(
-            &mut img,
-            "end-to-end latency by percentile (capture -> command)",
-            ("percentile", "ms"),
-            Some(&xticks),
-            Some(&yticks),
-        )?;
-        for (_, c, t, r) in &curves {
-            let pts: Vec<[f64; 2]> = r
-                .e2e_spectrum
-                .iter()
-                .filter(|p| p[0] < 1.0)
-                .map(|p| [nines(p[0]).min(x_max), (p[1].max(1.0) / 1000.0).log10()])
-                .collect();
-            left.line(&mut img, &pts, *c, *t)?;
-        }
-        let secs = self
-            .runs
-            .iter()
-            .map(|r| r.e2e_per_second_us.len())
-            .max()
-            .unwrap_or(0)
-            .max(2) as f64;
-        let (lo2, hi2) = log_range(
-            self.runs
-                .iter()
-                .flat_map(|r| r.e2e_per_second_us.iter().map(|p| p[1] as f64 / 1000.0)),
-        );
-        let right = Chart::new(
-            opencv::core::Rect::new(660, 50, 500, 400),
-            (1.0, secs),
-            (lo2, hi2),
-            true,
-            false,
-        );
-        let ylabels2 = log_ticks(lo2, hi2);
-        let yticks2: Vec<(f64, &str)> = ylabels2.iter().map(|(v, l)| (*v, l.as_str())).collect();
-        right.axes_with_ticks(
-            &mut img,
-            "p99 of each second of the run",
-            ("second", "ms"),
-            None,
-            Some(&yticks2),
-        )?;
-        let mut legend = Vec::new();
-        for (label, c, t, r) in &curves {
-            if *t == 2 {
-                let pts: Vec<[f64; 2]> = r
-                    .e2e_per_second_us
-                    .iter()
-                    .enumerate()
-                    .map(|(i, p)| [(i + 1) as f64, (p[1].max(1) as f64 / 1000.0).log10()])
-                    .collect();
-                right.line(&mut img, &pts, *c, 2)?;
-                right.circles(&mut img, &pts, 2, *c)?;
-            }
-            legend.push((label.as_str(), *c, *t));
-        }
-        // Top left: latency curves rise to the right.
-        left.legend_styled(&mut img, &legend[..legend.len().min(12)], true)?;
-        let note = format!(
-            "{} | {} | warm-up {:.1} s excluded | thin lines: baselines",
-            self.source, self.machine.cpu, self.warmup_s
-        );
-        opencv::imgproc::put_text(
-            &mut img,
-            &note,
-            opencv::core::Point::new(70, h - 12),
-            opencv::imgproc::FONT_HERSHEY_SIMPLEX,
-            0.4,
-            colour::dark(),
-            1,
-            opencv::imgproc::LINE_AA,
-            false,
-        )?;
-        plot::save_png(path, &img)
+        crate::figures::write(&crate::figures::bench::BenchFig { report: self }, path).map_err(
+            |e| BenchError::Write {
+                path: path.display().to_string(),
+                reason: e.to_string(),
+            },
+        )
     }
 }
 
@@ -744,17 +578,6 @@ mod tests {
             RunResult::from_nodes(30.0, "threads", "crossbeam", 0, &nodes, &[], 1.0),
             Err(BenchError::NoLatency)
         );
-    }
-
-    #[test]
-    fn log_ticks_cover_the_range_in_1_2_5_steps() {
-        let (lo, hi) = log_range([1.6, 44.0, 3.0].into_iter());
-        assert_eq!((lo, hi), (0.0, 2.0));
-        let labels: Vec<String> = log_ticks(lo, hi).into_iter().map(|t| t.1).collect();
-        assert_eq!(labels, ["1", "2", "5", "10", "20", "50", "100"]);
-        let (lo, hi) = log_range([0.3, 0.9].into_iter());
-        let labels: Vec<String> = log_ticks(lo, hi).into_iter().map(|t| t.1).collect();
-        assert_eq!(labels, ["0.1", "0.2", "0.5", "1"]);
     }
 
     #[test]

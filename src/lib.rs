@@ -13,7 +13,7 @@
 //! | 7 servo commands | [`servo`] |
 //!
 //! [`arm`] reads the arm file, [`replay`] runs the batch job, [`trajectory`],
-//! [`figures`], [`render`] and [`output`] write its results.
+//! [`figures`], [`render`] and [`output`] write its results, in the colours of [`style`].
 
 pub mod affinity;
 pub mod arm;
@@ -35,7 +35,6 @@ pub mod outlier;
 pub mod output;
 pub mod pipeline;
 pub mod playback;
-pub mod plot;
 pub mod protocol;
 pub mod record;
 pub mod render;
@@ -45,6 +44,7 @@ pub mod servo;
 pub mod signals;
 pub mod source;
 pub mod spline;
+pub mod style;
 pub mod synth;
 pub mod timing;
 pub mod trajectory;

@@ -7,7 +7,7 @@
 //!   wave/
 //!     movement.toml    name, source clip and trim, arm name, when, frames, duration
 //!     arm.toml         the arm file the movement was planned for (as mimic read it)
-//!     trajectory.csv   summary.json  detections.png  workspace.png  arm_path.png  [overlay.mp4]
+//!     trajectory.csv   summary.json  {detections,workspace,arm_path,joints}.{png,svg,csv}  [overlay.mp4]
 //! ```
 //!
 //! A movement is saved all at once (a staged directory swapped in), never
@@ -84,12 +84,21 @@ pub struct Entry {
 }
 
 /// The files of a replay's output that a saved movement keeps.
-const KEPT: [&str; 6] = [
+const KEPT: [&str; 15] = [
     "trajectory.csv",
     "summary.json",
     "detections.png",
+    "detections.svg",
+    "detections.csv",
     "workspace.png",
+    "workspace.svg",
+    "workspace.csv",
     "arm_path.png",
+    "arm_path.svg",
+    "arm_path.csv",
+    "joints.png",
+    "joints.svg",
+    "joints.csv",
     "overlay.mp4",
 ];
 

@@ -304,6 +304,8 @@ struct OutOptions {
     force: bool,
     /// Files moved into the output with the results.
     adopt: Vec<PathBuf>,
+    /// Ground truth to draw in the figures (the demo's).
+    truth: Option<PathBuf>,
 }
 
 /// Runs the replay pipeline for `video` into `out`, with a progress bar.
@@ -337,6 +339,7 @@ fn run_replay(
         detector_threads: a.detector.detector_threads,
         force: o.force,
         adopt: o.adopt,
+        truth: o.truth,
     };
     let expected = mimic::source::VideoSource::open(video, trim)
         .map(|s| s.info().frame_count)
@@ -477,6 +480,7 @@ fn cmd_demo(a: DemoArgs) -> Result<()> {
         OutOptions {
             force: a.force,
             adopt: vec![video.clone(), synth::truth_csv_path(&video)],
+            truth: Some(synth::truth_csv_path(&video)),
         },
     )?;
     drop(scratch);

@@ -344,15 +344,36 @@ pub enum WriteError {
     Workspace(#[from] WorkspaceError),
     #[error(transparent)]
     Render(#[from] crate::render::RenderError),
+    #[error(transparent)]
+    Figure(#[from] crate::figures::FigureError),
 }
 
-/// Writes `trajectory.csv` and the three figures into a staged directory.
+/// What the figures draw beyond the plan itself.
+#[derive(Clone, Debug, Default)]
+pub struct FigureInputs {
+    /// The video's first frame, behind the detections.
+    pub first_frame: Option<crate::figures::replay::Frame>,
+    /// A synthetic demonstration's ground truth (the demo's).
+    pub truth: Vec<crate::synth::TruthRow>,
+}
+
+/// The figures a replay writes, each with its `.svg` and `.csv` beside it.
+pub const FIGURES: [&str; 4] = [
+    "detections.png",
+    "workspace.png",
+    "arm_path.png",
+    "joints.png",
+];
+
+/// Writes `trajectory.csv`, `summary.json` and the figures ([`FIGURES`])
+/// into a staged directory.
 pub fn write_outputs(
     staged: &crate::output::Staged,
     plan: &Plan,
     video: &VideoInfo,
     arm: &Arm,
     detector: &str,
+    extra: &FigureInputs,
 ) -> Result<(), WriteError> {
     let err = |file| {
         move |e: &dyn std::fmt::Display| WriteError::File {
@@ -374,12 +395,33 @@ pub fn write_outputs(
     std::fs::write(staged.path(crate::eval::RunInfo::FILE), info.to_json())
         .map_err(|e| err("summary.json")(&e))?;
     let ws = Workspace::new(&arm.kin)?;
-    crate::figures::detections(&staged.path("detections.png"), plan, video)
-        .map_err(|e| err("detections.png")(&e))?;
-    crate::figures::workspace(&staged.path("workspace.png"), plan, &ws)
-        .map_err(|e| err("workspace.png")(&e))?;
-    crate::figures::arm_path(&staged.path("arm_path.png"), plan)
-        .map_err(|e| err("arm_path.png")(&e))?;
+    let [det, wsf, path, joints] = FIGURES;
+    let name = video
+        .path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "live source".into());
+    use crate::figures::{write, ArmPath, Detections, Joints, WorkspaceFig};
+    write(
+        &Detections {
+            plan,
+            width: video.width.max(1) as u32,
+            height: video.height.max(1) as u32,
+            background: extra.first_frame.as_ref(),
+            truth: &extra.truth,
+            title: name,
+        },
+        &staged.path(det),
+    )?;
+    write(
+        &WorkspaceFig {
+            plan,
+            workspace: &ws,
+        },
+        &staged.path(wsf),
+    )?;
+    write(&ArmPath { plan }, &staged.path(path))?;
+    write(&Joints { plan, arm }, &staged.path(joints))?;
     Ok(())
 }
 

@@ -68,6 +68,8 @@ pub struct ReplayJob {
     pub force: bool,
     /// Files moved into `out` with the results.
     pub adopt: Vec<PathBuf>,
+    /// A synthetic clip's ground truth (`synth` CSV), drawn in `detections.png`.
+    pub truth: Option<PathBuf>,
 }
 
 /// A path as pipeline text (TOML strings are UTF-8): refused by name when
@@ -87,7 +89,13 @@ impl ReplayJob {
         for (what, p) in [("video", &self.video), ("output directory", &self.out)] {
             path_text(p, what)?;
         }
-        for p in self.arm.iter().chain(&self.cascade).chain(&self.adopt) {
+        for p in self
+            .arm
+            .iter()
+            .chain(&self.cascade)
+            .chain(&self.adopt)
+            .chain(&self.truth)
+        {
             path_text(p, "file")?;
         }
         let p = |p: &Path| toml_str(&p.display().to_string());
@@ -131,6 +139,9 @@ impl ReplayJob {
         }
         if self.force {
             s.push("sink.force=true".into());
+        }
+        if let Some(t) = &self.truth {
+            s.push(format!("sink.truth={}", p(t)));
         }
         if !self.adopt.is_empty() {
             let files: Vec<String> = self.adopt.iter().map(|f| p(f)).collect();

@@ -144,12 +144,14 @@ impl BatchPlanSink {
             },
             _ => video.clone(),
         };
+        let extra = figure_inputs(&self.cfg, trim)?;
         replay::write_outputs(
             &staged,
             &plan,
             &recorded,
             &arm,
             DetectionMsg::detector_name(self.detector),
+            &extra,
         )?;
         let wall_s = self.started.elapsed().as_secs_f64();
         if self.cfg.render && !self.cfg.video.is_empty() {
@@ -182,6 +184,30 @@ impl BatchPlanSink {
             out_dir,
         })
     }
+}
+
+/// The first frame and the ground truth, for the figures. A first frame
+/// that cannot be read again only leaves the background out (the clip
+/// was just decoded); a truth file that cannot be read is an error.
+fn figure_inputs(cfg: &BatchPlanConfig, trim: Trim) -> Result<replay::FigureInputs, SinkError> {
+    let first_frame = if cfg.video.is_empty() {
+        None
+    } else {
+        match crate::figures::replay::Frame::first_of(Path::new(&cfg.video), trim) {
+            Ok(f) => f,
+            Err(e) => {
+                tracing::warn!(video = %cfg.video, error = %e, "detections.png drawn without the first frame");
+                None
+            }
+        }
+    };
+    let truth = if cfg.truth.is_empty() {
+        Vec::new()
+    } else {
+        crate::synth::read_truth_csv(Path::new(&cfg.truth))
+            .map_err(|e| SinkError::Other(format!("ground truth {}: {e}", cfg.truth)))?
+    };
+    Ok(replay::FigureInputs { first_frame, truth })
 }
 
 fn estimate_fps(obs: &[Observation]) -> f64 {

@@ -473,6 +473,9 @@ pub struct BatchPlanConfig {
     pub force: bool,
     /// Files moved into the output with the results (the demo's clip and truth).
     pub adopt: Vec<String>,
+    /// A synthetic clip's ground truth (`mimic synth`'s `.truth.csv`), drawn
+    /// in `detections.png`; empty: none.
+    pub truth: String,
 }
 
 impl Default for BatchPlanConfig {
@@ -487,6 +490,7 @@ impl Default for BatchPlanConfig {
             video: String::new(),
             force: false,
             adopt: Vec::new(),
+            truth: String::new(),
         }
     }
 }
