@@ -226,7 +226,20 @@ fn threads_run_with_baselines_reports_consistent_json_and_a_figure() {
     )
     .unwrap();
     use opencv::prelude::*;
-    assert_eq!((png.cols(), png.rows()), (1200, 520));
+    assert_eq!((png.cols(), png.rows()), (1600, 700));
+    // The same figure as SVG, and the series drawn, beside it.
+    let svg = std::fs::read_to_string(s.path("out/bench.svg")).unwrap();
+    assert!(svg.contains("<svg") && svg.contains("budget"), "bench.svg");
+    let csv = std::fs::read_to_string(s.path("out/bench.csv")).unwrap();
+    assert!(csv.starts_with("panel,run,x,ms\n"), "{csv:.100}");
+    for panel in [
+        "e2e_by_quantile",
+        "p99_per_second",
+        "stage_p50",
+        "stage_p99",
+    ] {
+        assert!(csv.contains(panel), "bench.csv has no {panel}");
+    }
 }
 
 #[test]
@@ -262,6 +275,8 @@ fn processes_run_pins_each_stage_to_its_core() {
     );
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(s.path("latency.png").is_file());
+    assert!(std::fs::metadata(s.path("latency.png")).unwrap().len() > 10_000);
+    assert!(s.path("latency.svg").is_file() && s.path("latency.csv").is_file());
     assert!(!s.path("b.png").exists(), "--plot names the figure");
     let v: Value =
         serde_json::from_str(&std::fs::read_to_string(s.path("b.json")).unwrap()).unwrap();

@@ -49,20 +49,66 @@ fn every_subcommand_runs() {
     assert_eq!(info.video, "demo/demo.mp4");
     assert!(s.path(&info.video).is_file());
 
+    // The demo draws its ground truth in detections.png, and the series
+    // behind it has the truth's columns filled.
+    let det = std::fs::read_to_string(s.path("demo/detections.csv")).unwrap();
+    assert!(det.starts_with("frame,t_s,raw_x_px"), "{det:.200}");
+    let first = det.lines().nth(1).unwrap();
+    assert!(!first.ends_with(",,"), "truth columns empty: {first}");
+
     let out = ok(&mimic(
         &s.0,
-        &["replay", "clip.mp4", "--out", "r", "--detector", "skin"],
+        &[
+            "replay",
+            "clip.mp4",
+            "--out",
+            "r",
+            "--detector",
+            "skin",
+            "--render",
+        ],
     ));
     assert!(out.contains("frames           60"), "{out}");
-    for f in [
-        "trajectory.csv",
-        "summary.json",
-        "detections.png",
-        "workspace.png",
-        "arm_path.png",
-    ] {
+    for f in ["trajectory.csv", "summary.json"] {
         assert!(s.path(&format!("r/{f}")).is_file(), "{f}");
     }
+    // Every figure, as PNG, as SVG and its series as CSV: written, not empty.
+    for fig in mimic::replay::FIGURES {
+        let png = s.path(&format!("r/{fig}"));
+        let bytes = std::fs::read(&png).unwrap_or_else(|e| panic!("{fig}: {e}"));
+        assert_eq!(&bytes[1..4], b"PNG", "{fig}");
+        let img = opencv::imgcodecs::imread(png.to_str().unwrap(), opencv::imgcodecs::IMREAD_COLOR)
+            .unwrap();
+        use opencv::prelude::*;
+        assert!(
+            img.cols() > 600 && img.rows() > 500,
+            "{fig}: {}x{}",
+            img.cols(),
+            img.rows()
+        );
+        let svg = std::fs::read_to_string(png.with_extension("svg")).unwrap();
+        assert!(svg.contains("<svg") && svg.len() > 1000, "{fig}.svg");
+        let csv = std::fs::read_to_string(png.with_extension("csv")).unwrap();
+        assert!(csv.lines().count() > 2, "{fig}.csv: {csv}");
+    }
+    let joints = std::fs::read_to_string(s.path("r/joints.csv")).unwrap();
+    assert!(
+        joints.starts_with("frame,t_s,t_arm_s,theta1_deg,theta2_deg,pulse1_us"),
+        "{joints:.200}"
+    );
+    // The overlay: H.264 when an encoder is there (Debian's libavcodec has
+    // libx264), every frame readable.
+    let overlay = std::fs::read(s.path("r/overlay.mp4")).unwrap();
+    assert!(
+        overlay.len() > 10_000,
+        "overlay.mp4: {} bytes",
+        overlay.len()
+    );
+    assert!(
+        overlay.windows(4).any(|w| w == b"avc1"),
+        "overlay.mp4 is not H.264"
+    );
+    mimic::source::check_written(&s.path("r/overlay.mp4"), 60).unwrap();
 
     // The synthetic truth in the reference format, for `eval`.
     let truth = std::fs::read_to_string(s.path("clip.truth.csv")).unwrap();

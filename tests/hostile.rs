@@ -112,7 +112,7 @@ impl Drop for SmallDisk {
 fn a_full_disk_is_an_error_that_keeps_the_previous_result() {
     let s = Scratch::new("hostile-full");
     clip(&s.path("fs.mp4"));
-    let Some(_disk) = SmallDisk::mount(&s.path("disk"), "700k") else {
+    let Some(_disk) = SmallDisk::mount(&s.path("disk"), "3m") else {
         return;
     };
     let o = replay(&s, "fs.mp4", "disk/r", &[]);
