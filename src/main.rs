@@ -2,14 +2,11 @@
 
 mod cli;
 
-use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use std::sync::Arc;
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
-use indicatif::{ProgressBar, ProgressStyle};
 
 use mimic::arm::Arm;
 use mimic::outlier::Statistic;
@@ -24,9 +21,27 @@ use mimic::workspace::Workspace;
 #[command(
     name = "mimic",
     version,
-    about = "Teach a 2-link servo arm a movement by showing it to a webcam"
+    about = "Teach a 2-link servo arm a movement by showing it to a webcam",
+    after_help = "\
+Examples:
+  mimic demo                                  learn a synthetic wave, report the accuracy
+  mimic record --out wave.mp4 --seconds 8     record yourself with the webcam
+  mimic replay wave.mp4 --from 1 --to 7       learn it: runs/wave/trajectory.csv and figures
+  mimic replay wave.mp4 --serial /dev/ttyACM0 --name wave
+  mimic play wave --serial /dev/ttyACM0       play a saved movement again
+  mimic mirror --serial /dev/ttyACM0          the arm follows your hand, live
+
+Environment: MIMIC_ARM (--arm), MIMIC_SERIAL (--serial), MIMIC_LIBRARY,
+RUST_LOG or MIMIC_LOG (log filter, e.g. info or mimic=debug), NO_COLOR.
+Exit status: 0 done, 1 error, 2 bad command line, 130 interrupted (Ctrl-C)."
 )]
 struct Cli {
+    /// More log output (-v info, -vv debug, -vvv trace); RUST_LOG overrides
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    verbose: u8,
+    /// Only errors: no warnings, progress bars or status lines
+    #[arg(short, long, global = true, conflicts_with = "verbose")]
+    quiet: bool,
     #[command(subcommand)]
     command: Command,
 }
@@ -34,18 +49,60 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Learn a movement from a recorded video: detections, smooth path, joint angles, servo pulses, figures
+    #[command(after_help = "\
+Examples:
+  mimic replay wave.mp4                          results in runs/wave/
+  mimic replay wave.mp4 --from 1.5 --to 8 --render
+  mimic replay wave.mp4 --serial /dev/ttyACM0    and play it on the arm
+  mimic replay wave.mp4 --name wave              save it: mimic play wave")]
     Replay(ReplayArgs),
     /// Render a built-in synthetic demonstration, replay it and report accuracy against its ground truth
+    #[command(after_help = "\
+Examples:
+  mimic demo
+  mimic demo --motion figure8 --seconds 10 --render --out runs/f8")]
     Demo(DemoArgs),
     /// Render a synthetic demonstration video with exact ground truth (F.mp4 + F.truth.csv)
+    #[command(after_help = "\
+Examples:
+  mimic synth --out clips/wave.mp4
+  mimic synth --motion circle --size 1280x720 --face --out circle.mp4")]
     Synth(SynthArgs),
     /// Mirror the camera (or a file played as if it were the camera) on the arm, live
+    #[command(after_help = "\
+Examples:
+  mimic mirror                                   /dev/video0, dry run (no arm)
+  mimic mirror --serial /dev/ttyACM0 --out runs/live
+  mimic mirror --source wave.mp4                 a file played as if it were the camera
+  mimic mirror --mode processes --seconds 30")]
     Mirror(cli::engine::MirrorArgs),
     /// Run a pipeline file (threads or supervised processes)
+    #[command(after_help = "\
+Examples:
+  mimic run builtin:mirror --print > my.toml     start your own from a built-in one
+  mimic run my.toml --mode processes --set serial.port=/dev/ttyACM0
+  mimic check my.toml                            validate it first")]
     Run(cli::engine::RunArgs),
+    /// Validate a pipeline file and print its graph: nodes, message types, queue policies
+    #[command(after_help = "\
+Examples:
+  mimic check pipelines/mirror.toml
+  mimic check builtin:replay")]
+    Check(cli::pipeline_file::CheckArgs),
+    /// Write a pipeline's graph as Graphviz dot or Mermaid
+    #[command(after_help = "\
+Examples:
+  mimic graph pipelines/mirror.toml | dot -Tsvg > mirror.svg
+  mimic graph builtin:replay --format mermaid")]
+    Graph(cli::pipeline_file::GraphArgs),
     /// Measure latency: per-stage service times and end to end, at one or more frame rates
     Bench(cli::bench::BenchArgs),
     /// Record a demonstration from the camera (or a file source) to a video file
+    #[command(after_help = "\
+Examples:
+  mimic record --out wave.mp4                    10 s from /dev/video0 after a 3 s countdown
+  mimic record --out wave.mp4 --seconds 20 --size 1280x720 --fps 30
+  Ctrl-C ends the recording early; the file keeps what was recorded.")]
     Record(cli::engine::RecordArgs),
     /// One node of a processes-mode pipeline (started by `mimic run`)
     #[command(hide = true)]
@@ -57,6 +114,10 @@ enum Command {
     /// Show the installed hand-landmark models and onnxruntime, and check them
     Models,
     /// Play a learned movement (a saved name, or a trajectory.csv) on the arm again
+    #[command(after_help = "\
+Examples:
+  mimic play wave --serial /dev/ttyACM0
+  mimic play runs/wave/trajectory.csv --speed 0.5 --loop 3")]
     Play(cli::arm_link::PlayArgs),
     /// List the movements saved with `replay --name` (name, duration, date, source)
     List {
@@ -71,9 +132,16 @@ enum Command {
     /// Print the effective arm (built-in default or --arm FILE) and its workspace
     Arm {
         /// Arm file (TOML); the built-in default when absent
-        #[arg(long)]
+        #[arg(long, env = "MIMIC_ARM")]
         arm: Option<PathBuf>,
     },
+    /// Print a shell completion script
+    #[command(after_help = "\
+Examples:
+  mimic completions bash > ~/.local/share/bash-completion/completions/mimic
+  mimic completions zsh > ~/.zfunc/_mimic
+  mimic completions fish > ~/.config/fish/completions/mimic.fish")]
+    Completions { shell: clap_complete::Shell },
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -87,7 +155,7 @@ enum StatArg {
 #[derive(Args, Clone)]
 struct PlanArgs {
     /// Arm file (TOML); the built-in default when absent
-    #[arg(long)]
+    #[arg(long, env = "MIMIC_ARM")]
     arm: Option<PathBuf>,
     /// Viola-Jones cascade XML used as the static detector instead of skin colour
     #[arg(long)]
@@ -96,10 +164,10 @@ struct PlanArgs {
     #[arg(long, value_enum, default_value = "mean-std")]
     outliers: StatArg,
     /// Threshold multiplier of the link-distance rule (the paper's 2)
-    #[arg(long, default_value_t = 2.0)]
+    #[arg(long, default_value_t = 2.0, value_parser = cli::values::positive, allow_negative_numbers = true)]
     k: f64,
-    /// Smoothing parameter λ of the splines (default: chosen by generalised cross-validation)
-    #[arg(long)]
+    /// Smoothing parameter λ of the splines, > 0 (default: chosen by generalised cross-validation)
+    #[arg(long, value_parser = cli::values::positive, allow_negative_numbers = true)]
     lambda: Option<f64>,
     /// Also write DIR/overlay.mp4 (video with detections, path and the drawn arm)
     #[arg(long)]
@@ -113,10 +181,10 @@ struct ReplayArgs {
     /// The demonstration video (any file FFmpeg can read)
     video: PathBuf,
     /// Start of the demonstration in the video (seconds)
-    #[arg(long, allow_negative_numbers = true)]
+    #[arg(long, allow_negative_numbers = true, value_parser = cli::values::finite)]
     from: Option<f64>,
     /// End of the demonstration in the video (seconds)
-    #[arg(long, allow_negative_numbers = true)]
+    #[arg(long, allow_negative_numbers = true, value_parser = cli::values::finite)]
     to: Option<f64>,
     /// Output directory (default: runs/<video name>)
     #[arg(long)]
@@ -127,12 +195,12 @@ struct ReplayArgs {
     #[arg(long)]
     force: bool,
     /// Execute the learned movement on the arm at this serial port
-    #[arg(long)]
+    #[arg(long, env = "MIMIC_SERIAL")]
     serial: Option<String>,
     #[arg(long, default_value_t = mimic::serial_arm::DEFAULT_BAUD)]
     baud: u32,
     /// With --serial: at the end, hold the last pose instead of returning to the arm file's rest_deg
-    #[arg(long)]
+    #[arg(long, requires = "serial")]
     no_rest: bool,
     /// Also save the learned movement under this name in the movement library (`mimic list`, `mimic play NAME`)
     #[arg(long)]
@@ -141,7 +209,7 @@ struct ReplayArgs {
     #[arg(long)]
     library: Option<PathBuf>,
     /// With --name: overwrite a saved movement of that name
-    #[arg(long)]
+    #[arg(long, requires = "name")]
     replace: bool,
     #[command(flatten)]
     plan: PlanArgs,
@@ -150,9 +218,10 @@ struct ReplayArgs {
 #[derive(Args)]
 struct DemoArgs {
     /// Motion of the built-in demonstration
-    #[arg(long, default_value = "wave")]
+    #[arg(long, value_enum, default_value = "wave")]
     motion: Motion,
-    #[arg(long, default_value_t = 6.0)]
+    /// Length of the demonstration (seconds)
+    #[arg(long, default_value_t = 6.0, value_parser = cli::values::positive, allow_negative_numbers = true)]
     seconds: f64,
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -174,7 +243,7 @@ struct EvalArgs {
     reference: PathBuf,
     /// Frame size WIDTHxHEIGHT (default: from summary.json beside the trajectory)
     #[arg(long)]
-    size: Option<String>,
+    size: Option<cli::values::Size>,
     /// Which points to evaluate
     #[arg(long, value_enum, default_value = "smooth")]
     points: mimic::eval::Points,
@@ -188,17 +257,21 @@ struct EvalArgs {
 
 #[derive(Args)]
 struct SynthArgs {
-    #[arg(long, default_value = "wave")]
+    /// Motion of the palm centre
+    #[arg(long, value_enum, default_value = "wave")]
     motion: Motion,
-    #[arg(long, default_value_t = 6.0)]
+    /// Length of the clip (seconds)
+    #[arg(long, default_value_t = 6.0, value_parser = cli::values::positive, allow_negative_numbers = true)]
     seconds: f64,
+    /// Seed of the rendering's noise and jitter
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    #[arg(long, default_value_t = 30.0)]
+    /// Frame rate
+    #[arg(long, default_value_t = 30.0, value_parser = cli::values::positive, allow_negative_numbers = true)]
     fps: f64,
     /// Frame size WIDTHxHEIGHT
     #[arg(long, default_value = "640x480")]
-    size: String,
+    size: cli::values::Size,
     /// Draw a face-like distractor near the top
     #[arg(long)]
     face: bool,
@@ -208,16 +281,23 @@ struct SynthArgs {
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_env("MIMIC_LOG")
-                .unwrap_or_else(|_| "warn".into()),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    // Before anything else: from here on the first Ctrl-C is a clean stop.
+    mimic::signals::install();
+    cli::exit::quiet_broken_pipe();
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => return cli::exit::usage(e),
+    };
+    cli::term::init(cli.verbose, cli.quiet);
     quiet_opencv_logs();
-    let cli = Cli::parse();
-    let result = match cli.command {
+    let command = cli.command;
+    cli::exit::finish(std::panic::catch_unwind(std::panic::AssertUnwindSafe(
+        || dispatch(command),
+    )))
+}
+
+fn dispatch(command: Command) -> Result<()> {
+    match command {
         Command::Replay(a) => cmd_replay(a),
         Command::Demo(a) => cmd_demo(a),
         Command::Synth(a) => cmd_synth(a),
@@ -231,71 +311,34 @@ fn main() -> ExitCode {
         Command::Jog(a) => cli::arm_link::cmd_jog(a),
         Command::Calibrate(a) => cli::calibrate::cmd_calibrate(a),
         Command::Run(a) => cli::engine::cmd_run(a),
+        Command::Check(a) => cli::pipeline_file::cmd_check(a),
+        Command::Graph(a) => cli::pipeline_file::cmd_graph(a),
         Command::Record(a) => cli::engine::cmd_record(a),
         Command::Bench(a) => cli::bench::cmd_bench(a),
         Command::Node(a) => cli::engine::cmd_node(a),
-    };
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) if e.downcast_ref::<cli::arm_link::Interrupted>().is_some() => {
-            eprintln!("mimic: {e}");
-            ExitCode::from(130)
-        }
-        Err(e) => {
-            eprintln!("mimic: error: {}", one_line(&e));
-            ExitCode::FAILURE
+        Command::Completions { shell } => {
+            use clap::CommandFactory;
+            let mut cmd = Cli::command();
+            clap_complete::generate(shell, &mut cmd, "mimic", &mut std::io::stdout());
+            Ok(())
         }
     }
 }
 
-/// The error and its causes on one line. Library errors often already quote
-/// their cause in their own message; a cause whose text is already there is
-/// not repeated. Line breaks inside messages (OpenCV's) become spaces.
-fn one_line(e: &anyhow::Error) -> String {
-    let mut out = String::new();
-    for cause in e.chain() {
-        let text = cause.to_string();
-        if !out.contains(&text) {
-            if !out.is_empty() {
-                out.push_str(": ");
-            }
-            out.push_str(&text);
-        }
-    }
-    out.split_whitespace().collect::<Vec<_>>().join(" ")
-}
-
-fn plan_config(a: &PlanArgs) -> Result<PlanConfig> {
-    if !(a.k.is_finite() && a.k > 0.0) {
-        bail!("--k must be a positive number, got {}", a.k);
-    }
+fn plan_config(a: &PlanArgs) -> PlanConfig {
+    // --k and --lambda are positive: their value parsers saw to it.
     let lambda = match a.lambda {
         None => Lambda::Gcv,
-        Some(l) if l.is_finite() && l > 0.0 => Lambda::Fixed(l),
-        Some(l) => bail!("--lambda must be a positive number, got {l}"),
+        Some(l) => Lambda::Fixed(l),
     };
-    Ok(PlanConfig {
+    PlanConfig {
         statistic: match a.outliers {
             StatArg::MeanStd => Statistic::MeanStd,
             StatArg::MedianMad => Statistic::MedianMad,
         },
         k: a.k,
         lambda,
-    })
-}
-
-fn progress_bar(len: u64, what: &str) -> ProgressBar {
-    if !std::io::stdout().is_terminal() || len == 0 {
-        return ProgressBar::hidden();
     }
-    let pb = ProgressBar::new(len);
-    pb.set_style(
-        ProgressStyle::with_template("{msg:>8} [{bar:40}] {pos}/{len} frames {per_sec} eta {eta}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> "),
-    );
-    pb.set_message(what.to_string());
-    pb
 }
 
 /// Where a replay's results go beyond the directory.
@@ -314,8 +357,7 @@ fn run_replay(
     a: &PlanArgs,
     o: OutOptions,
 ) -> Result<Summary> {
-    // Flag problems with the command line before starting the pipeline.
-    let cfg = plan_config(a)?;
+    let cfg = plan_config(a);
     let job = ReplayJob {
         video: video.to_path_buf(),
         trim,
@@ -341,11 +383,10 @@ fn run_replay(
     let expected = mimic::source::VideoSource::open(video, trim)
         .map(|s| s.info().frame_count)
         .unwrap_or(0);
-    let pb = progress_bar(expected, "replay");
-    let bar = pb.clone();
-    let summary = builtin::replay(&job, Some(Arc::new(move |n| bar.set_position(n))));
-    pb.finish_and_clear();
-    Ok(summary?)
+    let (progress, bar) = cli::term::replay_progress(expected);
+    let summary = builtin::replay(&job, Some(progress));
+    bar.finish_and_clear();
+    summary.map_err(|e| cli::errors::replay(e, video, out))
 }
 
 fn print_summary(s: &Summary) {
@@ -364,12 +405,9 @@ fn cmd_replay(a: ReplayArgs) -> Result<()> {
             PathBuf::from("runs").join(stem)
         }
     };
-    for (name, v) in [("--from", a.from), ("--to", a.to)] {
-        if let Some(v) = v {
-            if !v.is_finite() {
-                bail!("{name} must be a finite number of seconds, got {v}");
-            }
-        }
+    // The arm's port is checked before the long work, not after it.
+    if let Some(port) = &a.serial {
+        mimic::serial_arm::check_port(port)?;
     }
     let trim = Trim {
         from_s: a.from,
@@ -526,23 +564,8 @@ fn accuracy(plan: &replay::Plan, truth: &[synth::TruthRow], w: f64, h: f64) -> A
     }
 }
 
-fn parse_size(s: &str) -> Result<(i32, i32)> {
-    let (w, h) = s
-        .split_once(['x', 'X'])
-        .with_context(|| format!("--size must be WIDTHxHEIGHT, got {s:?}"))?;
-    let w: i32 = w
-        .trim()
-        .parse()
-        .with_context(|| format!("--size width {w:?} is not a number"))?;
-    let h: i32 = h
-        .trim()
-        .parse()
-        .with_context(|| format!("--size height {h:?} is not a number"))?;
-    Ok((w, h))
-}
-
 fn cmd_synth(a: SynthArgs) -> Result<()> {
-    let (width, height) = parse_size(&a.size)?;
+    let (width, height) = (a.size.width as i32, a.size.height as i32);
     let cfg = SynthConfig {
         motion: a.motion,
         seconds: a.seconds,
@@ -566,13 +589,7 @@ fn cmd_synth(a: SynthArgs) -> Result<()> {
 fn cmd_eval(a: EvalArgs) -> Result<()> {
     use mimic::eval::{evaluate, Reference, RunInfo, Track};
     let diagonal = match &a.size {
-        Some(s) => {
-            let (w, h) = parse_size(s)?;
-            if w <= 0 || h <= 0 {
-                bail!("--size must be positive, got {s}");
-            }
-            (w as f64).hypot(h as f64)
-        }
+        Some(s) => (s.width as f64).hypot(s.height as f64),
         None => {
             let dir = a
                 .trajectory

@@ -7,8 +7,10 @@
 //! so the video keeps the camera's timing. The video is written under a
 //! temporary name and renamed when complete, so a failed recording never
 //! leaves a truncated file under the real name; a camera that is unplugged
-//! mid-way ends the recording with what it gave until then.
+//! mid-way ends the recording with what it gave until then, and so does a
+//! stop asked for by the observer (Ctrl-C): the file is finished and playable.
 
+use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 
 use opencv::core::{Mat, Size};
@@ -49,12 +51,27 @@ pub struct Recorded {
     pub source: Option<String>,
 }
 
-/// Records up to `seconds` of `spec` into `out`; `on_frame` sees every frame count.
+/// How a recording gets on, for [`record`]'s observer.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Progress {
+    /// Frames written so far.
+    pub frames: u64,
+    /// Of those, repeated for frames the camera lost.
+    pub repeated: u64,
+    /// Frames the recording will have at most (`seconds` at the source's rate).
+    pub limit: u64,
+    /// The source's frame rate.
+    pub fps: f64,
+}
+
+/// Records up to `seconds` of `spec` into `out`. `on_frame` sees every
+/// frame written; when it says [`ControlFlow::Break`] (Ctrl-C) the
+/// recording ends there and the file is finished as if the time were up.
 pub fn record(
     spec: &SourceSpec,
     seconds: f64,
     out: &Path,
-    on_frame: &mut dyn FnMut(u64),
+    on_frame: &mut dyn FnMut(&Progress) -> ControlFlow<()>,
 ) -> Result<Recorded, RecordError> {
     if !(seconds.is_finite() && seconds > 0.0) {
         return Err(RecordError::Seconds(seconds));
@@ -84,6 +101,12 @@ pub fn record(
         return Err(write_err("no video writer for this file name".into()));
     }
     let limit = (seconds * info.fps).round().max(1.0) as u64;
+    let progress = |frames, repeated| Progress {
+        frames,
+        repeated,
+        limit,
+        fps: info.fps,
+    };
     let (mut frame, mut prev) = (Mat::default(), Mat::default());
     let mut last: Option<u64> = None;
     let (mut n, mut repeated) = (0u64, 0u64);
@@ -101,17 +124,21 @@ pub fn record(
                 Err(e) => return Err(e.into()),
             };
             let lost = last.map_or(0, |l| c.frame.saturating_sub(l + 1));
+            let mut stop = false;
             for _ in 0..lost.min(limit - n - 1) {
                 writer.write(&prev).map_err(cv_err)?;
                 n += 1;
                 repeated += 1;
-                on_frame(n);
+                stop |= on_frame(&progress(n, repeated)).is_break();
             }
             writer.write(&frame).map_err(cv_err)?;
             n += 1;
-            on_frame(n);
+            stop |= on_frame(&progress(n, repeated)).is_break();
             last = Some(c.frame);
             std::mem::swap(&mut frame, &mut prev);
+            if stop {
+                break;
+            }
         }
         writer.release().map_err(cv_err)?;
         if n == 0 {

@@ -411,19 +411,15 @@ pub struct Summary {
     pub video: VideoInfo,
     pub frames: usize,
     pub plan: Plan,
+    /// From the first frame to the committed output, render included.
     pub wall_s: f64,
+    /// Decoding and detecting (until the last frame was in).
     pub detect_s: f64,
+    /// The batch stages and the figures.
+    pub plan_s: f64,
+    /// The overlay video, when one was rendered.
+    pub render_s: Option<f64>,
     pub out_dir: PathBuf,
-}
-
-impl Summary {
-    pub fn fps(&self) -> f64 {
-        self.frames as f64 / self.wall_s.max(1e-9)
-    }
-    /// Speed relative to real time (clip duration / wall time).
-    pub fn realtime_factor(&self) -> f64 {
-        self.frames as f64 / self.video.fps / self.wall_s.max(1e-9)
-    }
 }
 
 /// The replay summary, one fact a line.
@@ -513,12 +509,18 @@ pub fn summary_text(s: &Summary) -> String {
             }
         ),
     };
+    let render = match s.render_s {
+        Some(r) => format!(", render {r:.2} s"),
+        None => String::new(),
+    };
     let _ = writeln!(
         t,
-        "wall time        {:.2} s ({:.0} frames/s, {:.1}x real time)",
+        "wall time        {:.2} s: detect {:.2} s ({:.0} frames/s, {:.1}x real time), plan {:.2} s{render}",
         s.wall_s,
-        s.fps(),
-        s.realtime_factor()
+        s.detect_s,
+        s.frames as f64 / s.detect_s.max(1e-9),
+        s.frames as f64 / s.video.fps / s.detect_s.max(1e-9),
+        s.plan_s,
     );
     let _ = writeln!(t, "output           {}", s.out_dir.display());
     t
@@ -629,6 +631,8 @@ mod tests {
             plan: q,
             wall_s: 1.0,
             detect_s: 1.0,
+            plan_s: 0.0,
+            render_s: None,
             out_dir: PathBuf::from("out"),
         });
         assert!(

@@ -568,6 +568,27 @@ fn open_error(port: &str, e: serialport::Error) -> SerialArmError {
     }
 }
 
+/// Checks, without opening it (opening resets an Arduino), that `name`
+/// exists and may be opened for reading and writing: what a command that
+/// talks to the arm only after long work checks first.
+pub fn check_port(name: &str) -> Result<(), SerialArmError> {
+    use std::os::unix::ffi::OsStrExt;
+    if !Path::new(name).exists() {
+        return Err(SerialArmError::PortMissing { port: name.into() });
+    }
+    let c = std::ffi::CString::new(Path::new(name).as_os_str().as_bytes()).map_err(|_| {
+        SerialArmError::Open {
+            port: name.into(),
+            reason: "the name has a NUL byte".into(),
+        }
+    })?;
+    // SAFETY: access(2) only reads the NUL-terminated path for the call.
+    if unsafe { libc::access(c.as_ptr(), libc::R_OK | libc::W_OK) } != 0 {
+        return Err(SerialArmError::PermissionDenied { port: name.into() });
+    }
+    Ok(())
+}
+
 /// Opens the port raw, 8N1, exclusively (TIOCEXCL plus an advisory lock, so
 /// a second mimic, or anything else that locks, is refused as busy).
 fn open_port(name: &str, baud: u32) -> Result<TTYPort, SerialArmError> {

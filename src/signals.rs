@@ -1,52 +1,75 @@
-//! Ctrl-C and SIGTERM as a flag the engine polls.
+//! Ctrl-C and SIGTERM, handled in one place for every command.
 //!
-//! A pipeline stops cleanly by letting every node see a stop request between
-//! messages; the handler only stores to an atomic (the one thing that is
-//! async-signal-safe to do), and the supervisor forwards the request to its
-//! children as SIGTERM.
+//! ```text
+//! signals::install();                 // once, first thing in main
+//! while !signals::requested() { … }   // a long loop stops cleanly
+//! let _w = signals::watch(cancel);    // or: copy the request into a flag
+//! ```
+//!
+//! The first Ctrl-C (or SIGTERM) only sets a flag that every long loop
+//! polls — the pipeline's nodes, the recorder, the playback — so the
+//! command ends cleanly: files finished, staging removed, the arm holding.
+//! A second one ends the process at once with status 130 (the user insists;
+//! the next run removes what this one left). Handlers come from
+//! `signal-hook`, which does only async-signal-safe work in them. The
+//! supervisor of processes mode forwards a stop to its children as SIGTERM.
 
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, OnceLock};
 
-static STOP: AtomicBool = AtomicBool::new(false);
+/// The exit status of a command stopped by Ctrl-C or SIGTERM (128 + SIGINT).
+pub const EXIT_INTERRUPTED: u8 = 130;
 
-extern "C" fn on_signal(_: libc::c_int) {
-    STOP.store(true, Ordering::SeqCst);
+fn flag() -> &'static Arc<AtomicBool> {
+    static STOP: OnceLock<Arc<AtomicBool>> = OnceLock::new();
+    STOP.get_or_init(|| Arc::new(AtomicBool::new(false)))
 }
 
-/// Installs the handler for SIGINT and SIGTERM (idempotent).
+/// Installs the handlers for SIGINT and SIGTERM (idempotent): the first
+/// signal requests a stop, the next one exits with [`EXIT_INTERRUPTED`].
 pub fn install() {
-    for sig in [libc::SIGINT, libc::SIGTERM] {
-        // SAFETY: `on_signal` is an `extern "C"` function that only performs an
-        // atomic store, which is async-signal-safe; installing it with
-        // `signal` has no other preconditions.
-        unsafe {
-            libc::signal(sig, on_signal as *const () as libc::sighandler_t);
+    static ONCE: OnceLock<()> = OnceLock::new();
+    ONCE.get_or_init(|| {
+        use signal_hook::consts::{SIGINT, SIGTERM};
+        for sig in [SIGINT, SIGTERM] {
+            // Registered first, so it sees the flag as the previous signal
+            // left it: set means this is the second one.
+            if let Err(e) = signal_hook::flag::register_conditional_shutdown(
+                sig,
+                i32::from(EXIT_INTERRUPTED),
+                flag().clone(),
+            ) {
+                tracing::warn!(signal = sig, error = %e, "cannot install the forced-exit handler");
+            }
+            if let Err(e) = signal_hook::flag::register(sig, flag().clone()) {
+                tracing::warn!(signal = sig, error = %e, "cannot install the stop handler");
+            }
         }
-    }
+    });
 }
 
-/// Whether a stop was requested.
+/// Whether a stop was requested (by a signal or [`request`]).
 pub fn requested() -> bool {
-    STOP.load(Ordering::SeqCst)
+    flag().load(Ordering::SeqCst)
 }
 
 /// Requests a stop from code (as if a signal had come).
 pub fn request() {
-    STOP.store(true, Ordering::SeqCst);
+    flag().store(true, Ordering::SeqCst);
 }
 
-/// A running watch that copies Ctrl-C/SIGTERM into a stop flag; it ends
-/// when dropped.
+/// A running watch that copies a stop request into a flag; it ends when
+/// dropped.
 pub struct Watch {
-    done: std::sync::Arc<AtomicBool>,
+    done: Arc<AtomicBool>,
     handle: Option<std::thread::JoinHandle<()>>,
 }
 
 /// Installs the handlers and starts a thread that sets `stop` when a stop is
-/// requested (the one place a signal becomes a stop flag).
-pub fn watch(stop: std::sync::Arc<AtomicBool>) -> Watch {
+/// requested (for code that takes a cancel flag of its own, like playback).
+pub fn watch(stop: Arc<AtomicBool>) -> Watch {
     install();
-    let done = std::sync::Arc::new(AtomicBool::new(false));
+    let done = Arc::new(AtomicBool::new(false));
     let d = done.clone();
     let handle = std::thread::Builder::new()
         .name("signals".into())

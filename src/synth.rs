@@ -156,13 +156,14 @@ fn io_err(path: &Path) -> impl FnOnce(io::Error) -> SynthError + '_ {
 }
 
 /// The demonstrated movement of the palm centre.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Motion {
     /// Side-to-side sweeps (~1 Hz) on a shallow arc, as when waving hello.
     Wave,
     /// A circle (an ellipse on frames much wider than tall), ~0.5 Hz.
     Circle,
     /// A lemniscate of Bernoulli lying on its side (∞), ~0.4 Hz.
+    #[value(alias = "figure-eight", alias = "figure-8", alias = "figure_eight")]
     Figure8,
 }
 
@@ -1832,6 +1833,11 @@ pub fn write_demo(cfg: &SynthConfig, video_path: &Path) -> Result<Vec<TruthRow>,
         TEMP_COUNTER.fetch_add(1, Ordering::Relaxed)
     );
     let base = file_name.to_string_lossy();
+    // The directory the user named is made, as every output directory is.
+    std::fs::create_dir_all(&dir).map_err(|source| SynthError::Io {
+        path: video_path.to_path_buf(),
+        source,
+    })?;
     let tmp_video = dir.join(format!(".{base}.{unique}.partial.{ext}"));
     let tmp_truth = dir.join(format!(".{base}.{unique}.partial.truth.csv"));
     let truth_path = truth_csv_path(video_path);
@@ -2672,10 +2678,10 @@ mod tests {
         };
         let dir = TestDir::new("failures");
 
-        // A directory that does not exist.
+        // A directory that does not exist is made (as every output's is).
         let missing = dir.0.join("no/such/dir/clip.mp4");
-        let e = write_demo(&c, &missing).unwrap_err();
-        assert!(matches!(e, SynthError::Io { .. }), "{e}");
+        write_demo(&c, &missing).unwrap();
+        assert!(missing.is_file());
         // A "directory" that is a file (unwritable even for root).
         fs::write(dir.0.join("plain"), b"x").unwrap();
         let e = write_demo(&c, &dir.0.join("plain/clip.mp4")).unwrap_err();

@@ -27,21 +27,21 @@ pub struct PlayArgs {
     #[arg(long = "loop", default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=10_000))]
     pub loops: u32,
     /// Play only from this time of the movement (seconds)
-    #[arg(long, allow_negative_numbers = true)]
+    #[arg(long, allow_negative_numbers = true, value_parser = super::values::finite)]
     pub from: Option<f64>,
     /// Play only up to this time of the movement (seconds)
-    #[arg(long, allow_negative_numbers = true)]
+    #[arg(long, allow_negative_numbers = true, value_parser = super::values::finite)]
     pub to: Option<f64>,
     /// Serial port of the arm (see `mimic ports`)
-    #[arg(long)]
+    #[arg(long, env = "MIMIC_SERIAL")]
     pub serial: String,
     #[arg(long, default_value_t = serial_arm::DEFAULT_BAUD)]
     pub baud: u32,
     /// Playback speed: 1 = the recorded frame rate, 0.5 = half speed
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, value_parser = super::values::positive, allow_negative_numbers = true)]
     pub speed: f64,
     /// Arm file whose servo limits configure the firmware (default: built-in)
-    #[arg(long)]
+    #[arg(long, env = "MIMIC_ARM")]
     pub arm: Option<PathBuf>,
     /// At the end, hold the last pose instead of returning to the arm file's rest_deg
     #[arg(long)]
@@ -51,32 +51,25 @@ pub struct PlayArgs {
 #[derive(Args)]
 pub struct JogArgs {
     /// Serial port of the arm (see `mimic ports`)
-    #[arg(long)]
+    #[arg(long, env = "MIMIC_SERIAL")]
     pub serial: String,
     /// Shoulder angle, degrees
-    #[arg(long, allow_negative_numbers = true)]
+    #[arg(long, allow_negative_numbers = true, value_parser = super::values::finite)]
     pub theta1: f64,
     /// Elbow angle, degrees
-    #[arg(long, allow_negative_numbers = true)]
+    #[arg(long, allow_negative_numbers = true, value_parser = super::values::finite)]
     pub theta2: f64,
     /// Arm file (default: built-in)
-    #[arg(long)]
+    #[arg(long, env = "MIMIC_ARM")]
     pub arm: Option<PathBuf>,
     #[arg(long, default_value_t = serial_arm::DEFAULT_BAUD)]
     pub baud: u32,
 }
 
 /// Ctrl-C or SIGTERM stopped the arm: `main` exits with status 130.
-#[derive(Debug)]
-pub struct Interrupted;
-
-impl std::fmt::Display for Interrupted {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str("interrupted: the arm holds where it is")
-    }
+fn interrupted() -> anyhow::Error {
+    super::exit::Interrupted("the arm holds where it is".into()).into()
 }
-
-impl std::error::Error for Interrupted {}
 
 fn pose(us: [u16; 2]) -> String {
     format!("[{}, {}] µs", us[0], us[1])
@@ -261,7 +254,7 @@ fn utc(unix_s: u64) -> String {
 
 /// Plays commands on the arm through [`playback::play`], Ctrl-C and
 /// SIGTERM wired to its cancel flag; prints the link report. An
-/// interruption is [`Interrupted`] (after the report).
+/// interruption is [`super::exit::Interrupted`] (after the report).
 pub fn play_on_arm(
     origin: &str,
     commands: &[Command],
@@ -305,7 +298,7 @@ pub fn play_on_arm_with(
     print_link(&played.report);
     played.report.check().map_err(anyhow::Error::msg)?;
     if played.interrupted {
-        return Err(Interrupted.into());
+        return Err(interrupted());
     }
     Ok(())
 }
@@ -329,7 +322,7 @@ pub fn cmd_jog(a: JogArgs) -> Result<()> {
     )?;
     report.check().map_err(anyhow::Error::msg)?;
     if moved.cancelled {
-        return Err(Interrupted.into());
+        return Err(interrupted());
     }
     println!(
         "at θ1 = {}°, θ2 = {}°: {} ({:.2} s)",

@@ -39,7 +39,7 @@ pub struct BenchArgs {
     #[arg(long, default_value_t = 1.0, allow_hyphen_values = true)]
     pub warmup: f64,
     /// Threads or processes (default: the pipeline's, processes for builtin:bench)
-    #[arg(long)]
+    #[arg(long, value_enum)]
     pub mode: Option<Mode>,
     /// Pin the stages to these cores, e.g. 0,1: the source on the first, the others spread over the rest
     #[arg(long)]
@@ -75,7 +75,7 @@ pub struct BenchArgs {
     #[arg(long, value_enum)]
     pub model: Option<mimic::detect::landmarks::Variant>,
     /// Arm file for the whole pipeline (default: the built-in arm)
-    #[arg(long)]
+    #[arg(long, env = "MIMIC_ARM")]
     pub arm: Option<PathBuf>,
     /// Override one node setting: NODE.KEY=VALUE (repeatable)
     #[arg(long = "set", value_name = "NODE.KEY=VALUE")]

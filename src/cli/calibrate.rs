@@ -16,10 +16,10 @@ use mimic::serial_arm::{self, SerialArm, SerialConfig};
 #[derive(Args)]
 pub struct CalibrateArgs {
     /// Serial port of the arm (see `mimic ports`)
-    #[arg(long)]
+    #[arg(long, env = "MIMIC_SERIAL")]
     pub serial: String,
     /// The arm file to start from (default: built-in)
-    #[arg(long)]
+    #[arg(long, env = "MIMIC_ARM")]
     pub arm: Option<PathBuf>,
     /// Where to write the calibrated arm file (must not exist)
     #[arg(long)]

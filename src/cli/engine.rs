@@ -4,6 +4,7 @@
 use std::io::Write as _;
 use std::path::PathBuf;
 use std::sync::atomic::Ordering;
+use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{bail, Context, Result};
@@ -12,7 +13,7 @@ use clap::Args;
 use super::detector::DetectorArgs;
 use mimic::affinity::CoreList;
 use mimic::live::SourceSpec;
-use mimic::pipeline::runtime::{self, RunOptions, SinkOutcome};
+use mimic::pipeline::runtime::{self, LiveStatus, RunOptions, SinkOutcome};
 use mimic::pipeline::supervisor::{self, NodeSummary, Supervision};
 use mimic::pipeline::{Mode, Override, Pipeline, TransportKind};
 
@@ -41,11 +42,14 @@ pub fn with_detector(spec: &str, mut sets: Vec<String>, d: &DetectorArgs) -> Res
 pub struct RunArgs {
     /// Pipeline file (or builtin:mirror, builtin:replay, builtin:bench)
     pub pipeline: String,
+    /// Print the pipeline file (a built-in one: to copy and edit) instead of running it
+    #[arg(long, conflicts_with_all = ["mode", "arm", "sets"])]
+    pub print: bool,
     /// Run every node as a thread or as a supervised child process (overrides the file)
-    #[arg(long)]
+    #[arg(long, value_enum)]
     pub mode: Option<Mode>,
     /// Arm file for the whole pipeline: workspace map, IK and serial (default: the built-in arm)
-    #[arg(long)]
+    #[arg(long, env = "MIMIC_ARM")]
     pub arm: Option<PathBuf>,
     #[command(flatten)]
     pub detector: DetectorArgs,
@@ -104,16 +108,24 @@ pub struct Tuning {
     pub floor: bool,
     pub warmup: u64,
     pub cores: CoreList,
+    /// Kept up to date by the run's nodes (threads mode) and start-up.
+    pub status: Option<Arc<LiveStatus>>,
 }
 
 /// Runs a pipeline in its mode; service names unique to the run keep it
 /// apart from any other in the shared iceoryx2 domain.
-pub fn run_pipeline(spec: &str, sets: &[String], mode: Option<Mode>) -> Result<Ran> {
+pub fn run_pipeline(
+    spec: &str,
+    sets: &[String],
+    mode: Option<Mode>,
+    status: Option<Arc<LiveStatus>>,
+) -> Result<Ran> {
     run_tuned(
         spec,
         sets,
         &Tuning {
             mode,
+            status,
             ..Tuning::default()
         },
     )
@@ -129,7 +141,6 @@ pub fn run_tuned(spec: &str, sets: &[String], tuning: &Tuning) -> Result<Ran> {
     if let Some(t) = tuning.transport {
         p.transport = t;
     }
-    mimic::signals::install();
     // Runs in one process one after another must not meet on old services.
     static RUNS: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
     let run_id = format!(
@@ -140,6 +151,7 @@ pub fn run_tuned(spec: &str, sets: &[String], tuning: &Tuning) -> Result<Ran> {
     let mut opts = RunOptions::new(&run_id);
     opts.warmup = tuning.warmup;
     opts.cores = tuning.cores.clone();
+    opts.status = tuning.status.clone();
     if tuning.copy {
         opts.transport = Some(mimic::transport::Transport::CrossbeamCopy);
     }
@@ -172,7 +184,6 @@ pub fn run_tuned(spec: &str, sets: &[String], tuning: &Tuning) -> Result<Ran> {
         let _ = std::fs::remove_dir_all(&report_dir);
         r?
     } else {
-        let watch = mimic::signals::watch(opts.stop.clone());
         runtime::cleanup_stale(mimic::transport::DEFAULT_DOMAIN);
         let result = if tuning.floor {
             // Its own thread: the floor pins the thread it runs on.
@@ -184,7 +195,6 @@ pub fn run_tuned(spec: &str, sets: &[String], tuning: &Tuning) -> Result<Ran> {
         } else {
             runtime::run_threads(&p, &opts)
         };
-        drop(watch);
         let (reports, sink) = result?;
         reports
             .iter()
@@ -253,10 +263,17 @@ pub fn print_run(r: &Ran) {
 }
 
 pub fn cmd_run(a: RunArgs) -> Result<()> {
+    if a.print {
+        return super::pipeline_file::print(&a.pipeline);
+    }
     let mut sets: Vec<String> = arm_set(a.arm.as_deref())?.into_iter().collect();
     sets.extend(a.sets.iter().cloned());
     let sets = with_detector(&a.pipeline, sets, &a.detector)?;
-    let r = run_pipeline(&a.pipeline, &sets, a.mode)?;
+    let status = Arc::new(LiveStatus::default());
+    let r = {
+        let _line = live_status_line("run", status.clone());
+        run_pipeline(&a.pipeline, &sets, a.mode, Some(status))?
+    };
     print_run(&r);
     if let Some(f) = r.failure() {
         bail!("{f}");
@@ -276,7 +293,6 @@ pub fn cmd_node(a: NodeArgs) -> Result<()> {
     opts.warmup = a.warmup;
     opts.cores = a.cores.clone().unwrap_or_default();
     opts.restart = a.restart;
-    let _watch = mimic::signals::watch(opts.stop.clone());
     let ready = std::sync::atomic::AtomicBool::new(false);
     let announce = std::thread::scope(|s| {
         let h = s.spawn(|| {
@@ -314,13 +330,13 @@ pub fn cmd_node(a: NodeArgs) -> Result<()> {
 #[derive(Args)]
 pub struct MirrorArgs {
     /// Play this video file as if it were the camera (paced at its frame rate)
-    #[arg(long)]
+    #[arg(long, conflicts_with = "device")]
     pub source: Option<PathBuf>,
     /// Camera device
     #[arg(long, default_value = "/dev/video0")]
     pub device: String,
     /// Serial port of the arm; without it, a dry run
-    #[arg(long)]
+    #[arg(long, env = "MIMIC_SERIAL")]
     pub serial: Option<String>,
     #[arg(long, default_value_t = 115_200)]
     pub baud: u32,
@@ -328,15 +344,16 @@ pub struct MirrorArgs {
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Replace DIR even if mimic did not write it (everything in it is lost)
-    #[arg(long)]
+    #[arg(long, requires = "out")]
     pub force: bool,
-    /// Stop the camera after this many seconds (default: until Ctrl-C)
-    #[arg(long)]
+    /// Stop after this many seconds (default: until Ctrl-C, or the end of --source)
+    #[arg(long, value_parser = super::values::positive, allow_negative_numbers = true)]
     pub seconds: Option<f64>,
-    #[arg(long)]
+    /// Run every node as a thread or as a supervised child process
+    #[arg(long, value_enum)]
     pub mode: Option<Mode>,
     /// Arm file for the whole pipeline: workspace map, IK and serial (default: the built-in arm)
-    #[arg(long)]
+    #[arg(long, env = "MIMIC_ARM")]
     pub arm: Option<PathBuf>,
     #[command(flatten)]
     pub detector: DetectorArgs,
@@ -358,11 +375,22 @@ pub fn cmd_mirror(a: MirrorArgs) -> Result<()> {
             mimic::pipeline::builtin::path_text(src, "video")?
         ));
         sets.push("source.realtime=true".to_string());
+        // The first `--seconds` of the file (it plays in real time).
+        if let Some(s) = a.seconds {
+            sets.push(format!("source.to_s={s:?}"));
+        }
     } else {
+        // A missing camera is found before the detector loads its models.
+        if !std::path::Path::new(&a.device).exists() {
+            return Err(mimic::camera::CameraError::NotFound(a.device.clone().into()).into());
+        }
         sets.push(format!("source.device={}", toml_str(&a.device)));
         if let Some(s) = a.seconds {
             sets.push(format!("source.seconds={s}"));
         }
+    }
+    if let Some(port) = &a.serial {
+        mimic::serial_arm::check_port(port)?;
     }
     mirror_with("builtin:mirror", sets, &a)
 }
@@ -384,7 +412,11 @@ fn mirror_with(spec: &str, mut sets: Vec<String>, a: &MirrorArgs) -> Result<()> 
     }
     sets.extend(a.sets.iter().cloned());
     let sets = with_detector(spec, sets, &a.detector)?;
-    let r = run_pipeline(spec, &sets, a.mode)?;
+    let status = Arc::new(LiveStatus::default());
+    let r = {
+        let _line = live_status_line("mirror", status.clone());
+        run_pipeline(spec, &sets, a.mode, Some(status)).map_err(|e| user_terms(e, a))?
+    };
     print_run(&r);
     if let Some(f) = r.failure() {
         match &a.out {
@@ -392,7 +424,73 @@ fn mirror_with(spec: &str, mut sets: Vec<String>, a: &MirrorArgs) -> Result<()> 
             None => bail!("{f}"),
         }
     }
+    let commands: u64 = r.nodes.iter().filter_map(|n| n.commands).sum();
+    if commands == 0 && !mimic::signals::requested() {
+        let from = match &a.source {
+            Some(f) => f.display().to_string(),
+            None => format!("camera {}", a.device),
+        };
+        let frames = r.nodes.first().map_or(0, |n| n.sent);
+        bail!(
+            "no command for the arm: no hand detected in {frames} frames of {from}; {}",
+            super::errors::NO_HAND_HINT
+        );
+    }
     Ok(())
+}
+
+/// A mirror's error without the pipeline's node ids (the messages name the
+/// camera, the file or the port themselves).
+fn user_terms(e: anyhow::Error, a: &MirrorArgs) -> anyhow::Error {
+    match e.downcast::<runtime::RunError>() {
+        Ok(r) => {
+            let source = a.source.as_ref().map(|f| f.display().to_string());
+            super::errors::run(r, &|node| match node {
+                "source" => source.clone(),
+                _ => None,
+            })
+        }
+        Err(e) => e,
+    }
+}
+
+/// The status line of a live run: frames in and commands out per second,
+/// the hand, the joint angles, the latency and the drops; what start-up is
+/// doing while it starts.
+pub fn live_status_line(what: &str, st: Arc<LiveStatus>) -> super::term::Status {
+    let mut last = (std::time::Instant::now(), 0u64, 0u64);
+    super::term::Status::start(what, move || {
+        if let Some(p) = st.phase() {
+            return p;
+        }
+        let (frames, commands) = (
+            st.frames_in.load(Ordering::Relaxed),
+            st.commands_out.load(Ordering::Relaxed),
+        );
+        let dt = last.0.elapsed().as_secs_f64().max(1e-3);
+        let (fin, fout) = (
+            (frames - last.1.min(frames)) as f64 / dt,
+            (commands - last.2.min(commands)) as f64 / dt,
+        );
+        last = (std::time::Instant::now(), frames, commands);
+        if frames == 0 && commands == 0 {
+            return "waiting for the first frame".into();
+        }
+        let hand = if st.hand.load(Ordering::Relaxed) {
+            format!(
+                "hand found {:.2}",
+                st.confidence_milli.load(Ordering::Relaxed) as f64 / 1000.0
+            )
+        } else {
+            "hand lost      ".into()
+        };
+        let [t1, t2] = [0, 1].map(|j| st.theta_centideg[j].load(Ordering::Relaxed) as f64 / 100.0);
+        format!(
+            "in {fin:5.1} fps  out {fout:5.1} fps  {hand}  θ1 {t1:7.1}°  θ2 {t2:7.1}°  e2e {:5.1} ms  drops {}",
+            st.latency_us.load(Ordering::Relaxed) as f64 / 1000.0,
+            st.dropped.load(Ordering::Relaxed)
+        )
+    })
 }
 
 use mimic::pipeline::builtin::toml_str;
@@ -409,27 +507,39 @@ pub fn arm_set(arm: Option<&std::path::Path>) -> Result<Option<String>> {
     )))
 }
 
+/// A camera's pixel format.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum PixelFormat {
+    /// YUYV if the camera offers it, else MJPEG
+    Auto,
+    Yuyv,
+    Mjpeg,
+}
+
 #[derive(Args)]
 pub struct RecordArgs {
+    /// Camera device
     #[arg(long, default_value = "/dev/video0")]
     pub device: String,
     /// Record from this file (played in real time) instead of the camera
-    #[arg(long)]
+    #[arg(long, conflicts_with_all = ["device", "size", "fps", "format"])]
     pub source: Option<PathBuf>,
-    #[arg(long, default_value_t = 10.0)]
+    /// Seconds to record (Ctrl-C ends it earlier and keeps what was recorded)
+    #[arg(long, default_value_t = 10.0, value_parser = super::values::positive, allow_negative_numbers = true)]
     pub seconds: f64,
     /// Seconds of countdown on the terminal before recording starts
     #[arg(long, default_value_t = 3)]
     pub countdown: u32,
-    #[arg(long, default_value_t = 640)]
-    pub width: u32,
-    #[arg(long, default_value_t = 480)]
-    pub height: u32,
-    #[arg(long, default_value_t = 30)]
+    /// Frame size WIDTHxHEIGHT asked of the camera
+    #[arg(long, default_value = "640x480")]
+    pub size: super::values::Size,
+    /// Frame rate asked of the camera
+    #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(u32).range(1..=240))]
     pub fps: u32,
-    /// Camera pixel format: auto (YUYV if offered, else MJPEG), yuyv or mjpeg
-    #[arg(long, default_value = "auto")]
-    pub format: String,
+    /// Camera pixel format
+    #[arg(long, value_enum, default_value = "auto")]
+    pub format: PixelFormat,
+    /// The video file to write (its directory is made)
     #[arg(long)]
     pub out: PathBuf,
 }
@@ -442,22 +552,66 @@ pub fn cmd_record(a: RecordArgs) -> Result<()> {
             trim: mimic::source::Trim::default(),
             fps: None,
         },
-        None => SourceSpec::Camera(mimic::camera::CameraRequest {
-            device: a.device.clone().into(),
-            width: a.width,
-            height: a.height,
-            fps: a.fps,
-            format: a.format.clone(),
-        }),
+        None => {
+            // A missing camera is an error before the countdown.
+            if !std::path::Path::new(&a.device).exists() {
+                return Err(mimic::camera::CameraError::NotFound(a.device.clone().into()).into());
+            }
+            SourceSpec::Camera(mimic::camera::CameraRequest {
+                device: a.device.clone().into(),
+                width: a.size.width,
+                height: a.size.height,
+                fps: a.fps,
+                format: match a.format {
+                    PixelFormat::Auto => "auto",
+                    PixelFormat::Yuyv => "yuyv",
+                    PixelFormat::Mjpeg => "mjpeg",
+                }
+                .into(),
+            })
+        }
     };
     for k in (1..=a.countdown).rev() {
         eprint!("recording in {k}... ");
-        std::thread::sleep(Duration::from_secs(1));
+        for _ in 0..20 {
+            if mimic::signals::requested() {
+                eprintln!();
+                return Err(super::exit::Interrupted("nothing recorded".into()).into());
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
     }
     if a.countdown > 0 {
         eprintln!("go");
     }
-    let r = mimic::record::record(&spec, a.seconds, &a.out, &mut |_| {})?;
+    // Frames are counted, seconds shown.
+    let bar = super::term::bar(1, "frames", "record");
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(&format!(
+            "{{msg:>8}} [{{bar:40}}] {{prefix}} of {:.1} s",
+            a.seconds
+        ))
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    let mut on_frame = |p: &mimic::record::Progress| {
+        bar.set_length(p.limit.max(1));
+        bar.set_position(p.frames);
+        bar.set_prefix(format!("{:.1}", p.frames as f64 / p.fps.max(1e-9)));
+        bar.set_message(if p.repeated > 0 {
+            format!("record ({} repeated)", p.repeated)
+        } else {
+            "record".to_string()
+        });
+        if mimic::signals::requested() {
+            std::ops::ControlFlow::Break(())
+        } else {
+            std::ops::ControlFlow::Continue(())
+        }
+    };
+    let r = mimic::record::record(&spec, a.seconds, &a.out, &mut on_frame);
+    bar.finish_and_clear();
+    let r = r?;
     if let Some(s) = &r.source {
         println!("{s}");
     }
@@ -478,5 +632,13 @@ pub fn cmd_record(a: RecordArgs) -> Result<()> {
         r.path.display()
     );
     println!("next: mimic replay {} --from S --to S", r.path.display());
+    if mimic::signals::requested() {
+        return Err(super::exit::Interrupted(format!(
+            "the {} frames before are in {}",
+            r.frames,
+            r.path.display()
+        ))
+        .into());
+    }
     Ok(())
 }

@@ -3,10 +3,9 @@
 //! from any directory, and a way to run the replay job as a library call.
 
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 
 use super::config::{ConfigError, Override, Pipeline};
-use super::runtime::{run_threads, RunError, RunOptions, SinkOutcome};
+use super::runtime::{run_threads, ProgressFn, RunError, RunOptions, SinkOutcome};
 use crate::replay::Summary;
 use crate::source::Trim;
 
@@ -153,12 +152,10 @@ pub enum JobError {
     NotUtf8 { what: &'static str, path: PathBuf },
 }
 
-/// Runs `pipelines/replay.toml` (threads mode) for `job`; `progress` sees
-/// the number of frames detected so far.
-pub fn replay(
-    job: &ReplayJob,
-    progress: Option<Arc<dyn Fn(u64) + Send + Sync>>,
-) -> Result<Summary, JobError> {
+/// Runs `pipelines/replay.toml` (threads mode) for `job`; `progress` is
+/// told how it gets on. Ctrl-C stops it with [`RunError::Stopped`] and
+/// nothing written (the previous result in `job.out` stays).
+pub fn replay(job: &ReplayJob, progress: Option<ProgressFn>) -> Result<Summary, JobError> {
     let sets: Vec<Override> = job
         .overrides()?
         .iter()

@@ -34,7 +34,7 @@ use serde::Deserialize;
 use super::stages::{StageConfig, StageKind};
 
 /// How nodes run.
-#[derive(Clone, Copy, Debug, Deserialize, PartialEq, Eq, Hash)]
+#[derive(Clone, Copy, Debug, Deserialize, PartialEq, Eq, Hash, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Mode {
     /// Every node a thread of one process.

@@ -139,7 +139,7 @@ pub fn run_floor(
     let mut frame = Mat::default();
     let mut seq = 0u64;
     let mut lag = 0u32;
-    while !opts.stop.load(std::sync::atomic::Ordering::Acquire) {
+    while !opts.stopped() {
         let Some(c) = src.next(&mut frame).map_err(|source| RunError::Source {
             node: nodes[0].id.clone(),
             source,

@@ -9,7 +9,7 @@
 //! stream travels as a message whose `seq` is [`END_SEQ`]; each node
 //! forwards it and exits, so a finite source drains the whole pipeline.
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -134,6 +134,59 @@ pub enum SinkOutcome {
     },
 }
 
+/// How a batch run gets on, as its sink reports it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Progress {
+    /// The sink has received this many messages (frames detected).
+    Received(u64),
+    /// Every frame is in: the batch stages and the figures run.
+    Planning,
+    /// The overlay video: `done` of `total` frames rendered.
+    Rendering { done: u64, total: u64 },
+}
+
+/// A progress observer ([`RunOptions::progress`]).
+pub type ProgressFn = Arc<dyn Fn(Progress) + Send + Sync>;
+
+/// What a live run is doing now, updated by its nodes (threads mode) and
+/// read by whoever draws a status line. Relaxed atomics: a status line may
+/// mix values of neighbouring frames.
+#[derive(Debug, Default)]
+pub struct LiveStatus {
+    /// Frames the source has published.
+    pub frames_in: AtomicU64,
+    /// Commands the sink has handled.
+    pub commands_out: AtomicU64,
+    /// Frames on which the detector found a hand.
+    pub found: AtomicU64,
+    /// Whether the hand was found in the latest frame detected.
+    pub hand: AtomicBool,
+    /// Its confidence, in thousandths.
+    pub confidence_milli: AtomicU64,
+    /// The latest command's joint angles, in hundredths of a degree.
+    pub theta_centideg: [std::sync::atomic::AtomicI64; 2],
+    /// The latest command's end-to-end latency, µs.
+    pub latency_us: AtomicU64,
+    /// Frames lost on latest-only queues so far.
+    pub dropped: AtomicU64,
+    /// What the run is doing before its frames flow (processes mode
+    /// starting its nodes); `None` once they do.
+    pub phase: std::sync::Mutex<Option<String>>,
+}
+
+impl LiveStatus {
+    /// Says what the run is doing now (`None`: running).
+    pub fn set_phase(&self, phase: Option<String>) {
+        if let Ok(mut p) = self.phase.lock() {
+            *p = phase;
+        }
+    }
+
+    pub fn phase(&self) -> Option<String> {
+        self.phase.lock().ok().and_then(|p| p.clone())
+    }
+}
+
 /// Options for one run.
 #[derive(Clone)]
 pub struct RunOptions {
@@ -148,8 +201,10 @@ pub struct RunOptions {
     /// Force this transport in threads mode (the copying baseline); `None`: the pipeline's.
     pub transport: Option<Transport>,
     pub stop: Arc<AtomicBool>,
-    /// Called by a batch sink with the number of messages received so far.
-    pub progress: Option<Arc<dyn Fn(u64) + Send + Sync>>,
+    /// Told how a batch sink gets on (for a progress bar).
+    pub progress: Option<ProgressFn>,
+    /// Updated by the nodes of a live run as it goes (for a status line).
+    pub status: Option<Arc<LiveStatus>>,
     /// How often this node's process was restarted before (processes mode).
     pub restart: u32,
 }
@@ -174,8 +229,15 @@ impl RunOptions {
             transport: None,
             stop: Arc::new(AtomicBool::new(false)),
             progress: None,
+            status: None,
             restart: 0,
         }
+    }
+
+    /// Whether the run was asked to stop: its flag, or Ctrl-C / SIGTERM
+    /// ([`crate::signals`]).
+    pub fn stopped(&self) -> bool {
+        self.stop.load(Ordering::Acquire) || crate::signals::requested()
     }
 
     /// The tag a live sink writes on its rows.
@@ -357,7 +419,7 @@ pub fn run_node(
             r.store(true, Ordering::Release);
         }
     };
-    let stopped = || opts.stop.load(Ordering::Acquire);
+    let stopped = || opts.stopped();
     let input_service = node.input.as_deref().map(|i| service(p, &opts.run_id, i));
     let my_service = service(p, &opts.run_id, &node.id);
 
@@ -459,6 +521,9 @@ pub fn run_node(
                 seq += 1;
                 report.received += 1;
                 report.sent += 1;
+                if let Some(st) = &opts.status {
+                    st.frames_in.fetch_add(1, Ordering::Relaxed);
+                }
                 // Making the frame; not the wait for it to be due.
                 report.served(opts.warmup, seq - 1, c.work_ns / 1000);
             }
@@ -509,6 +574,18 @@ pub fn run_node(
                 let d = stage.process(&h, frame.pixels()).map_err(ne)?;
                 let us = t0.elapsed().as_micros() as u64;
                 drop(frame);
+                if let Some(st) = &opts.status {
+                    let found = d.detected != 0;
+                    st.hand.store(found, Ordering::Relaxed);
+                    if found {
+                        st.found.fetch_add(1, Ordering::Relaxed);
+                        st.confidence_milli.store(
+                            (d.confidence.clamp(0.0, 1.0) * 1000.0) as u64,
+                            Ordering::Relaxed,
+                        );
+                    }
+                    st.dropped.store(sub.dropped(), Ordering::Relaxed);
+                }
                 publisher.send(d).map_err(tr)?;
                 report.sent += 1;
                 report.served(opts.warmup, h.seq, us);
@@ -554,6 +631,16 @@ pub fn run_node(
                 &mut report,
                 |c: CommandMsg| {
                     lag = (c.frame - c.track.point_frame) as u32;
+                    if let Some(st) = &opts.status {
+                        st.commands_out.fetch_add(1, Ordering::Relaxed);
+                        for (slot, deg) in
+                            st.theta_centideg.iter().zip([c.theta1_deg, c.theta2_deg])
+                        {
+                            slot.store((deg * 100.0).round() as i64, Ordering::Relaxed);
+                        }
+                        let age = crate::clock::monotonic_ns().saturating_sub(c.capture_ns);
+                        st.latency_us.store(age / 1000, Ordering::Relaxed);
+                    }
                     sink.push(&c).map_err(se)
                 },
             )?;
@@ -575,6 +662,8 @@ pub fn run_node(
                 source,
             };
             let mut sink = BatchPlanSink::new(cfg).map_err(se)?;
+            let progress = opts.progress.clone();
+            let mut received = 0u64;
             let complete = consume(
                 node,
                 &ctx,
@@ -584,6 +673,10 @@ pub fn run_node(
                 &mut report,
                 |m: DetectionMsg| {
                     sink.push(&m);
+                    received += 1;
+                    if let Some(p) = &progress {
+                        p(Progress::Received(received));
+                    }
                     Ok(())
                 },
             )?;
@@ -602,7 +695,12 @@ pub fn run_node(
                     _ => None,
                 })
                 .unwrap_or_default();
-            let summary = sink.finish(trim).map_err(se)?;
+            let summary = sink
+                .finish(trim, opts.progress.as_ref(), &|| opts.stopped())
+                .map_err(|e| match e {
+                    SinkError::Stopped => RunError::Stopped(node.id.clone()),
+                    e => se(e),
+                })?;
             Ok(NodeOutcome {
                 report,
                 sink: Some(SinkOutcome::Batch(Box::new(summary))),
@@ -668,7 +766,7 @@ where
     }
     loop {
         let Some(m) = sub.recv_timeout(POLL).map_err(tr)? else {
-            if opts.stop.load(Ordering::Acquire) {
+            if opts.stopped() {
                 break;
             }
             continue;
@@ -722,7 +820,7 @@ where
     }
     loop {
         let Some(m) = sub.recv_timeout(POLL).map_err(tr)? else {
-            if opts.stop.load(Ordering::Acquire) {
+            if opts.stopped() {
                 break;
             }
             continue;

@@ -10,6 +10,7 @@ use crate::detect::{Detection, Source as DetSource};
 use crate::msg::{CommandMsg, DetectionMsg};
 use crate::output::Staged;
 use crate::pipeline::nodes::{load_arm, statistic, NodeError};
+use crate::pipeline::runtime::{Progress, ProgressFn};
 use crate::pipeline::stages::{BatchPlanConfig, CommandsConfig};
 use crate::replay::{self, Observation, PlanConfig, ReplayError, Summary};
 use crate::source::{FrameMeta, Trim, VideoInfo, VideoSource};
@@ -33,6 +34,10 @@ pub enum SinkError {
     },
     #[error("{0}")]
     Other(String),
+    /// Asked to stop (Ctrl-C) before the results were complete: nothing
+    /// is committed.
+    #[error("stopped before the results were complete")]
+    Stopped,
 }
 
 fn source_of(code: u8) -> DetSource {
@@ -99,8 +104,21 @@ impl BatchPlanSink {
         });
     }
 
-    /// Runs stages 3–7 and writes DIR (all files or none).
-    pub fn finish(self, trim: Trim) -> Result<Summary, SinkError> {
+    /// Runs stages 3–7 and writes DIR (all files or none). `progress` is
+    /// told when planning and rendering start and how rendering gets on;
+    /// when `stopped` says so (Ctrl-C), nothing is committed.
+    pub fn finish(
+        self,
+        trim: Trim,
+        progress: Option<&ProgressFn>,
+        stopped: &dyn Fn() -> bool,
+    ) -> Result<Summary, SinkError> {
+        let tell = |p: Progress| {
+            if let Some(f) = progress {
+                f(p)
+            }
+        };
+        tell(Progress::Planning);
         let arm = load_arm(self.cfg.arm.as_deref())?;
         let staged = self.staged;
         if self.obs.is_empty() {
@@ -151,16 +169,25 @@ impl BatchPlanSink {
             &arm,
             DetectionMsg::detector_name(self.detector),
         )?;
-        let wall_s = self.started.elapsed().as_secs_f64();
-        if self.cfg.render && !self.cfg.video.is_empty() {
+        let plan_s = self.started.elapsed().as_secs_f64() - detect_s;
+        let mut render_s = None;
+        if self.cfg.render && !self.cfg.video.is_empty() && !stopped() {
+            let t0 = std::time::Instant::now();
+            let total = video.frame_count;
+            tell(Progress::Rendering { done: 0, total });
             replay::render(
                 &staged,
                 &plan,
                 Path::new(&self.cfg.video),
                 trim,
                 &arm,
-                &mut |_| {},
+                &mut |done| tell(Progress::Rendering { done, total }),
             )?;
+            render_s = Some(t0.elapsed().as_secs_f64());
+        }
+        if stopped() {
+            // The staging directory goes with `staged`; the previous result stays.
+            return Err(SinkError::Stopped);
         }
         for f in &self.cfg.adopt {
             let from = Path::new(f);
@@ -177,8 +204,10 @@ impl BatchPlanSink {
             frames: self.obs.len(),
             video: recorded,
             plan,
-            wall_s,
+            wall_s: self.started.elapsed().as_secs_f64(),
             detect_s,
+            plan_s,
+            render_s,
             out_dir,
         })
     }

@@ -385,8 +385,20 @@ pub fn run_processes(
             report: sup.report_dir.join(format!("{}.toml", n.id)),
         })
         .collect();
+    let phase = |text: Option<String>| {
+        if let Some(st) = &opts.status {
+            st.set_phase(text);
+        }
+    };
     for i in 0..nodes.len() {
         let _ = std::fs::remove_file(&nodes[i].report);
+        tracing::info!(node = %nodes[i].id, index = i + 1, of = nodes.len(), "starting node process");
+        phase(Some(format!(
+            "starting node {} of {} ({}), sink first",
+            i + 1,
+            nodes.len(),
+            nodes[i].id
+        )));
         loop {
             if stopping(&opts.stop) {
                 terminate(&mut nodes, sup.grace);
@@ -428,6 +440,7 @@ pub fn run_processes(
             break;
         }
     }
+    phase(None);
     let is_sink = |id: &str| p.node(id).is_some_and(|n| n.kind.output().is_none());
     let outcome = loop {
         if stopping(&opts.stop) {
