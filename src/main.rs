@@ -318,9 +318,14 @@ fn dispatch(command: Command) -> Result<()> {
         Command::Node(a) => cli::engine::cmd_node(a),
         Command::Completions { shell } => {
             use clap::CommandFactory;
-            let mut cmd = Cli::command();
-            clap_complete::generate(shell, &mut cmd, "mimic", &mut std::io::stdout());
-            Ok(())
+            use std::io::Write as _;
+            let mut script = Vec::new();
+            clap_complete::generate(shell, &mut Cli::command(), "mimic", &mut script);
+            match std::io::stdout().write_all(&script) {
+                // The reader went away (`| head`): not an error.
+                Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+                r => Ok(r.context("writing the completion script")?),
+            }
         }
     }
 }

@@ -710,10 +710,8 @@ fn record_device_yuyv_and_mjpeg() {
                 "0",
                 "--format",
                 format,
-                "--width",
-                &w.to_string(),
-                "--height",
-                &h.to_string(),
+                "--size",
+                &format!("{w}x{h}"),
                 "--out",
                 &out,
             ],
@@ -1056,7 +1054,7 @@ fn a_bad_fault_list_names_the_item() {
         "{err}"
     );
     assert!(
-        err.contains("mimic: error: node \"source\": camera /dev/video0: open: Invalid argument"),
+        err.contains("mimic: error: camera /dev/video0: open: Invalid argument"),
         "{err}"
     );
 }

@@ -503,14 +503,16 @@ fn broken_videos_are_refused_cleanly() {
     if !o.status.success() {
         assert_clear_failure(&o, "");
     }
-    for (from, to, needle) in [
-        ("nan", "1", "--from"),
-        ("0", "inf", "--to"),
-        ("-100", "1", "--from"),
-        ("1", "0.5", "--to"),
-    ] {
+    for (from, to, needle) in [("-100", "1", "--from"), ("1", "0.5", "--to")] {
         let o = replay(&s, "good.mp4", "t", &["--from", from, "--to", to]);
         assert_clear_failure(&o, needle);
+    }
+    // Not numbers at all: the command line is refused (status 2).
+    for (from, to, needle) in [("nan", "1", "--from"), ("0", "inf", "--to")] {
+        let o = replay(&s, "good.mp4", "t", &["--from", from, "--to", to]);
+        assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+        assert!(stderr(&o).starts_with("mimic: error: ") && stderr(&o).contains(needle));
+        assert_eq!(stderr(&o).lines().count(), 1, "{}", stderr(&o));
     }
 }
 

@@ -380,10 +380,6 @@ pub fn cmd_mirror(a: MirrorArgs) -> Result<()> {
             sets.push(format!("source.to_s={s:?}"));
         }
     } else {
-        // A missing camera is found before the detector loads its models.
-        if !std::path::Path::new(&a.device).exists() {
-            return Err(mimic::camera::CameraError::NotFound(a.device.clone().into()).into());
-        }
         sets.push(format!("source.device={}", toml_str(&a.device)));
         if let Some(s) = a.seconds {
             sets.push(format!("source.seconds={s}"));
@@ -552,24 +548,18 @@ pub fn cmd_record(a: RecordArgs) -> Result<()> {
             trim: mimic::source::Trim::default(),
             fps: None,
         },
-        None => {
-            // A missing camera is an error before the countdown.
-            if !std::path::Path::new(&a.device).exists() {
-                return Err(mimic::camera::CameraError::NotFound(a.device.clone().into()).into());
+        None => SourceSpec::Camera(mimic::camera::CameraRequest {
+            device: a.device.clone().into(),
+            width: a.size.width,
+            height: a.size.height,
+            fps: a.fps,
+            format: match a.format {
+                PixelFormat::Auto => "auto",
+                PixelFormat::Yuyv => "yuyv",
+                PixelFormat::Mjpeg => "mjpeg",
             }
-            SourceSpec::Camera(mimic::camera::CameraRequest {
-                device: a.device.clone().into(),
-                width: a.size.width,
-                height: a.size.height,
-                fps: a.fps,
-                format: match a.format {
-                    PixelFormat::Auto => "auto",
-                    PixelFormat::Yuyv => "yuyv",
-                    PixelFormat::Mjpeg => "mjpeg",
-                }
-                .into(),
-            })
-        }
+            .into(),
+        }),
     };
     for k in (1..=a.countdown).rev() {
         eprint!("recording in {k}... ");

@@ -680,7 +680,8 @@ pub fn run_node(
                     Ok(())
                 },
             )?;
-            if !complete {
+            // A source stopped by Ctrl-C ends its stream early too.
+            if !complete || opts.stopped() {
                 // Never write a plan of half a clip.
                 return Err(RunError::Stopped(node.id.clone()));
             }

@@ -440,7 +440,11 @@ pub fn run_processes(
             break;
         }
     }
-    phase(None);
+    // Each node counts in its own process: the status line says what runs.
+    phase(Some(format!(
+        "running: {} node processes (Ctrl-C stops them)",
+        nodes.len()
+    )));
     let is_sink = |id: &str| p.node(id).is_some_and(|n| n.kind.output().is_none());
     let outcome = loop {
         if stopping(&opts.stop) {
