@@ -290,6 +290,17 @@ fn main() -> ExitCode {
     };
     cli::term::init(cli.verbose, cli.quiet);
     quiet_opencv_logs();
+    // A node of processes mode is stopped by its supervisor's SIGTERM as
+    // its normal end: its status is its own outcome, not "interrupted".
+    if let Command::Node(a) = cli.command {
+        return match cli::engine::cmd_node(a) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("mimic: error: {}", cli::exit::one_line(&e));
+                ExitCode::FAILURE
+            }
+        };
+    }
     let command = cli.command;
     cli::exit::finish(std::panic::catch_unwind(std::panic::AssertUnwindSafe(
         || dispatch(command),

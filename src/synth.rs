@@ -2682,6 +2682,7 @@ mod tests {
         let missing = dir.0.join("no/such/dir/clip.mp4");
         write_demo(&c, &missing).unwrap();
         assert!(missing.is_file());
+        fs::remove_dir_all(dir.0.join("no")).unwrap();
         // A "directory" that is a file (unwritable even for root).
         fs::write(dir.0.join("plain"), b"x").unwrap();
         let e = write_demo(&c, &dir.0.join("plain/clip.mp4")).unwrap_err();

@@ -208,7 +208,8 @@ fn leftovers_of_dead_runs_are_removed_and_never_block() {
     );
     child.signal(libc::SIGINT);
     let o = child.wait(Duration::from_secs(20));
-    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(o.status.code(), Some(130), "{}", stderr(&o));
+    assert_eq!(stderr(&o), "mimic: interrupted\n");
     assert_eq!(leftovers(&s.0), [".r.old"]);
     assert!(s.path("live/trajectory.csv").is_file());
 }

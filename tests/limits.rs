@@ -310,7 +310,9 @@ fn replay_serial_refuses_a_plan_slowed_beyond_four_times_unless_forced() {
         .replace("max_accel_deg_s2 = 3000.0", "max_accel_deg_s2 = 30.0");
     assert_ne!(slow, mimic::arm::DEFAULT_ARM_TOML);
     std::fs::write(s.path("slow.toml"), &slow).expect("arm file");
-    let port = "/nonexistent/ttyACM9";
+    // A port that exists (replay checks that before any work) but is no
+    // serial device: opening it fails, which shows whether it was opened.
+    let port = "/dev/null";
     let args = |force: bool| {
         let mut v = vec![
             "replay",
@@ -345,7 +347,7 @@ fn replay_serial_refuses_a_plan_slowed_beyond_four_times_unless_forced() {
     );
     assert!(c.factor > 4.0, "{}", c.factor);
     assert!(common::stdout(&o).contains("replay --serial needs --force"));
-    // With --force it goes on to the port (which does not exist here).
+    // With --force it goes on to the port (which is no serial device here).
     let o = common::mimic(&s.0, &args(true));
     let err = common::stderr(&o);
     assert!(

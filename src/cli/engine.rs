@@ -272,7 +272,15 @@ pub fn cmd_run(a: RunArgs) -> Result<()> {
     let status = Arc::new(LiveStatus::default());
     let r = {
         let _line = live_status_line("run", status.clone());
-        run_pipeline(&a.pipeline, &sets, a.mode, Some(status))?
+        run_pipeline(&a.pipeline, &sets, a.mode, Some(status)).map_err(|e| match e
+            .downcast::<runtime::RunError>()
+        {
+            Ok(runtime::RunError::Stopped(_)) => {
+                super::exit::Interrupted("stopped before the end".into()).into()
+            }
+            Ok(r) => r.into(),
+            Err(e) => e,
+        })?
     };
     print_run(&r);
     if let Some(f) = r.failure() {
