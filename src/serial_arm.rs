@@ -1185,8 +1185,11 @@ impl SerialArm {
     /// Plays `(t_s, pulses)` pairs, `t_s` in seconds from now, each at its
     /// absolute deadline. A frame whose successor is already due is skipped
     /// rather than sent late (after an outage the arm rejoins the schedule
-    /// instead of rushing through the backlog). Stops early, without error,
-    /// when `cancel` becomes true.
+    /// instead of rushing through the backlog). Every frame lasts until its
+    /// successor is due, and the last one as long as the one before it: what
+    /// comes next (a move to rest, the next lap) starts from the movement's
+    /// end, not from wherever the servos were on their way to it. Stops
+    /// early, without error, when `cancel` becomes true.
     pub fn send_paced<I>(
         &mut self,
         frames: I,
@@ -1197,10 +1200,13 @@ impl SerialArm {
     {
         let start = Instant::now();
         let mut it = frames.into_iter().peekable();
+        let mut last: Option<(f64, f64)> = None;
         while let Some((t_s, pulses)) = it.next() {
             if cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
-                break;
+                return Ok(());
             }
+            let lasts = last.map_or(0.0, |(_, prev)| t_s - prev);
+            last = Some((t_s + lasts.max(0.0), t_s));
             let deadline = at_offset(start, t_s);
             if let Some(&(t_next, _)) = it.peek() {
                 let next = at_offset(start, t_next);
@@ -1216,9 +1222,13 @@ impl SerialArm {
             // Asleep in short naps, so that a cancel stops the sending
             // within one nap even between frames far apart.
             if !sleep_until(deadline, cancel) {
-                break;
+                return Ok(());
             }
             self.send_at(deadline, pulses)?;
+        }
+        if let Some((end, _)) = last {
+            sleep_until(at_offset(start, end), cancel);
+            self.poll();
         }
         Ok(())
     }
