@@ -13,7 +13,8 @@
 //! | 7 servo commands | [`servo`] |
 //!
 //! [`arm`] reads the arm file, [`replay`] runs the batch job, [`trajectory`],
-//! [`figures`], [`render`] and [`output`] write its results.
+//! [`figures`], [`render`] and [`output`] write its results; [`view`] shows a
+//! live run in a web page.
 
 pub mod affinity;
 pub mod arm;
@@ -49,4 +50,5 @@ pub mod synth;
 pub mod timing;
 pub mod trajectory;
 pub mod transport;
+pub mod view;
 pub mod workspace;

@@ -99,6 +99,116 @@ fn draw_hand(
     Ok(())
 }
 
+/// What the overlay shows on one camera frame (the overlay video's left
+/// half, and the live view's image).
+pub struct FrameOverlay<'a> {
+    /// The smooth path so far, oldest first, pixels.
+    pub trail: &'a [[f64; 2]],
+    /// Draw the trail fading out towards its oldest point (the live view's
+    /// last seconds) rather than as one line (the whole path).
+    pub fade: bool,
+    /// Recent detections the outlier filter rejected: red crosses.
+    pub rejected: &'a [[f64; 2]],
+    /// This frame's raw detection and whether it was kept (a green ring)
+    /// or rejected (a red cross).
+    pub raw: Option<([f64; 2], bool)>,
+    pub landmarks: Option<&'a [[f32; 3]; crate::trajectory::LANDMARKS]>,
+    /// The current smooth point: a blue dot.
+    pub smooth: Option<[f64; 2]>,
+}
+
+fn cross(canvas: &mut Mat, c: Point, thick: i32) -> opencv::Result<()> {
+    let s = 16 * 4 * thick;
+    for (a, b) in [((-s, -s), (s, s)), ((-s, s), (s, -s))] {
+        imgproc::line(
+            canvas,
+            Point::new(c.x + a.0, c.y + a.1),
+            Point::new(c.x + b.0, c.y + b.1),
+            colour::red(),
+            thick,
+            imgproc::LINE_AA,
+            4,
+        )?;
+    }
+    Ok(())
+}
+
+/// Draws `o` onto a camera frame; `thick` is the line width in pixels.
+pub fn draw_frame_overlay(canvas: &mut Mat, o: &FrameOverlay, thick: i32) -> opencv::Result<()> {
+    if o.trail.len() >= 2 {
+        if o.fade {
+            // Thin and pale at the oldest point, full width and colour at the newest.
+            let n = o.trail.len() as f64;
+            let blue = colour::blue();
+            for (i, w) in o.trail.windows(2).enumerate() {
+                let t = (i + 1) as f64 / n;
+                let c = Scalar::new(
+                    blue[0] * t + 255.0 * (1.0 - t),
+                    blue[1] * t + 255.0 * (1.0 - t),
+                    blue[2] * t + 255.0 * (1.0 - t),
+                    0.0,
+                );
+                let width = ((thick as f64) * t).round().max(1.0) as i32;
+                imgproc::line(
+                    canvas,
+                    p(w[0][0], w[0][1]),
+                    p(w[1][0], w[1][1]),
+                    c,
+                    width,
+                    imgproc::LINE_AA,
+                    4,
+                )?;
+            }
+        } else {
+            let mut all = core::Vector::<core::Vector<Point>>::new();
+            all.push(o.trail.iter().map(|s| p(s[0], s[1])).collect());
+            imgproc::polylines(
+                canvas,
+                &all,
+                false,
+                colour::blue(),
+                thick,
+                imgproc::LINE_AA,
+                4,
+            )?;
+        }
+    }
+    if let Some(lm) = o.landmarks {
+        draw_hand(canvas, lm, thick)?;
+    }
+    for r in o.rejected {
+        cross(canvas, p(r[0], r[1]), (thick / 2).max(1))?;
+    }
+    if let Some((raw, kept)) = o.raw {
+        let c = p(raw[0], raw[1]);
+        if kept {
+            imgproc::circle(
+                canvas,
+                c,
+                16 * 3 * thick,
+                Scalar::new(60.0, 200.0, 60.0, 0.0),
+                thick,
+                imgproc::LINE_AA,
+                4,
+            )?;
+        } else {
+            cross(canvas, c, thick)?;
+        }
+    }
+    if let Some(s) = o.smooth {
+        imgproc::circle(
+            canvas,
+            p(s[0], s[1]),
+            16 * 2 * thick,
+            colour::blue(),
+            -1,
+            imgproc::LINE_AA,
+            4,
+        )?;
+    }
+    Ok(())
+}
+
 /// Renders `out` (mp4) from the video and its trajectory rows.
 pub fn render_overlay(
     video: &Path,
@@ -142,7 +252,7 @@ pub fn render_overlay(
     let mut frame = Mat::default();
     let mut canvas = Mat::default();
     let mut row_i = 0usize;
-    let mut smooth_px: Vec<Point> = Vec::with_capacity(rows.len());
+    let mut smooth_path: Vec<[f64; 2]> = Vec::with_capacity(rows.len());
     let mut executed: Vec<[f64; 2]> = Vec::with_capacity(rows.len());
     let thick = (h / 240).max(2);
     while let Some(meta) = src.read(&mut frame)? {
@@ -159,62 +269,20 @@ pub fn render_overlay(
             frame.copy_to(&mut left)?;
         }
         if let Some(s) = row.smooth {
-            smooth_px.push(p(s[0], s[1]));
+            smooth_path.push(s);
         }
-        if smooth_px.len() >= 2 {
-            let mut all = core::Vector::<core::Vector<Point>>::new();
-            all.push(smooth_px.iter().copied().collect());
-            imgproc::polylines(
-                &mut canvas,
-                &all,
-                false,
-                colour::blue(),
-                thick,
-                imgproc::LINE_AA,
-                4,
-            )?;
-        }
-        if let Some(lm) = &row.landmarks {
-            draw_hand(&mut canvas, lm, thick)?;
-        }
-        if let Some(raw) = row.raw {
-            let c = p(raw[0], raw[1]);
-            if row.kept {
-                imgproc::circle(
-                    &mut canvas,
-                    c,
-                    16 * 3 * thick,
-                    Scalar::new(60.0, 200.0, 60.0, 0.0),
-                    thick,
-                    imgproc::LINE_AA,
-                    4,
-                )?;
-            } else {
-                let s = 16 * 4 * thick;
-                for (a, b) in [((-s, -s), (s, s)), ((-s, s), (s, -s))] {
-                    imgproc::line(
-                        &mut canvas,
-                        Point::new(c.x + a.0, c.y + a.1),
-                        Point::new(c.x + b.0, c.y + b.1),
-                        colour::red(),
-                        thick,
-                        imgproc::LINE_AA,
-                        4,
-                    )?;
-                }
-            }
-        }
-        if let Some(s) = row.smooth {
-            imgproc::circle(
-                &mut canvas,
-                p(s[0], s[1]),
-                16 * 2 * thick,
-                colour::blue(),
-                -1,
-                imgproc::LINE_AA,
-                4,
-            )?;
-        }
+        draw_frame_overlay(
+            &mut canvas,
+            &FrameOverlay {
+                trail: &smooth_path,
+                fade: false,
+                rejected: &[],
+                raw: row.raw.map(|r| (r, row.kept)),
+                landmarks: row.landmarks.as_ref(),
+                smooth: row.smooth,
+            },
+            thick,
+        )?;
         if let (Some(deg), Some(fk)) = (row.theta_deg, row.fk) {
             executed.push(fk);
             chart.line(&mut canvas, &executed, colour::red(), 2)?;

@@ -104,7 +104,7 @@ fn parse_rates(rates: &[String]) -> Result<Vec<f64>> {
 
 /// The id of the pipeline's one source and the id of its latency sink.
 fn ends(p: &Pipeline) -> Result<(String, String)> {
-    let sources: Vec<_> = p.nodes.iter().filter(|n| n.input.is_none()).collect();
+    let sources: Vec<_> = p.nodes.iter().filter(|n| n.inputs.is_empty()).collect();
     let [source] = sources.as_slice() else {
         bail!(
             "{}: bench needs a pipeline with one source, this one has {}",

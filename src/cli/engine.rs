@@ -47,6 +47,9 @@ pub struct RunArgs {
     /// Arm file for the whole pipeline: workspace map, IK and serial (default: the built-in arm)
     #[arg(long)]
     pub arm: Option<PathBuf>,
+    /// Serve a live view of the run as a web page on ADDR (default 127.0.0.1:8080)
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = DEFAULT_VIEW)]
+    pub view: Option<String>,
     #[command(flatten)]
     pub detector: DetectorArgs,
     /// Override one node setting: NODE.KEY=VALUE (repeatable)
@@ -189,7 +192,7 @@ pub fn run_tuned(spec: &str, sets: &[String], tuning: &Tuning) -> Result<Ran> {
         reports
             .iter()
             .map(|r| {
-                let s = if r.kind.output().is_none() {
+                let s = if r.kind.ends_run() {
                     sink.as_ref()
                 } else {
                     None
@@ -254,6 +257,7 @@ pub fn print_run(r: &Ran) {
 
 pub fn cmd_run(a: RunArgs) -> Result<()> {
     let mut sets: Vec<String> = arm_set(a.arm.as_deref())?.into_iter().collect();
+    sets.extend(view_set(a.view.as_deref())?);
     sets.extend(a.sets.iter().cloned());
     let sets = with_detector(&a.pipeline, sets, &a.detector)?;
     let r = run_pipeline(&a.pipeline, &sets, a.mode)?;
@@ -338,6 +342,9 @@ pub struct MirrorArgs {
     /// Arm file for the whole pipeline: workspace map, IK and serial (default: the built-in arm)
     #[arg(long)]
     pub arm: Option<PathBuf>,
+    /// Serve a live view of the run as a web page on ADDR (default 127.0.0.1:8080)
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = DEFAULT_VIEW)]
+    pub view: Option<String>,
     #[command(flatten)]
     pub detector: DetectorArgs,
     /// Override one node setting of pipelines/mirror.toml (repeatable)
@@ -369,6 +376,7 @@ pub fn cmd_mirror(a: MirrorArgs) -> Result<()> {
 
 fn mirror_with(spec: &str, mut sets: Vec<String>, a: &MirrorArgs) -> Result<()> {
     sets.extend(arm_set(a.arm.as_deref())?);
+    sets.extend(view_set(a.view.as_deref())?);
     if let Some(port) = &a.serial {
         sets.push(format!("serial.port={}", toml_str(port)));
         sets.push(format!("serial.baud={}", a.baud));
@@ -396,6 +404,41 @@ fn mirror_with(spec: &str, mut sets: Vec<String>, a: &MirrorArgs) -> Result<()> 
 }
 
 use mimic::pipeline::builtin::toml_str;
+
+/// Where `--view` without an address serves.
+pub const DEFAULT_VIEW: &str = "127.0.0.1:8080";
+
+/// `--view ADDR` as the override that attaches a view node
+/// (`view.addr=…`). The address is checked and bound once now, so a bad
+/// address or a port in use is an error before anything starts.
+pub fn view_set(view: Option<&str>) -> Result<Option<String>> {
+    let Some(addr) = view else { return Ok(None) };
+    let parsed: std::net::SocketAddr = addr.parse().map_err(|_| {
+        anyhow::anyhow!("--view {addr:?} is not an address and port like {DEFAULT_VIEW}")
+    })?;
+    let probe = std::net::TcpListener::bind(parsed).map_err(|e| {
+        let hint = match e.kind() {
+            std::io::ErrorKind::AddrInUse => {
+                " (another program, or another mimic --view, uses that port: pass --view HOST:PORT)"
+            }
+            std::io::ErrorKind::AddrNotAvailable => {
+                " (no interface of this machine has that address)"
+            }
+            _ => "",
+        };
+        anyhow::anyhow!("--view {parsed}: cannot listen: {e}{hint}")
+    })?;
+    drop(probe);
+    if mimic::view::is_exposed(&parsed) {
+        eprintln!("mimic: warning: --view {parsed} is reachable from the network: anyone who can reach it sees the camera");
+    }
+    eprintln!("mimic: live view on http://{parsed}/");
+    Ok(Some(format!(
+        "{}.addr={}",
+        mimic::pipeline::config::VIEW_NODE,
+        toml_str(addr)
+    )))
+}
 
 /// `--arm FILE` as the pipeline-wide override (`arm.file=…`).
 pub fn arm_set(arm: Option<&std::path::Path>) -> Result<Option<String>> {

@@ -26,12 +26,13 @@
 //! node.stage=KIND` replaces a node's stage, e.g. the camera of a live
 //! pipeline by a file source with the same output.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
 use super::stages::{StageConfig, StageKind};
+use crate::msg::MessageType;
 
 /// How nodes run.
 #[derive(Clone, Copy, Debug, Deserialize, PartialEq, Eq, Hash)]
@@ -117,12 +118,26 @@ fn default_transport() -> TransportKind {
 struct NodeSpec {
     id: String,
     stage: String,
+    /// `"node.output"` strings, or `{ from = "node.output", queue = "…" }`
+    /// tables (read by hand: serde's untagged enums give no useful errors).
     #[serde(default)]
-    inputs: Vec<String>,
+    inputs: Vec<toml::Value>,
     queue: Option<Queue>,
     mode: Option<Mode>,
     #[serde(default)]
     config: toml::Table,
+}
+
+/// One connection into a node: the output it reads and the queue policy of
+/// this connection (each connection keeps its own; see [`Pipeline::outlets`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Input {
+    /// The upstream node's id.
+    pub node: String,
+    /// The upstream node's output (`frames`, `detections`, …).
+    pub output: String,
+    pub ty: MessageType,
+    pub queue: Queue,
 }
 
 /// One validated node.
@@ -131,10 +146,33 @@ pub struct Node {
     pub id: String,
     pub kind: StageKind,
     pub config: StageConfig,
-    /// The upstream node id, for nodes with an input.
-    pub input: Option<String>,
-    pub queue: Queue,
+    /// Its connections, one per input port used (none for a source).
+    pub inputs: Vec<Input>,
     pub mode: Mode,
+}
+
+impl Node {
+    /// The connection carrying `ty`, if this node has one.
+    pub fn input_of(&self, ty: MessageType) -> Option<&Input> {
+        self.inputs.iter().find(|i| i.ty == ty)
+    }
+}
+
+/// The node id that `--set view.KEY=VALUE` (what `--view ADDR` passes)
+/// attaches to a pipeline without one: a `view` node reading the frame
+/// source, the last detections and the commands, each latest-only.
+pub const VIEW_NODE: &str = "view";
+
+/// One publisher of a node's output: the readers that share a queue policy
+/// share one service (zero-copy for frames); a second policy gets a service
+/// of its own.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Outlet {
+    pub queue: Queue,
+    /// Readers on this service.
+    pub readers: usize,
+    /// Its place among the output's outlets (0: the plain service name).
+    pub index: usize,
 }
 
 /// A validated pipeline, nodes in topological order (sources first).
@@ -282,7 +320,13 @@ impl Pipeline {
                 "\"arm\" is reserved for the pipeline's [arm] table; use another id".into(),
             ));
         }
-        for o in overrides.iter().filter(|o| o.node != ARM_OVERRIDE.0) {
+        // `--set view.…` on a pipeline without a node "view" attaches one.
+        let attach_view = overrides.iter().any(|o| o.node == VIEW_NODE)
+            && !spec.node.iter().any(|n| n.id == VIEW_NODE);
+        for o in overrides
+            .iter()
+            .filter(|o| o.node != ARM_OVERRIDE.0 && !(attach_view && o.node == VIEW_NODE))
+        {
             if !spec.node.iter().any(|n| n.id == o.node) {
                 return Err(ConfigError::Set {
                     assignment: o.text.clone(),
@@ -333,51 +377,62 @@ impl Pipeline {
             {
                 table.insert(o.key.clone(), o.value.clone());
             }
-            if let Some(a) = arm.as_ref().filter(|_| kind.takes_arm()) {
-                if let Some(own) = table.get("arm") {
-                    if own.as_str() != Some(a.as_str()) {
-                        return Err(node_err(
-                            &n.id,
-                            format!(
-                                "arm = {own} differs from the pipeline's [arm] file = {a:?}; name the arm once, in [arm]"
-                            ),
-                        ));
-                    }
-                }
-                table.insert("arm".into(), toml::Value::String(a.clone()));
+            let config =
+                stage_config(kind, table, arm.as_deref()).map_err(|e| node_err(&n.id, e))?;
+            if kind.is_source() && !n.inputs.is_empty() {
+                return Err(node_err(
+                    &n.id,
+                    format!("stage {} is a source and takes no inputs", kind.name()),
+                ));
             }
-            let config = kind
-                .parse_config(table)
-                .map_err(|e| node_err(&n.id, format!("config: {}", one_line(&e))))?;
-            let input = match (kind.input(), n.inputs.as_slice()) {
-                (None, []) => None,
-                (None, _) => {
-                    return Err(node_err(
-                        &n.id,
-                        format!("stage {} is a source and takes no inputs", kind.name()),
-                    ))
+            let default_queue = n.queue.unwrap_or(Queue::Fifo);
+            let mut inputs = Vec::with_capacity(n.inputs.len());
+            for v in &n.inputs {
+                inputs.push(input_spec(v, default_queue).map_err(|e| node_err(&n.id, e))?);
+            }
+            nodes.push((n.id, kind, config, inputs, n.mode.unwrap_or(spec.mode)));
+        }
+        if attach_view {
+            let mut table = toml::Table::new();
+            for o in overrides.iter().filter(|o| o.node == VIEW_NODE) {
+                if o.key == "stage" {
+                    return Err(ConfigError::Set {
+                        assignment: o.text.clone(),
+                        reason: format!("{p} has no node \"view\" to change the stage of; --set view.KEY=VALUE attaches a view node"),
+                    });
                 }
-                (Some(_), [one]) => Some(one.clone()),
-                (Some(t), []) => {
-                    return Err(node_err(
-                        &n.id,
-                        format!("stage {} needs one input carrying {t}", kind.name()),
-                    ))
-                }
-                (Some(_), _) => {
-                    return Err(node_err(
-                        &n.id,
-                        "only one input per node is supported".into(),
-                    ))
-                }
+                table.insert(o.key.clone(), o.value.clone());
+            }
+            let config = stage_config(StageKind::View, table, arm.as_deref())
+                .map_err(|e| node_err(VIEW_NODE, e))?;
+            // What the view reads: the frame source, the last detections
+            // (after the outlier filter: it knows what was rejected) and the
+            // commands, each on a latest-only connection of its own.
+            let last = |ty: MessageType| {
+                nodes
+                    .iter()
+                    .rev()
+                    .find(|n| n.1.output() == Some(ty))
+                    .map(|n| format!("{}.{}", n.0, n.1.output_name()))
             };
+            let frames = nodes
+                .iter()
+                .find(|n| n.1.output() == Some(MessageType::Frame))
+                .map(|n| format!("{}.{}", n.0, n.1.output_name()))
+                .ok_or_else(|| {
+                    node_err(VIEW_NODE, "the pipeline has no frame source to view".into())
+                })?;
+            let inputs = std::iter::once(Some(frames))
+                .chain([last(MessageType::Detection), last(MessageType::Command)])
+                .flatten()
+                .map(|from| (from, Queue::Latest))
+                .collect();
             nodes.push((
-                n.id,
-                kind,
+                VIEW_NODE.to_string(),
+                StageKind::View,
                 config,
-                input,
-                n.queue,
-                n.mode.unwrap_or(spec.mode),
+                inputs,
+                spec.mode,
             ));
         }
 
@@ -400,41 +455,85 @@ impl Pipeline {
             }
         }
 
-        // Resolve inputs and check message types.
+        // Resolve inputs and check message types: each connection finds the
+        // port of its type, one connection per port, every required port
+        // connected.
         let index: HashMap<String, usize> = nodes
             .iter()
             .enumerate()
             .map(|(i, n)| (n.0.clone(), i))
             .collect();
-        let mut upstream: Vec<Option<usize>> = vec![None; nodes.len()];
-        for (i, (id, kind, _, input, _, _)) in nodes.iter().enumerate() {
-            let Some(input) = input else { continue };
-            let (src, out) = input
-                .split_once('.')
-                .ok_or_else(|| node_err(id, format!("input {input:?} must be node.output")))?;
-            let j = *index.get(src).ok_or_else(|| {
-                node_err(id, format!("input {input:?}: there is no node {src:?}"))
-            })?;
-            let src_kind = nodes[j].1;
-            if out != src_kind.output_name() {
-                return Err(node_err(
-                    id,
-                    format!("input {input:?}: node {src:?} ({}) has no output {out:?}; its output is {:?}", src_kind.name(), src_kind.output_name()),
-                ));
+        let mut upstream: Vec<Vec<usize>> = vec![Vec::new(); nodes.len()];
+        let mut resolved: Vec<Vec<Input>> = vec![Vec::new(); nodes.len()];
+        for (i, (id, kind, _, inputs, _)) in nodes.iter().enumerate() {
+            let ports = kind.inputs();
+            let mut used: Vec<Option<&str>> = vec![None; ports.len()];
+            for (input, queue) in inputs {
+                let (src, out) = input
+                    .split_once('.')
+                    .ok_or_else(|| node_err(id, format!("input {input:?} must be node.output")))?;
+                let j = *index.get(src).ok_or_else(|| {
+                    node_err(id, format!("input {input:?}: there is no node {src:?}"))
+                })?;
+                let src_kind = nodes[j].1;
+                if out != src_kind.output_name() {
+                    return Err(node_err(
+                        id,
+                        format!("input {input:?}: node {src:?} ({}) has no output {out:?}; its output is {:?}", src_kind.name(), src_kind.output_name()),
+                    ));
+                }
+                let got = src_kind.output();
+                let Some(k) = ports.iter().position(|p| Some(p.ty) == got) else {
+                    let want: Vec<&str> = ports.iter().map(|p| p.ty.name()).collect();
+                    return Err(node_err(
+                        id,
+                        format!(
+                            "input {input:?} carries {} but stage {} reads {}",
+                            got.map(|t| t.name()).unwrap_or("nothing"),
+                            kind.name(),
+                            want.join(" or ")
+                        ),
+                    ));
+                };
+                if let Some(first) = used[k] {
+                    return Err(node_err(
+                        id,
+                        format!(
+                            "input {input:?}: stage {} reads one {} input, and {first:?} is connected to it already",
+                            kind.name(),
+                            ports[k].ty
+                        ),
+                    ));
+                }
+                used[k] = Some(input.as_str());
+                if j == i {
+                    return Err(graph_err(format!("cycle through nodes {id}")));
+                }
+                upstream[i].push(j);
+                resolved[i].push(Input {
+                    node: src.to_string(),
+                    output: out.to_string(),
+                    ty: ports[k].ty,
+                    queue: *queue,
+                });
             }
-            let (want, got) = (kind.input(), src_kind.output());
-            if want != got {
-                return Err(node_err(
-                    id,
-                    format!(
-                        "input {input:?} carries {} but stage {} reads {}",
-                        got.map(|t| t.name()).unwrap_or("nothing"),
-                        kind.name(),
-                        want.map(|t| t.name()).unwrap_or("nothing")
-                    ),
-                ));
+            for (port, used) in ports.iter().zip(&used) {
+                if port.required && used.is_none() {
+                    return Err(node_err(
+                        id,
+                        if ports.len() == 1 {
+                            format!("stage {} needs one input carrying {}", kind.name(), port.ty)
+                        } else {
+                            format!(
+                                "stage {} needs an input carrying {} (its {} port)",
+                                kind.name(),
+                                port.ty,
+                                port.name
+                            )
+                        },
+                    ));
+                }
             }
-            upstream[i] = Some(j);
         }
 
         // Topological order; a node left over is on a cycle.
@@ -443,7 +542,7 @@ impl Pipeline {
         while order.len() < nodes.len() {
             let before = order.len();
             for i in 0..nodes.len() {
-                if !placed[i] && upstream[i].is_none_or(|j| placed[j]) {
+                if !placed[i] && upstream[i].iter().all(|&j| placed[j]) {
                     placed[i] = true;
                     order.push(i);
                 }
@@ -459,33 +558,16 @@ impl Pipeline {
                 )));
             }
         }
-        // Every output is read by at most one node (one subscriber per queue).
-        let mut readers: BTreeMap<usize, &str> = BTreeMap::new();
-        for (i, u) in upstream.iter().enumerate() {
-            if let Some(j) = u {
-                if let Some(first) = readers.insert(*j, nodes[i].0.as_str()) {
-                    return Err(node_err(
-                        &nodes[i].0,
-                        format!(
-                            "input {}.{} is already read by node {first:?}",
-                            nodes[*j].0,
-                            nodes[*j].1.output_name()
-                        ),
-                    ));
-                }
-            }
-        }
 
-        let mut slots: Vec<Option<_>> = nodes.into_iter().map(Some).collect();
+        let mut slots: Vec<Option<_>> = nodes.into_iter().zip(resolved).map(Some).collect();
         let nodes = order
             .into_iter()
             .filter_map(|i| slots[i].take())
-            .map(|(id, kind, config, input, queue, mode)| Node {
-                input: input.map(|s| s.split_once('.').map(|(a, _)| a.to_string()).unwrap_or(s)),
-                queue: queue.unwrap_or(Queue::Fifo),
+            .map(|((id, kind, config, _, mode), inputs)| Node {
                 id,
                 kind,
                 config,
+                inputs,
                 mode,
             })
             .collect();
@@ -511,9 +593,107 @@ impl Pipeline {
         }
     }
 
-    /// The node reading `id`'s output, if any.
-    pub fn reader_of(&self, id: &str) -> Option<&Node> {
-        self.nodes.iter().find(|n| n.input.as_deref() == Some(id))
+    /// The nodes reading `id`'s output, with their connections, in order.
+    pub fn readers_of<'a>(&'a self, id: &'a str) -> impl Iterator<Item = (&'a Node, &'a Input)> {
+        self.nodes.iter().flat_map(move |n| {
+            n.inputs
+                .iter()
+                .filter(move |i| i.node == id)
+                .map(move |i| (n, i))
+        })
+    }
+
+    /// The publishers of `id`'s output: one per queue policy among its
+    /// readers, in the order they first appear. An output nobody reads has
+    /// one fifo outlet without readers (it publishes into the void, as a
+    /// service without subscribers does).
+    pub fn outlets(&self, id: &str) -> Vec<Outlet> {
+        let mut out: Vec<Outlet> = Vec::new();
+        for (_, input) in self.readers_of(id) {
+            match out.iter_mut().find(|o| o.queue == input.queue) {
+                Some(o) => o.readers += 1,
+                None => out.push(Outlet {
+                    queue: input.queue,
+                    readers: 1,
+                    index: out.len(),
+                }),
+            }
+        }
+        if out.is_empty() {
+            out.push(Outlet {
+                queue: Queue::Fifo,
+                readers: 0,
+                index: 0,
+            });
+        }
+        out
+    }
+
+    /// The outlet a connection reads from.
+    pub fn outlet_of(&self, input: &Input) -> Outlet {
+        let outlets = self.outlets(&input.node);
+        outlets
+            .iter()
+            .copied()
+            .find(|o| o.queue == input.queue)
+            .unwrap_or(outlets[0])
+    }
+}
+
+/// A node's typed configuration from its table, with the pipeline's arm
+/// given to the stages that use one.
+fn stage_config(
+    kind: StageKind,
+    mut table: toml::Table,
+    arm: Option<&str>,
+) -> Result<StageConfig, String> {
+    if let Some(a) = arm.filter(|_| kind.takes_arm()) {
+        if let Some(own) = table.get("arm") {
+            if own.as_str() != Some(a) {
+                return Err(format!(
+                    "arm = {own} differs from the pipeline's [arm] file = {a:?}; name the arm once, in [arm]"
+                ));
+            }
+        }
+        table.insert("arm".into(), toml::Value::String(a.to_string()));
+    }
+    kind.parse_config(table)
+        .map_err(|e| format!("config: {}", one_line(&e)))
+}
+
+/// One entry of a node's `inputs`: `"node.output"` (with the node's
+/// `queue`) or `{ from = "node.output", queue = "latest" }`.
+fn input_spec(v: &toml::Value, default_queue: Queue) -> Result<(String, Queue), String> {
+    match v {
+        toml::Value::String(s) => Ok((s.clone(), default_queue)),
+        toml::Value::Table(t) => {
+            if let Some(k) = t.keys().find(|k| *k != "from" && *k != "queue") {
+                return Err(format!(
+                    "input {}: unknown field `{k}` (an input table has `from` and `queue`)",
+                    toml::Value::Table(t.clone())
+                ));
+            }
+            let from = t
+                .get("from")
+                .and_then(|f| f.as_str())
+                .ok_or_else(|| "an input table needs from = \"node.output\"".to_string())?;
+            let queue = match t.get("queue") {
+                None => default_queue,
+                Some(q) => match q.as_str() {
+                    Some("latest") => Queue::Latest,
+                    Some("fifo") => Queue::Fifo,
+                    _ => {
+                        return Err(format!(
+                            "input {from:?}: queue = {q} is not \"latest\" or \"fifo\""
+                        ))
+                    }
+                },
+            };
+            Ok((from.to_string(), queue))
+        }
+        other => Err(format!(
+            "input {other} must be \"node.output\" or {{ from = \"node.output\", queue = \"latest\" }}"
+        )),
     }
 }
 
@@ -574,9 +754,124 @@ inputs = ["ik.commands"]
             ids,
             ["source", "detect", "outliers", "smooth", "map", "ik", "sink"]
         );
-        assert_eq!(p.node("detect").unwrap().queue, Queue::Latest);
-        assert_eq!(p.node("ik").unwrap().queue, Queue::Fifo);
-        assert_eq!(p.reader_of("ik").unwrap().id, "sink");
+        assert_eq!(p.node("detect").unwrap().inputs[0].queue, Queue::Latest);
+        assert_eq!(p.node("ik").unwrap().inputs[0].queue, Queue::Fifo);
+        let readers: Vec<&str> = p.readers_of("ik").map(|(n, _)| n.id.as_str()).collect();
+        assert_eq!(readers, ["sink"]);
+    }
+
+    const VIEW: &str = r#"
+[[node]]
+id = "view"
+stage = "view"
+inputs = ["source.frames", { from = "ik.commands", queue = "latest" }]
+queue = "latest"
+"#;
+
+    #[test]
+    fn a_node_reads_several_inputs_each_with_its_own_queue() {
+        let text = format!("{GOOD}{VIEW}");
+        let p = Pipeline::parse(&text, Path::new("p.toml"), &[]).unwrap();
+        let view = p.node("view").unwrap();
+        assert_eq!(p.nodes.last().unwrap().id, "view", "after all it reads");
+        let got: Vec<(&str, MessageType, Queue)> = view
+            .inputs
+            .iter()
+            .map(|i| (i.node.as_str(), i.ty, i.queue))
+            .collect();
+        assert_eq!(
+            got,
+            [
+                ("source", MessageType::Frame, Queue::Latest),
+                ("ik", MessageType::Command, Queue::Latest)
+            ]
+        );
+        // ik.commands: the sink's fifo and the view's latest-only are two
+        // outlets; source.frames: detect and view share one (both latest).
+        let o = p.outlets("ik");
+        assert_eq!(o.len(), 2);
+        assert_eq!((o[0].queue, o[0].readers, o[0].index), (Queue::Fifo, 1, 0));
+        assert_eq!(
+            (o[1].queue, o[1].readers, o[1].index),
+            (Queue::Latest, 1, 1)
+        );
+        assert_eq!(p.outlet_of(&view.inputs[1]).index, 1);
+        let o = p.outlets("source");
+        assert_eq!((o.len(), o[0].readers), (1, 2));
+        // An output nobody reads still has its one outlet.
+        assert_eq!(p.outlets("view").len(), 1);
+    }
+
+    #[test]
+    fn bad_multi_input_files_name_node_and_reason() {
+        let with =
+            |inputs: &str| {
+                err(&format!("{GOOD}{}", VIEW.replace(
+            "inputs = [\"source.frames\", { from = \"ik.commands\", queue = \"latest\" }]",
+            inputs,
+        )))
+            };
+        let e = with("inputs = [\"ik.commands\"]");
+        assert!(
+            e.contains("node \"view\": stage view needs an input carrying frame (its frames port)"),
+            "{e}"
+        );
+        let e = with("inputs = [\"source.frames\", \"map.targets\"]");
+        assert!(e.contains("node \"view\": input \"map.targets\" carries arm_point but stage view reads frame or detection or command"), "{e}");
+        let e =
+            with("inputs = [\"source.frames\", \"detect.detections\", \"outliers.detections\"]");
+        assert!(e.contains("node \"view\": input \"outliers.detections\": stage view reads one detection input, and \"detect.detections\" is connected to it already"), "{e}");
+        let e = with("inputs = [{ from = \"source.frames\", queue = \"newest\" }]");
+        assert!(
+            e.contains("node \"view\": input \"source.frames\": queue = \"newest\" is not"),
+            "{e}"
+        );
+        let e = with("inputs = [{ form = \"source.frames\" }]");
+        assert!(
+            e.contains("node \"view\"") && e.contains("unknown field `form`"),
+            "{e}"
+        );
+        let e = with("inputs = [3]");
+        assert!(e.contains("node \"view\": input 3 must be"), "{e}");
+        let e = err(&format!("{GOOD}{VIEW}").replace("[[node]]\nid = \"view\"\nstage = \"view\"", "[[node]]\nid = \"view\"\nstage = \"view\"\n[node.config]\naddr = \"here\"\n[[node]]\nid = \"v2\"\nstage = \"view\""));
+        assert!(e.contains("node \"view\": config: addr = \"here\""), "{e}");
+    }
+
+    #[test]
+    fn set_view_attaches_a_latest_only_view() {
+        let set: Override = "view.addr=127.0.0.1:9000".parse().unwrap();
+        let p = Pipeline::parse(GOOD, Path::new("p.toml"), &[set]).unwrap();
+        let view = p.node("view").unwrap();
+        assert_eq!(view.kind, StageKind::View);
+        let got: Vec<String> = view
+            .inputs
+            .iter()
+            .map(|i| format!("{}.{} {:?}", i.node, i.output, i.queue))
+            .collect();
+        assert_eq!(
+            got,
+            [
+                "source.frames Latest",
+                "outliers.detections Latest",
+                "ik.commands Latest"
+            ]
+        );
+        match &view.config {
+            StageConfig::View(c) => assert_eq!(c.addr, "127.0.0.1:9000"),
+            other => panic!("{other:?}"),
+        }
+        // The other connections are as the file says.
+        assert_eq!(p.node("sink").unwrap().inputs[0].queue, Queue::Fifo);
+        let bad: Override = "view.addr=nowhere".parse().unwrap();
+        let e = Pipeline::parse(GOOD, Path::new("p.toml"), &[bad])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("node \"view\": config: addr = \"nowhere\""),
+            "{e}"
+        );
+        let bad: Override = "view.stage=ik".parse().unwrap();
+        assert!(Pipeline::parse(GOOD, Path::new("p.toml"), &[bad]).is_err());
     }
 
     #[test]

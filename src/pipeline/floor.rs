@@ -45,18 +45,14 @@ fn chain(p: &Pipeline) -> Result<Vec<&Node>, RunError> {
         node: p.name.clone(),
         reason: format!("the single-thread floor needs a linear pipeline: {reason}"),
     };
-    let sources: Vec<&Node> = p.nodes.iter().filter(|n| n.input.is_none()).collect();
+    let sources: Vec<&Node> = p.nodes.iter().filter(|n| n.inputs.is_empty()).collect();
     let [source] = sources.as_slice() else {
         return Err(not_linear(format!("{} sources", sources.len())));
     };
     let mut out = vec![*source];
-    while let Some(next) = p.reader_of(&out[out.len() - 1].id) {
-        let readers = p
-            .nodes
-            .iter()
-            .filter(|n| n.input.as_deref() == Some(out[out.len() - 1].id.as_str()))
-            .count();
-        if readers > 1 {
+    while let Some((next, _)) = p.readers_of(&out[out.len() - 1].id).next() {
+        let readers = p.readers_of(&out[out.len() - 1].id).count();
+        if readers > 1 || next.inputs.len() > 1 {
             return Err(not_linear(format!(
                 "{:?} has {readers} readers",
                 out[out.len() - 1].id

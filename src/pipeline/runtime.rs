@@ -17,16 +17,20 @@ use hdrhistogram::Histogram;
 use opencv::core::Mat;
 use opencv::prelude::*;
 
-use super::config::{Mode, Node, Pipeline, Queue, TransportKind};
+use super::config::{Input, Mode, Node, Outlet, Pipeline, Queue, TransportKind};
 use super::nodes::{DetectNode, IkNode, MapNode, NodeError, OutlierNode, SplineNode};
 use super::sinks::{BatchPlanSink, CommandSink, SinkError};
 use super::stages::{StageConfig, StageKind};
 use crate::affinity::{self, CoreList};
 use crate::live::{self, LiveError, SourceSpec};
-use crate::msg::{ArmPointMsg, CommandMsg, DetectionMsg, FrameHeader, Message, PathPointMsg};
+use crate::msg::{
+    ArmPointMsg, CommandMsg, DetectionMsg, FrameHeader, Message, MessageType, PathPointMsg,
+};
 use crate::replay::Summary;
 use crate::source::Trim;
-use crate::transport::{self, Context, PortOptions, Transport, TransportError};
+use crate::transport::{
+    self, Context, FramePublisher, PortOptions, Publisher, Transport, TransportError,
+};
 
 /// `seq` of the message that ends a stream.
 pub const END_SEQ: u64 = u64::MAX;
@@ -197,13 +201,19 @@ pub fn transport_for(p: &Pipeline) -> Transport {
     }
 }
 
-/// The service of `node`'s output. Services are named after the run's
-/// domain too: two runs in one process (tests, a library user) must not
-/// meet on the same services.
-fn service(p: &Pipeline, run_id: &str, node: &str) -> String {
+/// The service of one outlet of `node`'s output. Services are named after
+/// the run's domain too: two runs in one process (tests, a library user)
+/// must not meet on the same services. The first outlet has the plain
+/// name; a second queue policy on the same output gets a service of its own.
+fn service(p: &Pipeline, run_id: &str, node: &str, outlet: &Outlet) -> String {
     let output = p.node(node).map(|n| n.kind.output_name()).unwrap_or("out");
+    let output = match (outlet.index, outlet.queue) {
+        (0, _) => output.to_string(),
+        (_, Queue::Latest) => format!("{output}-latest"),
+        (_, Queue::Fifo) => format!("{output}-fifo"),
+    };
     let run = format!("{}-{}", p.name, run_id);
-    transport::service_name(&run, node, output)
+    transport::service_name(&run, node, &output)
         .unwrap_or_else(|_| format!("mimic/{run}/{node}.{output}"))
 }
 
@@ -211,22 +221,110 @@ fn service(p: &Pipeline, run_id: &str, node: &str) -> String {
 /// slow frame, small enough that a stalled reader blocks its writer soon.
 const FIFO_DEPTH: usize = 16;
 
-fn policy(q: Queue) -> PortOptions {
-    match q {
-        Queue::Latest => PortOptions::latest(),
-        // A fifo writer waits for ever: in a batch job, a slow reader is normal.
-        Queue::Fifo => PortOptions::fifo(FIFO_DEPTH).with_fifo_timeout(None),
-    }
-}
-
 /// Frames in flight per fifo frame connection: each one is a whole frame of
 /// shared memory per subscriber, so fewer than for small messages.
 const FRAME_FIFO_DEPTH: usize = 4;
 
-fn frame_policy(q: Queue) -> PortOptions {
-    match q {
-        Queue::Latest => PortOptions::latest(),
-        Queue::Fifo => PortOptions::fifo(FRAME_FIFO_DEPTH).with_fifo_timeout(None),
+/// The port settings of an outlet, the same on both ends.
+fn outlet_options(o: &Outlet, ty: MessageType) -> PortOptions {
+    let base = match (o.queue, ty) {
+        (Queue::Latest, _) => PortOptions::latest(),
+        // A fifo writer waits for ever: in a batch job, a slow reader is normal.
+        (Queue::Fifo, MessageType::Frame) => {
+            PortOptions::fifo(FRAME_FIFO_DEPTH).with_fifo_timeout(None)
+        }
+        (Queue::Fifo, _) => PortOptions::fifo(FIFO_DEPTH).with_fifo_timeout(None),
+    };
+    base.with_max_subscribers(o.readers.max(base.max_subscribers))
+}
+
+/// The service and port settings a connection reads from.
+fn input_port(p: &Pipeline, run_id: &str, input: &Input) -> (String, PortOptions) {
+    let o = p.outlet_of(input);
+    (
+        service(p, run_id, &input.node, &o),
+        outlet_options(&o, input.ty),
+    )
+}
+
+/// A node's output: one publisher per outlet, the control path's first
+/// (outlets are in the order of their readers, and a view comes last).
+struct Fanout<T: Message> {
+    pubs: Vec<Publisher<T>>,
+}
+
+impl<T: Message> Fanout<T> {
+    fn open(ctx: &Context, p: &Pipeline, run_id: &str, node: &str) -> Result<Self, TransportError> {
+        let pubs = p
+            .outlets(node)
+            .iter()
+            .map(|o| ctx.publisher::<T>(&service(p, run_id, node, o), &outlet_options(o, T::TYPE)))
+            .collect::<Result<_, _>>()?;
+        Ok(Self { pubs })
+    }
+
+    fn send(&mut self, m: T) -> Result<(), TransportError> {
+        for p in &mut self.pubs {
+            p.send(m)?;
+        }
+        Ok(())
+    }
+}
+
+/// A source's frame output: the first outlet's frames are written in place
+/// (zero-copy); a second queue policy on the same output costs one copy per
+/// frame into its own service.
+struct FrameFanout {
+    first: FramePublisher,
+    more: Vec<FramePublisher>,
+    any_latest: bool,
+}
+
+impl FrameFanout {
+    fn open(
+        ctx: &Context,
+        p: &Pipeline,
+        run_id: &str,
+        node: &str,
+        len: usize,
+    ) -> Result<Self, TransportError> {
+        let outlets = p.outlets(node);
+        let mut pubs = outlets
+            .iter()
+            .map(|o| {
+                ctx.frame_publisher(
+                    &service(p, run_id, node, o),
+                    &outlet_options(o, MessageType::Frame),
+                    len,
+                )
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let first = pubs.remove(0);
+        Ok(Self {
+            first,
+            more: pubs,
+            any_latest: outlets.iter().any(|o| o.queue == Queue::Latest),
+        })
+    }
+
+    fn send(&mut self, mut loan: transport::FrameLoan) -> Result<(), TransportError> {
+        let header = *loan.header();
+        for extra in &mut self.more {
+            extra.send_copy(header, loan.pixels_mut())?;
+        }
+        self.first.send(loan)
+    }
+
+    fn send_end(&mut self) -> Result<(), TransportError> {
+        let end = FrameHeader {
+            seq: END_SEQ,
+            ..FrameHeader::default()
+        };
+        for p in std::iter::once(&mut self.first).chain(self.more.iter_mut()) {
+            let loan = p.loan(end, 0)?;
+            p.send(loan)?;
+        }
+        Ok(())
     }
 }
 
@@ -249,6 +347,11 @@ pub fn run_threads(
             .iter()
             .rev()
             .map(|n| {
+                // A node that failed while starting (a view's port in use)
+                // stops the run before anything upstream starts.
+                if opts.stop.load(Ordering::Acquire) {
+                    return (n.id.clone(), Err(RunError::Stopped(n.id.clone())));
+                }
                 let ready = Arc::new(AtomicBool::new(false));
                 let r2 = ready.clone();
                 let h = std::thread::Builder::new()
@@ -346,20 +449,15 @@ pub fn run_node(
         })?;
     }
     let ctx = Context::in_domain(transport, &node.id, transport::DEFAULT_DOMAIN).map_err(tr)?;
-    let out_opts = policy;
-    // The queue policy belongs to the connection, which the reader declares.
-    let out_queue = p
-        .reader_of(&node.id)
-        .map(|r| r.queue)
-        .unwrap_or(Queue::Fifo);
     let signal_ready = || {
         if let Some(r) = ready {
             r.store(true, Ordering::Release);
         }
     };
     let stopped = || opts.stop.load(Ordering::Acquire);
-    let input_service = node.input.as_deref().map(|i| service(p, &opts.run_id, i));
-    let my_service = service(p, &opts.run_id, &node.id);
+    // The queue policy belongs to the connection, which the reader declares.
+    let first_input = node.inputs.first().map(|i| input_port(p, &opts.run_id, i));
+    let input_service = first_input.as_ref().map(|i| i.0.as_str()).unwrap_or("");
 
     // The closures differ in type per stage, so a macro, not a closure, wraps them.
     macro_rules! run_transform {
@@ -381,9 +479,8 @@ pub fn run_node(
             let info = src.info();
             report.note = src.describe();
             let len = (info.width * info.height * 3) as usize;
-            let mut publisher = ctx
-                .frame_publisher(&my_service, &frame_policy(out_queue), len)
-                .map_err(tr)?;
+            let mut publisher =
+                FrameFanout::open(&ctx, p, &opts.run_id, &node.id, len).map_err(tr)?;
             signal_ready();
             // Readers are started first and poll every POLL; give each a
             // couple of periods to notice this publisher and connect
@@ -403,7 +500,10 @@ pub fn run_node(
             };
             let started = Instant::now();
             while !stopped() && limit.is_none_or(|l| started.elapsed() < l) {
-                let mut loan = publisher.loan(FrameHeader::default(), len).map_err(tr)?;
+                let mut loan = publisher
+                    .first
+                    .loan(FrameHeader::default(), len)
+                    .map_err(tr)?;
                 // Decode/render straight into the loaned buffer: the frame is
                 // written once and never copied between stages.
                 let captured = {
@@ -464,32 +564,18 @@ pub fn run_node(
             }
             // On a latest-only connection the end marker would replace a last
             // frame not yet taken; it comes when the next frame would have.
-            if out_queue == Queue::Latest && !stopped() && info.fps > 0.0 {
+            if publisher.any_latest && !stopped() && info.fps > 0.0 {
                 std::thread::sleep(Duration::from_secs_f64(1.0 / info.fps.max(1.0)));
             }
-            let end = publisher
-                .loan(
-                    FrameHeader {
-                        seq: END_SEQ,
-                        ..FrameHeader::default()
-                    },
-                    0,
-                )
-                .map_err(tr)?;
-            publisher.send(end).map_err(tr)?;
+            publisher.send_end().map_err(tr)?;
             Ok(NodeOutcome { report, sink: None })
         }
         StageConfig::Detect(cfg) => {
             let mut stage = DetectNode::new(cfg).map_err(ne)?;
-            let mut sub = ctx
-                .frame_subscriber(
-                    input_service.as_deref().unwrap_or(""),
-                    &frame_policy(node.queue),
-                )
-                .map_err(tr)?;
-            let mut publisher = ctx
-                .publisher::<DetectionMsg>(&my_service, &out_opts(out_queue))
-                .map_err(tr)?;
+            let in_opts = first_input.as_ref().map(|i| i.1).unwrap_or_default();
+            let mut sub = ctx.frame_subscriber(input_service, &in_opts).map_err(tr)?;
+            let mut publisher =
+                Fanout::<DetectionMsg>::open(&ctx, p, &opts.run_id, &node.id).map_err(tr)?;
             signal_ready();
             loop {
                 let Some(frame) = sub.recv_timeout(POLL).map_err(tr)? else {
@@ -545,18 +631,10 @@ pub fn run_node(
                 sink = sink.with_serial(super::serial_link::LiveLink::open(cfg).map_err(se)?);
             }
             let mut lag = 0u32;
-            consume(
-                node,
-                &ctx,
-                input_service.as_deref().unwrap_or(""),
-                opts,
-                ready,
-                &mut report,
-                |c: CommandMsg| {
-                    lag = (c.frame - c.track.point_frame) as u32;
-                    sink.push(&c).map_err(se)
-                },
-            )?;
+            consume(p, node, &ctx, opts, ready, &mut report, |c: CommandMsg| {
+                lag = (c.frame - c.track.point_frame) as u32;
+                sink.push(&c).map_err(se)
+            })?;
             let mut stats = sink.stats.clone();
             stats.finish();
             let trajectory = sink.finish().map_err(se)?;
@@ -569,6 +647,10 @@ pub fn run_node(
                 }),
             })
         }
+        StageConfig::View(cfg) => {
+            run_view(p, node, &ctx, cfg, opts, ready, &mut report)?;
+            Ok(NodeOutcome { report, sink: None })
+        }
         StageConfig::BatchPlan(cfg) => {
             let se = |source| RunError::Sink {
                 node: node.id.clone(),
@@ -576,9 +658,9 @@ pub fn run_node(
             };
             let mut sink = BatchPlanSink::new(cfg).map_err(se)?;
             let complete = consume(
+                p,
                 node,
                 &ctx,
-                input_service.as_deref().unwrap_or(""),
                 opts,
                 ready,
                 &mut report,
@@ -652,17 +734,13 @@ where
         node: node.id.clone(),
         source,
     };
-    let input = service(p, &opts.run_id, node.input.as_deref().unwrap_or(""));
-    let out_queue = p
-        .reader_of(&node.id)
-        .map(|r| r.queue)
-        .unwrap_or(Queue::Fifo);
-    let mut sub = ctx
-        .subscriber::<I>(&input, &policy(node.queue))
-        .map_err(tr)?;
-    let mut publisher = ctx
-        .publisher::<O>(&service(p, &opts.run_id, &node.id), &policy(out_queue))
-        .map_err(tr)?;
+    let input = node.input_of(I::TYPE).ok_or_else(|| RunError::Other {
+        node: node.id.clone(),
+        reason: format!("no {} input", I::TYPE),
+    })?;
+    let (service, in_opts) = input_port(p, &opts.run_id, input);
+    let mut sub = ctx.subscriber::<I>(&service, &in_opts).map_err(tr)?;
+    let mut publisher = Fanout::<O>::open(ctx, p, &opts.run_id, &node.id).map_err(tr)?;
     if let Some(r) = ready {
         r.store(true, Ordering::Release);
     }
@@ -698,9 +776,9 @@ where
 
 /// The loop of a sink.
 fn consume<I, F>(
+    p: &Pipeline,
     node: &Node,
     ctx: &Context,
-    input: &str,
     opts: &RunOptions,
     ready: Option<&AtomicBool>,
     report: &mut NodeReport,
@@ -714,9 +792,12 @@ where
         node: node.id.clone(),
         source,
     };
-    let mut sub = ctx
-        .subscriber::<I>(input, &policy(node.queue))
-        .map_err(tr)?;
+    let input = node.input_of(I::TYPE).ok_or_else(|| RunError::Other {
+        node: node.id.clone(),
+        reason: format!("no {} input", I::TYPE),
+    })?;
+    let (service, in_opts) = input_port(p, &opts.run_id, input);
+    let mut sub = ctx.subscriber::<I>(&service, &in_opts).map_err(tr)?;
     if let Some(r) = ready {
         r.store(true, Ordering::Release);
     }
@@ -741,6 +822,116 @@ where
     }
     report.dropped = sub.dropped();
     Ok(false)
+}
+
+/// How long the view waits for a message before looking after a frame
+/// left without its command, and at the stop flag.
+const VIEW_POLL: Duration = Duration::from_millis(20);
+
+/// The loop of a view: frames, detections and commands on their own
+/// (latest-only) connections. It waits on the commands when it has them
+/// (each one shows the frame it is for), else on the frames, and takes
+/// whatever else is waiting when it wakes. It ends when every input has.
+fn run_view(
+    p: &Pipeline,
+    node: &Node,
+    ctx: &Context,
+    cfg: &super::stages::ViewConfig,
+    opts: &RunOptions,
+    ready: Option<&AtomicBool>,
+    report: &mut NodeReport,
+) -> Result<(), RunError> {
+    let tr = |source| RunError::Transport {
+        node: node.id.clone(),
+        source,
+    };
+    let ve = |e: crate::view::ViewError| RunError::Other {
+        node: node.id.clone(),
+        reason: e.to_string(),
+    };
+    // Bound first: a port in use fails here, before any frame flows.
+    let mut view = crate::view::ViewNode::start(cfg).map_err(ve)?;
+    let port = |ty| node.input_of(ty).map(|i| input_port(p, &opts.run_id, i));
+    let Some((fs, fo)) = port(MessageType::Frame) else {
+        return Err(RunError::Other {
+            node: node.id.clone(),
+            reason: "no frame input".into(),
+        });
+    };
+    let mut frames = ctx.frame_subscriber(&fs, &fo).map_err(tr)?;
+    let mut dets = match port(MessageType::Detection) {
+        Some((s, o)) => Some(ctx.subscriber::<DetectionMsg>(&s, &o).map_err(tr)?),
+        None => None,
+    };
+    let mut cmds = match port(MessageType::Command) {
+        Some((s, o)) => Some(ctx.subscriber::<CommandMsg>(&s, &o).map_err(tr)?),
+        None => None,
+    };
+    if let Some(r) = ready {
+        r.store(true, Ordering::Release);
+    }
+    // Per input: ended (an input the node does not have has "ended").
+    let (mut f_end, mut d_end, mut c_end) = (false, dets.is_none(), cmds.is_none());
+    let stopped = || opts.stop.load(Ordering::Acquire);
+    while !(f_end && d_end && c_end) && !stopped() {
+        // The message woken for, held until the others are taken.
+        let mut woke_cmd = None;
+        let mut woke_frame = None;
+        match cmds.as_mut().filter(|_| !c_end) {
+            Some(c) => woke_cmd = c.recv_timeout(VIEW_POLL).map_err(tr)?,
+            None if !f_end => woke_frame = frames.recv_timeout(VIEW_POLL).map_err(tr)?,
+            None => std::thread::sleep(VIEW_POLL),
+        }
+        let frame = match woke_frame {
+            Some(f) => Some(f),
+            None if !f_end => frames.try_recv().map_err(tr)?,
+            None => None,
+        };
+        if let Some(f) = frame {
+            let h = *f.header();
+            if h.seq == END_SEQ {
+                f_end = true;
+            } else {
+                report.received += 1;
+                let t0 = Instant::now();
+                view.frame(&h, f.pixels()).map_err(ve)?;
+                report.served(opts.warmup, h.seq, t0.elapsed().as_micros() as u64);
+            }
+        }
+        if let Some(d) = dets.as_mut().filter(|_| !d_end) {
+            while let Some(m) = d.try_recv().map_err(tr)? {
+                if m.is_end() {
+                    d_end = true;
+                    break;
+                }
+                view.detection(&m);
+            }
+        }
+        if let Some(c) = cmds.as_mut() {
+            let mut next = woke_cmd;
+            loop {
+                let Some(m) = next.take() else { break };
+                if m.is_end() {
+                    c_end = true;
+                    break;
+                }
+                view.command(&m).map_err(ve)?;
+                if c_end {
+                    break;
+                }
+                next = c.try_recv().map_err(tr)?;
+            }
+        }
+        view.set_skipped(
+            frames.dropped(),
+            cmds.as_ref().map(|c| c.dropped()).unwrap_or(0),
+        );
+        view.idle().map_err(ve)?;
+    }
+    report.dropped = frames.dropped();
+    report.sent = view.frames_shown();
+    view.finish();
+    Ok(())
 }
 
 /// The live source a source node's config describes.

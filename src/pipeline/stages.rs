@@ -1,7 +1,9 @@
 //! The stage kinds a pipeline may use, their configuration and their ports.
 //!
-//! Each kind has at most one input and one output, each carrying one message
-//! type; the validator connects them by type. The configurations are plain
+//! Each kind has at most one output and any number of input ports
+//! ([`Port`]), each carrying one message type; the validator connects a
+//! node's inputs to its ports by type, one connection per port (the `view`
+//! sink reads frames, detections and commands at once). The configurations are plain
 //! serde structs that reject unknown fields, so a typo in a pipeline file is
 //! an error naming the field instead of a silently ignored setting.
 
@@ -32,9 +34,46 @@ pub enum StageKind {
     Commands,
     /// Sink: stages 3–7 over the whole clip (the batch replay).
     BatchPlan,
+    /// Sink: the live web page (camera with overlay, arm, readouts).
+    View,
 }
 
-const ALL: [StageKind; 10] = [
+/// One input port of a stage kind.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Port {
+    /// What the port is for, in error messages.
+    pub name: &'static str,
+    pub ty: MessageType,
+    /// A node of this kind must connect it.
+    pub required: bool,
+}
+
+const fn port(name: &'static str, ty: MessageType) -> Port {
+    Port {
+        name,
+        ty,
+        required: true,
+    }
+}
+
+const FRAMES: [Port; 1] = [port("frames", MessageType::Frame)];
+const DETECTIONS: [Port; 1] = [port("detections", MessageType::Detection)];
+const POINTS: [Port; 1] = [port("points", MessageType::PathPoint)];
+const TARGETS: [Port; 1] = [port("targets", MessageType::ArmPoint)];
+const COMMANDS: [Port; 1] = [port("commands", MessageType::Command)];
+const VIEW_PORTS: [Port; 3] = [
+    port("frames", MessageType::Frame),
+    Port {
+        required: false,
+        ..port("detections", MessageType::Detection)
+    },
+    Port {
+        required: false,
+        ..port("commands", MessageType::Command)
+    },
+];
+
+const ALL: [StageKind; 11] = [
     StageKind::Camera,
     StageKind::File,
     StageKind::Synthetic,
@@ -45,6 +84,7 @@ const ALL: [StageKind; 10] = [
     StageKind::Ik,
     StageKind::Commands,
     StageKind::BatchPlan,
+    StageKind::View,
 ];
 
 impl std::str::FromStr for StageKind {
@@ -70,20 +110,22 @@ impl StageKind {
             StageKind::Ik => "ik",
             StageKind::Commands => "commands",
             StageKind::BatchPlan => "batch_plan",
+            StageKind::View => "view",
         }
     }
 
-    /// The message type read, or `None` for a source.
-    pub fn input(self) -> Option<MessageType> {
+    /// The input ports (none for a source).
+    pub fn inputs(self) -> &'static [Port] {
         match self {
-            StageKind::Camera | StageKind::File | StageKind::Synthetic => None,
-            StageKind::Detect => Some(MessageType::Frame),
+            StageKind::Camera | StageKind::File | StageKind::Synthetic => &[],
+            StageKind::Detect => &FRAMES,
             StageKind::OutlierOnline | StageKind::SplineOnline | StageKind::BatchPlan => {
-                Some(MessageType::Detection)
+                &DETECTIONS
             }
-            StageKind::WorkspaceMap => Some(MessageType::PathPoint),
-            StageKind::Ik => Some(MessageType::ArmPoint),
-            StageKind::Commands => Some(MessageType::Command),
+            StageKind::WorkspaceMap => &POINTS,
+            StageKind::Ik => &TARGETS,
+            StageKind::Commands => &COMMANDS,
+            StageKind::View => &VIEW_PORTS,
         }
     }
 
@@ -95,7 +137,7 @@ impl StageKind {
             StageKind::SplineOnline => Some(MessageType::PathPoint),
             StageKind::WorkspaceMap => Some(MessageType::ArmPoint),
             StageKind::Ik => Some(MessageType::Command),
-            StageKind::Commands | StageKind::BatchPlan => None,
+            StageKind::Commands | StageKind::BatchPlan | StageKind::View => None,
         }
     }
 
@@ -112,15 +154,26 @@ impl StageKind {
     }
 
     pub fn is_source(self) -> bool {
-        self.input().is_none()
+        self.inputs().is_empty()
+    }
+
+    /// Whether a run's result comes from this sink (the command sink's
+    /// latency and trajectory, the batch plan): the run is over when it is.
+    /// A view is a sink that only watches.
+    pub fn ends_run(self) -> bool {
+        matches!(self, StageKind::Commands | StageKind::BatchPlan)
     }
 
     /// Whether this stage's settings name an arm file (`arm = …`): the map,
-    /// the IK and both sinks. A pipeline gives them one arm (`[arm] file`).
+    /// the IK and the sinks. A pipeline gives them one arm (`[arm] file`).
     pub fn takes_arm(self) -> bool {
         matches!(
             self,
-            StageKind::WorkspaceMap | StageKind::Ik | StageKind::Commands | StageKind::BatchPlan
+            StageKind::WorkspaceMap
+                | StageKind::Ik
+                | StageKind::Commands
+                | StageKind::BatchPlan
+                | StageKind::View
         )
     }
 
@@ -145,6 +198,7 @@ impl StageKind {
             StageKind::Ik => StageConfig::Ik(v.try_into().map_err(e)?),
             StageKind::Commands => StageConfig::Commands(v.try_into().map_err(e)?),
             StageKind::BatchPlan => StageConfig::BatchPlan(v.try_into().map_err(e)?),
+            StageKind::View => StageConfig::View(v.try_into().map_err(e)?),
         })
     }
 }
@@ -162,6 +216,7 @@ pub enum StageConfig {
     Ik(IkConfig),
     Commands(CommandsConfig),
     BatchPlan(BatchPlanConfig),
+    View(ViewConfig),
 }
 
 impl StageConfig {
@@ -173,6 +228,7 @@ impl StageConfig {
             StageConfig::Ik(c) => c.arm.as_deref(),
             StageConfig::Commands(c) => c.arm.as_deref(),
             StageConfig::BatchPlan(c) => c.arm.as_deref(),
+            StageConfig::View(c) => c.arm.as_deref(),
             _ => None,
         }
     }
@@ -269,6 +325,19 @@ impl StageConfig {
                     within("lambda", l, 1e-12, 1e12)?;
                 }
                 one_of("outliers", &c.outliers, &["mean_std", "median_mad"])
+            }
+            StageConfig::View(c) => {
+                if c.addr.parse::<std::net::SocketAddr>().is_err() {
+                    return Err(format!(
+                        "addr = {:?} is not an address and port like 127.0.0.1:8080",
+                        c.addr
+                    ));
+                }
+                within("quality", c.quality, 10, 100)?;
+                within("max_fps", c.max_fps, 1.0, 120.0)?;
+                within("max_width", c.max_width, 64, 7680)?;
+                within("countdown_s", c.countdown_s, 0.0, 3600.0)?;
+                within("window_s", c.window_s, 1.0, 600.0)
             }
         }
     }
@@ -491,6 +560,51 @@ impl Default for BatchPlanConfig {
     }
 }
 
+/// The live view (`mimic mirror --view`): a web page with the camera
+/// image and overlay, the arm and the readouts.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct ViewConfig {
+    /// Address and port to serve the page on; anything but loopback is
+    /// reachable from the network (a warning says so).
+    pub addr: String,
+    /// JPEG quality, 10..=100.
+    pub quality: i32,
+    /// The most frames per second encoded for the page.
+    pub max_fps: f64,
+    /// Frames wider than this are scaled down before encoding, pixels.
+    pub max_width: i32,
+    /// Arm file, for the arm drawing and its workspace.
+    pub arm: Option<String>,
+    /// Recording (`mimic record --view`): seconds of countdown shown before
+    /// the recording indicator; 0 with `recording` false: not a recording.
+    pub countdown_s: f64,
+    /// Show the recording indicator (after the countdown).
+    pub recording: bool,
+    /// Seconds of e2e latency the p50/p99 readouts and the plot cover.
+    pub window_s: f64,
+    /// Stamp each frame's `seq` into its top-left corner as 16 black/white
+    /// blocks, so a page can tell which frame it shows (latency
+    /// measurements of the page itself).
+    pub stamp: bool,
+}
+
+impl Default for ViewConfig {
+    fn default() -> Self {
+        Self {
+            addr: "127.0.0.1:8080".into(),
+            quality: 75,
+            max_fps: 30.0,
+            max_width: 960,
+            arm: None,
+            countdown_s: 0.0,
+            recording: false,
+            window_s: 5.0,
+            stamp: false,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -499,7 +613,12 @@ mod tests {
     fn names_round_trip_and_ports_are_consistent() {
         for k in ALL {
             assert_eq!(k.name().parse::<StageKind>().unwrap(), k);
-            assert_eq!(k.is_source(), k.input().is_none());
+            assert_eq!(k.is_source(), k.inputs().is_empty());
+            // Ports of one kind carry different types: a connection finds its port by type.
+            let ports = k.inputs();
+            for (i, a) in ports.iter().enumerate() {
+                assert!(ports[i + 1..].iter().all(|b| b.ty != a.ty), "{}", k.name());
+            }
             assert_eq!(k.output().is_none(), k.output_name().is_empty());
         }
         assert!("nope"
@@ -544,6 +663,12 @@ mod tests {
         assert!(e.contains("work_size = 0"), "{e}");
         let e = bad(StageKind::Commands, "baud", toml::Value::Integer(0));
         assert!(e.contains("baud = 0"), "{e}");
+        let e = bad(
+            StageKind::View,
+            "addr",
+            toml::Value::String("localhost".into()),
+        );
+        assert!(e.contains("addr = \"localhost\" is not an address"), "{e}");
         let e = bad(StageKind::SplineOnline, "lag", toml::Value::Integer(21));
         assert!(e.contains("lag = 21") && e.contains("0..=20"), "{e}");
     }

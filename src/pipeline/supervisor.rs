@@ -428,7 +428,8 @@ pub fn run_processes(
             break;
         }
     }
-    let is_sink = |id: &str| p.node(id).is_some_and(|n| n.kind.output().is_none());
+    // The run is over when the sink it is for is (a view only watches).
+    let is_sink = |id: &str| p.node(id).is_some_and(|n| n.kind.ends_run());
     let outcome = loop {
         if stopping(&opts.stop) {
             break Ok(());
