@@ -5,11 +5,12 @@
 #   gcc-avr avr-libc                  - the Arduino firmware (firmware/)
 #   simavr libsimavr-dev              - the simulated ATmega328P the firmware runs on in tests
 #   g++ (with make, pkg-config)       - the fake camera the camera tests play (tools/fakecam)
+#   chromium chromium-driver          - the live view's browser tests (tests/view.rs, over WebDriver)
 # then builds the fake camera into target/release, then the learned hand models (tools/models/install.sh: PyPI wheels, checked and
 # converted to ONNX, cached per user; MIMIC_SKIP_MODELS=1 skips that step).
 # Safe to run again; uses sudo when not root.
 set -euo pipefail
-packages=(libopencv-dev opencv-data clang libclang-dev pkg-config make g++ gcc-avr avr-libc simavr libsimavr-dev)
+packages=(libopencv-dev opencv-data clang libclang-dev pkg-config make g++ gcc-avr avr-libc simavr libsimavr-dev chromium chromium-driver)
 missing=()
 for p in "${packages[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

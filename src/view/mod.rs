@@ -34,7 +34,9 @@ use crate::pipeline::stages::ViewConfig;
 pub use server::{Board, Post, ServeError, Server};
 
 /// How long a frame waits for its command before it is shown without it.
-pub const PAIR_WAIT: Duration = Duration::from_millis(100);
+pub const PAIR_WAIT: Duration = Duration::from_millis(250);
+/// Frames waiting for their commands at most (8 frames at 30 fps).
+const MAX_PENDING: usize = 8;
 /// The trail: smooth points of the last this many seconds, fading.
 const TRAIL_S: f64 = 2.0;
 /// Rejected detections stay crossed out this long.
@@ -91,11 +93,14 @@ struct Slot {
 }
 
 impl Slot {
-    fn put(&self, job: Job) {
-        if let Ok(mut j) = self.job.lock() {
-            j.0 = Some(job);
-        }
+    /// Puts `job`; the frame of a job it replaces, not yet taken, comes back.
+    fn put(&self, job: Job) -> Option<Mat> {
+        let old = match self.job.lock() {
+            Ok(mut j) => j.0.replace(job).map(|o| o.frame),
+            Err(_) => None,
+        };
         self.ready.notify_one();
+        old
     }
 
     fn stop(&self) {
@@ -128,11 +133,13 @@ pub struct ViewNode {
     slot: Arc<Slot>,
     encoder: Option<std::thread::JoinHandle<()>>,
     started_ns: u64,
-    /// The newest frame not yet shown: its copy, header and arrival time.
-    pending: Option<(Mat, FrameHeader, u64)>,
-    spare: Option<Mat>,
+    /// Frames waiting for their commands: copy, header, arrival time.
+    pending: VecDeque<(Mat, FrameHeader, u64)>,
+    /// Frame buffers to copy into again.
+    spare: Vec<Mat>,
     last_job_ns: u64,
-    det: Option<DetectionMsg>,
+    /// The last few detections (one of them is the shown frame's).
+    dets: VecDeque<DetectionMsg>,
     cmd: Option<CommandMsg>,
     trail: VecDeque<(u64, [f64; 2])>,
     rejected: VecDeque<(u64, [f64; 2])>,
@@ -204,10 +211,10 @@ impl ViewNode {
             slot,
             encoder: Some(encoder),
             started_ns: monotonic_ns(),
-            pending: None,
-            spare: None,
+            pending: VecDeque::new(),
+            spare: Vec::new(),
             last_job_ns: 0,
-            det: None,
+            dets: VecDeque::new(),
             cmd: None,
             trail: VecDeque::new(),
             rejected: VecDeque::new(),
@@ -253,18 +260,14 @@ impl ViewNode {
         now.saturating_sub(self.last_job_ns) >= period.as_nanos() as u64
     }
 
-    /// A frame: kept (copied) until its command comes.
+    /// A frame: kept (copied) until its command comes, or [`PAIR_WAIT`]
+    /// passes. While no page is open only frames that would be shown are copied.
     pub fn frame(&mut self, h: &FrameHeader, pixels: &[u8]) -> Result<(), ViewError> {
         let now = monotonic_ns();
         self.frames_seen.push_back((h.capture_ns, h.seq));
         trim_front(&mut self.frames_seen, now, 2.0, |f| f.0);
-        // The frame before, never paired with a command: shown alone.
-        if let Some((_, ph, at)) = &self.pending {
-            if now.saturating_sub(*at) >= PAIR_WAIT.as_nanos() as u64 || ph.seq < h.seq {
-                self.flush_pending(now, true)?;
-            }
-        }
-        if !self.due(now) {
+        self.expire(now)?;
+        if self.viewers() == 0 && !self.due(now) {
             return Ok(());
         }
         let bad = |reason: String| ViewError::BadFrame {
@@ -288,7 +291,13 @@ impl ViewNode {
                 h.stride
             )));
         }
-        let mut m = match self.spare.take() {
+        // The oldest waiting frame makes room (its command is very late).
+        if self.pending.len() >= MAX_PENDING {
+            if let Some((old, _, _)) = self.pending.pop_front() {
+                self.spare.push(old);
+            }
+        }
+        let mut m = match self.spare.pop() {
             Some(m) if m.cols() == h.width as i32 && m.rows() == h.height as i32 => m,
             _ => Mat::new_rows_cols_with_default(
                 h.height as i32,
@@ -303,12 +312,10 @@ impl ViewNode {
                 dst[y * row..(y + 1) * row].copy_from_slice(&pixels[y * stride..y * stride + row]);
             }
         }
-        if let Some((old, _, _)) = self.pending.replace((m, *h, now)) {
-            self.spare = Some(old);
-        }
+        self.pending.push_back((m, *h, now));
         // Its command may have come first (a frame the view took late).
-        if self.cmd.is_some_and(|c| c.seq == h.seq) {
-            self.flush_pending(now, false)?;
+        if let Some(c) = self.cmd.filter(|c| c.seq == h.seq) {
+            self.pair(now, c.seq)?;
         }
         Ok(())
     }
@@ -320,7 +327,10 @@ impl ViewNode {
             self.rejected.push_back((d.capture_ns, [d.x_px, d.y_px]));
         }
         trim_front(&mut self.rejected, now, REJECTED_S, |r| r.0);
-        self.det = Some(*d);
+        self.dets.push_back(*d);
+        while self.dets.len() > MAX_PENDING + 2 {
+            self.dets.pop_front();
+        }
     }
 
     /// A command: its latency is measured now, and the frame it is for is shown.
@@ -340,58 +350,104 @@ impl ViewNode {
             .push_back((c.capture_ns, [t.smooth_x_px, t.smooth_y_px]));
         trim_front(&mut self.trail, now, TRAIL_S, |p| p.0);
         self.cmd = Some(*c);
-        if self.pending.as_ref().is_some_and(|p| p.1.seq <= c.seq) {
-            self.flush_pending(now, false)?;
-        }
-        Ok(())
+        self.pair(now, c.seq)
     }
 
-    /// Called when no message came for a while: a frame left waiting for
-    /// a command that will not come (dropped upstream) is shown alone.
+    /// Called when no message came for a while: frames left waiting for a
+    /// command that did not come (dropped upstream) are shown alone.
     pub fn idle(&mut self) -> Result<(), ViewError> {
-        let now = monotonic_ns();
-        if self
-            .pending
-            .as_ref()
-            .is_some_and(|p| now.saturating_sub(p.2) >= PAIR_WAIT.as_nanos() as u64)
-        {
-            self.flush_pending(now, true)?;
-        }
-        Ok(())
+        self.expire(monotonic_ns())
     }
 
-    fn flush_pending(&mut self, now: u64, alone: bool) -> Result<(), ViewError> {
-        let Some((frame, h, _)) = self.pending.take() else {
+    /// Shows the frame the command for `seq` is for, if it is waiting;
+    /// the frames before it will have no command of their own.
+    fn pair(&mut self, now: u64, seq: u64) -> Result<(), ViewError> {
+        let Some(i) = self.pending.iter().position(|p| p.1.seq == seq) else {
             return Ok(());
         };
-        let state = self.state(now, &h, alone);
-        let c = self.cmd.filter(|c| !alone && c.seq == h.seq);
+        for _ in 0..i {
+            if let Some((m, _, _)) = self.pending.pop_front() {
+                self.spare.push(m);
+            }
+        }
+        match self.pending.pop_front() {
+            Some((m, h, _)) if self.due(now) => self.show(now, m, h, true),
+            Some((m, _, _)) => {
+                self.spare.push(m);
+                Ok(())
+            }
+            None => Ok(()),
+        }
+    }
+
+    /// Frames older than [`PAIR_WAIT`]: the newest of them is shown alone
+    /// (if one is due), the rest go back to the spares.
+    fn expire(&mut self, now: u64) -> Result<(), ViewError> {
+        let wait = PAIR_WAIT.as_nanos() as u64;
+        let old = self
+            .pending
+            .iter()
+            .take_while(|p| now.saturating_sub(p.2) >= wait)
+            .count();
+        if old == 0 {
+            return Ok(());
+        }
+        for _ in 1..old {
+            if let Some((m, _, _)) = self.pending.pop_front() {
+                self.spare.push(m);
+            }
+        }
+        match self.pending.pop_front() {
+            Some((m, h, _)) if self.due(now) => self.show(now, m, h, false),
+            Some((m, _, _)) => {
+                self.spare.push(m);
+                Ok(())
+            }
+            None => Ok(()),
+        }
+    }
+
+    fn show(
+        &mut self,
+        now: u64,
+        frame: Mat,
+        h: FrameHeader,
+        paired: bool,
+    ) -> Result<(), ViewError> {
+        let state = self.state(now, &h, paired);
+        // The detection of this very frame, if it came; else the newest.
+        let det = self
+            .dets
+            .iter()
+            .rev()
+            .find(|d| d.seq == h.seq)
+            .or(self.dets.back())
+            .copied();
+        let c = self.cmd.filter(|c| paired && c.seq == h.seq);
         let overlay = Overlay {
             trail: self.trail.iter().map(|p| p.1).collect(),
             rejected: self.rejected.iter().map(|r| r.1).collect(),
-            raw: self
-                .det
+            raw: det
                 .filter(|d| d.detected != 0)
                 .map(|d| ([d.x_px, d.y_px], d.kept != 0)),
-            landmarks: self
-                .det
-                .filter(|d| d.has_landmarks != 0)
-                .map(|d| d.landmarks),
+            landmarks: det.filter(|d| d.has_landmarks != 0).map(|d| d.landmarks),
             smooth: c.map(|c| [c.track.smooth_x_px, c.track.smooth_y_px]),
         };
         self.last_job_ns = now;
         self.frames_shown += 1;
-        self.slot.put(Job {
+        if let Some(j) = self.slot.put(Job {
             frame,
             seq: h.seq,
             overlay,
             state,
-        });
+        }) {
+            self.spare.push(j);
+        }
         Ok(())
     }
 
     /// The readouts, as the page's `state` message.
-    fn state(&self, now: u64, h: &FrameHeader, alone: bool) -> String {
+    fn state(&self, now: u64, h: &FrameHeader, paired: bool) -> String {
         let mut lat: Vec<u64> = self.latency.iter().map(|l| l.1).collect();
         let recent: Vec<f64> = lat
             .iter()
@@ -422,8 +478,9 @@ impl ViewNode {
             .map(|d| d.as_secs_f64() * 1000.0)
             .unwrap_or(0.0)
             - now.saturating_sub(h.capture_ns) as f64 * 1e-6;
-        let d = self.det;
-        let c = self.cmd.filter(|_| !alone);
+        let d = self.dets.back().copied();
+        // The readouts are the newest command's, whether or not it is this frame's.
+        let c = self.cmd;
         serde_json::json!({
             "type": "state",
             "seq": h.seq,
@@ -440,6 +497,7 @@ impl ViewNode {
             "detector": d.map(|d| DetectionMsg::detector_name(d.detector)),
             "landmarks": d.map(|d| d.has_landmarks != 0),
             "command_seq": c.map(|c| c.seq),
+            "paired": paired,
             "theta_deg": c.map(|c| [c.theta1_deg, c.theta2_deg]),
             "pulse_us": c.map(|c| c.pulse_us),
             "target_m": c.map(|c| [c.track.arm_x_m, c.track.arm_y_m]),
@@ -624,7 +682,9 @@ mod tests {
         assert!(s["latency_ms"]["p50"].as_f64().unwrap() >= 0.0);
         assert_eq!(&post.jpeg[..2], [0xff, 0xd8], "a JPEG");
         // A frame whose command never comes is shown alone, without the
-        // last command's angles pretending to be its own.
+        // last command's smooth point drawn as its own (after the idle
+        // period: no page is open, so frames are shown twice a second).
+        std::thread::sleep(IDLE_PERIOD);
         v.frame(&header(6), &px).unwrap();
         std::thread::sleep(PAIR_WAIT + Duration::from_millis(10));
         v.idle().unwrap();
