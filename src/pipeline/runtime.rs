@@ -873,7 +873,7 @@ fn run_view(
     // Per input: ended (an input the node does not have has "ended").
     let (mut f_end, mut d_end, mut c_end) = (false, dets.is_none(), cmds.is_none());
     let stopped = || opts.stop.load(Ordering::Acquire);
-    while !(f_end && d_end && c_end) && !stopped() {
+    while !(stopped() || f_end && d_end && c_end) {
         // The message woken for, held until the others are taken.
         let mut woke_cmd = None;
         let mut woke_frame = None;
@@ -909,16 +909,12 @@ fn run_view(
         }
         if let Some(c) = cmds.as_mut() {
             let mut next = woke_cmd;
-            loop {
-                let Some(m) = next.take() else { break };
+            while let Some(m) = next.take() {
                 if m.is_end() {
                     c_end = true;
                     break;
                 }
                 view.command(&m).map_err(ve)?;
-                if c_end {
-                    break;
-                }
                 next = c.try_recv().map_err(tr)?;
             }
         }

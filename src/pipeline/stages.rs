@@ -336,7 +336,6 @@ impl StageConfig {
                 within("quality", c.quality, 10, 100)?;
                 within("max_fps", c.max_fps, 1.0, 120.0)?;
                 within("max_width", c.max_width, 64, 7680)?;
-                within("countdown_s", c.countdown_s, 0.0, 3600.0)?;
                 within("window_s", c.window_s, 1.0, 600.0)
             }
         }
@@ -576,11 +575,6 @@ pub struct ViewConfig {
     pub max_width: i32,
     /// Arm file, for the arm drawing and its workspace.
     pub arm: Option<String>,
-    /// Recording (`mimic record --view`): seconds of countdown shown before
-    /// the recording indicator; 0 with `recording` false: not a recording.
-    pub countdown_s: f64,
-    /// Show the recording indicator (after the countdown).
-    pub recording: bool,
     /// Seconds of e2e latency the p50/p99 readouts and the plot cover.
     pub window_s: f64,
     /// Stamp each frame's `seq` into its top-left corner as 16 black/white
@@ -597,8 +591,6 @@ impl Default for ViewConfig {
             max_fps: 30.0,
             max_width: 960,
             arm: None,
-            countdown_s: 0.0,
-            recording: false,
             window_s: 5.0,
             stamp: false,
         }

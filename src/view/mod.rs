@@ -180,8 +180,6 @@ impl ViewNode {
                 "shoulder_deg": [arm.kin.shoulder.min_deg, arm.kin.shoulder.max_deg],
                 "elbow_deg": [arm.kin.elbow.min_deg, arm.kin.elbow.max_deg],
                 "workspace_m": workspace.polygon(),
-                "countdown_s": cfg.countdown_s,
-                "recording": cfg.recording,
                 "window_s": cfg.window_s,
             })
             .to_string(),
@@ -257,7 +255,9 @@ impl ViewNode {
         } else {
             IDLE_PERIOD
         };
-        now.saturating_sub(self.last_job_ns) >= period.as_nanos() as u64
+        // A fifth of a period early still counts: frames of a source at
+        // exactly max_fps arrive with jitter, and each would otherwise miss.
+        now.saturating_sub(self.last_job_ns) >= (period.as_nanos() as u64) * 4 / 5
     }
 
     /// A frame: kept (copied) until its command comes, or [`PAIR_WAIT`]
