@@ -1,8 +1,10 @@
 //! Pipeline files: a declared dataflow of stages, validated before anything runs.
 //!
 //! A pipeline is a TOML file of nodes. Each node names a stage kind, its
-//! stage configuration, the output it reads (`inputs = ["node.output"]`),
-//! the queue policy of that input and optionally its own run mode:
+//! stage configuration, the outputs it reads (`inputs = ["node.output"]`,
+//! one per input port of its stage, matched by message type), the queue
+//! policy of those connections (`queue`, or per input `{ from = "node.output",
+//! queue = "fifo" }`) and optionally its own run mode:
 //!
 //! ```toml
 //! name = "mirror"
@@ -19,12 +21,15 @@
 //!
 //! Every table rejects unknown fields. Validation checks, before any stage
 //! starts, that ids are unique, every input names an existing node's
-//! output, the graph has no cycle, and connected ports carry the same message
-//! type; each error names the file, the node and the reason. `--set
+//! output, the graph has no cycle, each input finds a port of its message
+//! type (one connection per port, every required port connected); each
+//! error names the file, the node and the reason. An output may have many
+//! readers; [`Pipeline::outlets`] groups them by queue policy. `--set
 //! node.key=value` overrides one value of a node's configuration (the value
 //! is read as TOML, or as a string when it is not valid TOML); `--set
 //! node.stage=KIND` replaces a node's stage, e.g. the camera of a live
-//! pipeline by a file source with the same output.
+//! pipeline by a file source with the same output; `--set view.KEY=VALUE`
+//! on a pipeline without a node `view` attaches one ([`VIEW_NODE`]).
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};

@@ -340,6 +340,8 @@ pub fn run_threads(
     opts: &RunOptions,
 ) -> Result<(Vec<NodeReport>, Option<SinkOutcome>), RunError> {
     let transport = opts.transport.unwrap_or_else(|| transport_for(p));
+    let failed = AtomicBool::new(false);
+    let failed = &failed;
     let results = std::thread::scope(|s| {
         // Sinks first, sources last: every subscriber exists before data flows.
         let handles: Vec<_> = p
@@ -348,8 +350,10 @@ pub fn run_threads(
             .rev()
             .map(|n| {
                 // A node that failed while starting (a view's port in use)
-                // stops the run before anything upstream starts.
-                if opts.stop.load(Ordering::Acquire) {
+                // stops the run before anything upstream starts. (A stop
+                // asked for, Ctrl-C, starts them all the same: they end at
+                // once, cleanly.)
+                if failed.load(Ordering::Acquire) {
                     return (n.id.clone(), Err(RunError::Stopped(n.id.clone())));
                 }
                 let ready = Arc::new(AtomicBool::new(false));
@@ -360,6 +364,7 @@ pub fn run_threads(
                         let r = run_node(p, n, transport, opts, Some(&r2));
                         if r.is_err() {
                             // One failed node stops the others instead of leaving them waiting.
+                            failed.store(true, Ordering::Release);
                             opts.stop.store(true, Ordering::Release);
                         }
                         r

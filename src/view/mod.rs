@@ -691,8 +691,12 @@ mod tests {
         let (_, post) = wait_for_post(&v.board, 1);
         let s: serde_json::Value = serde_json::from_str(&post.state).unwrap();
         assert_eq!(
-            (s["seq"].as_u64(), s["theta_deg"].is_null()),
-            (Some(6), true)
+            (s["seq"].as_u64(), s["paired"].as_bool()),
+            (Some(6), Some(false))
+        );
+        assert_eq!(
+            s["command_seq"], 5,
+            "the readouts say which command they show"
         );
     }
 
