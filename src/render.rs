@@ -399,6 +399,58 @@ fn mark(canvas: &mut Mat, at: Point, kept: bool, size: i32, thick: i32) -> openc
     }
 }
 
+/// What the overlay shows on one camera frame: the overlay video's left
+/// half, and the live view's image (`crate::view`), drawn by
+/// [`draw_frame_overlay`].
+pub struct FrameOverlay<'a> {
+    /// The smooth path of the last [`TRAIL_S`] seconds, `(t_s, pixel)`,
+    /// oldest first: a trail coloured by time and fading with age.
+    pub trail: &'a [(f64, Point)],
+    /// The time of this frame (the trail's age is counted from it).
+    pub now: f64,
+    /// The times that map to the two ends of the time colour scale.
+    pub span: (f64, f64),
+    /// Recent detections the outlier filter rejected (×).
+    pub rejected: &'a [[f64; 2]],
+    /// This frame's raw detection and whether it was kept (o) or not (×).
+    pub raw: Option<([f64; 2], bool)>,
+    pub landmarks: Option<&'a [[f32; 3]; crate::trajectory::LANDMARKS]>,
+    /// The current smooth point: a dot in the colour of its time.
+    pub smooth: Option<[f64; 2]>,
+}
+
+/// A trail point in the overlay's pixel convention (4 fractional bits).
+pub fn trail_point(x: f64, y: f64) -> Point {
+    p(x, y)
+}
+
+/// Draws `o` onto a camera frame; `thick` is the line width in pixels.
+pub fn draw_frame_overlay(canvas: &mut Mat, o: &FrameOverlay, thick: i32) -> opencv::Result<()> {
+    if let Some(lm) = o.landmarks {
+        draw_hand(canvas, lm, thick)?;
+    }
+    trail(canvas, o.trail, o.now, o.span, thick, None)?;
+    for r in o.rejected {
+        mark(canvas, p(r[0], r[1]), false, 2 * thick, (thick / 2).max(1))?;
+    }
+    if let Some((raw, kept)) = o.raw {
+        mark(canvas, p(raw[0], raw[1]), kept, 3 * thick, thick)?;
+    }
+    if let Some(s) = o.smooth {
+        let f = (o.now - o.span.0) / (o.span.1 - o.span.0).max(1e-9);
+        imgproc::circle(
+            canvas,
+            p(s[0], s[1]),
+            16 * 2 * thick,
+            sc(style::time_colour(f)),
+            -1,
+            imgproc::LINE_AA,
+            4,
+        )?;
+    }
+    Ok(())
+}
+
 /// The legend of both panels, drawn once into the background.
 fn legend(canvas: &mut Mat, x: i32, y: i32, scale: f64) -> opencv::Result<()> {
     let step = (22.0 * scale / 0.5) as i32;
@@ -565,26 +617,19 @@ pub fn render_overlay(
         if old > 0 {
             smooth_px.drain(..old.saturating_sub(1));
         }
-        if let Some(lm) = &row.landmarks {
-            draw_hand(&mut canvas, lm, thick)?;
-        }
-        trail(&mut canvas, &smooth_px, meta.t_s, span, thick, None)?;
-        if let Some(raw) = row.raw {
-            mark(&mut canvas, p(raw[0], raw[1]), row.kept, 3 * thick, thick)?;
-        }
-        if let Some(s) = row.smooth {
-            imgproc::circle(
-                &mut canvas,
-                p(s[0], s[1]),
-                16 * 2 * thick,
-                sc(style::time_colour(
-                    (row.t_s - span.0) / (span.1 - span.0).max(1e-9),
-                )),
-                -1,
-                imgproc::LINE_AA,
-                4,
-            )?;
-        }
+        draw_frame_overlay(
+            &mut canvas,
+            &FrameOverlay {
+                trail: &smooth_px,
+                now: meta.t_s,
+                span,
+                rejected: &[],
+                raw: row.raw.map(|r| (r, row.kept)),
+                landmarks: row.landmarks.as_ref(),
+                smooth: row.smooth,
+            },
+            thick,
+        )?;
         if let (Some(deg), Some(fk)) = (row.theta_deg, row.fk) {
             executed.push((row.t_s, view.px(fk)));
             let old = executed.partition_point(|q| q.0 < meta.t_s - TRAIL_S);

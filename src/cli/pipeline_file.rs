@@ -54,11 +54,6 @@ fn mode(m: Mode) -> &'static str {
     }
 }
 
-/// The message type on the connection into `n` (its input's output type).
-fn carried(n: &mimic::pipeline::Node) -> &'static str {
-    n.kind.input().map_or("-", |t| t.name())
-}
-
 /// `mimic check`: validate, then the graph as a table.
 pub fn cmd_check(a: CheckArgs) -> Result<()> {
     let p = load(&a.pipeline, &a.sets)?;
@@ -81,30 +76,34 @@ pub fn cmd_check(a: CheckArgs) -> Result<()> {
         "{:<10} {:<15} {:<22} {:<10} {:<7} {:<9} output",
         "node", "stage", "input", "message", "queue", "mode"
     );
+    // One row per connection: a node with several inputs has several rows.
     for n in &p.nodes {
-        let input = n
-            .input
-            .as_deref()
-            .and_then(|i| p.node(i))
-            .map(|u| format!("{}.{}", u.id, u.kind.output_name()))
-            .unwrap_or_else(|| "-".into());
         let output = match n.kind.output() {
             Some(t) => format!("{} ({})", n.kind.output_name(), t.name()),
             None => "- (sink)".into(),
         };
-        println!(
-            "{:<10} {:<15} {:<22} {:<10} {:<7} {:<9} {output}",
-            n.id,
-            n.kind.name(),
-            input,
-            carried(n),
-            if n.input.is_some() {
-                queue(n.queue)
+        let rows: Vec<(String, &str, &str)> = if n.inputs.is_empty() {
+            vec![("-".into(), "-", "-")]
+        } else {
+            n.inputs
+                .iter()
+                .map(|i| {
+                    (
+                        format!("{}.{}", i.node, i.output),
+                        i.ty.name(),
+                        queue(i.queue),
+                    )
+                })
+                .collect()
+        };
+        for (k, (input, message, q)) in rows.iter().enumerate() {
+            let (id, stage, m, out) = if k == 0 {
+                (n.id.as_str(), n.kind.name(), mode(n.mode), output.as_str())
             } else {
-                "-"
-            },
-            mode(n.mode),
-        );
+                ("", "", "", "")
+            };
+            println!("{id:<10} {stage:<15} {input:<22} {message:<10} {q:<7} {m:<9} {out}");
+        }
     }
     Ok(())
 }
@@ -129,12 +128,12 @@ pub fn cmd_graph(a: GraphArgs) -> Result<()> {
                 ));
             }
             for n in &p.nodes {
-                if let Some(u) = &n.input {
+                for i in &n.inputs {
                     out.push_str(&format!(
                         "  {} -> {} [label={}];\n",
-                        dot_id(u),
+                        dot_id(&i.node),
                         dot_id(&n.id),
-                        dot_id(&format!("{}, {}", carried(n), queue(n.queue)))
+                        dot_id(&format!("{}, {}", i.ty.name(), queue(i.queue)))
                     ));
                 }
             }
@@ -154,11 +153,12 @@ pub fn cmd_graph(a: GraphArgs) -> Result<()> {
                 ));
             }
             for n in &p.nodes {
-                if let Some(u) = &n.input {
+                for i in &n.inputs {
                     out.push_str(&format!(
-                        "  {u} -- \"{}, {}\" --> {}\n",
-                        carried(n),
-                        queue(n.queue),
+                        "  {} -- \"{}, {}\" --> {}\n",
+                        i.node,
+                        i.ty.name(),
+                        queue(i.queue),
                         n.id
                     ));
                 }
