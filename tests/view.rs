@@ -698,10 +698,22 @@ fn the_page_in_chromium_follows_the_run() {
             "frame {seq}: the tip is drawn {off_px:.1} px off"
         );
     }
-    let moved = ((tips[0].0["m"][0].as_f64().unwrap() - tips[2].0["m"][0].as_f64().unwrap())
-        .powi(2)
-        + (tips[0].0["m"][1].as_f64().unwrap() - tips[2].0["m"][1].as_f64().unwrap()).powi(2))
-    .sqrt();
+    // The largest distance between the tips drawn at the sampled moments:
+    // on a periodic wave two samples may fall on the same place, all of
+    // them only if the drawing is stuck.
+    let tip = |k: usize| {
+        [
+            tips[k].0["m"][0].as_f64().unwrap(),
+            tips[k].0["m"][1].as_f64().unwrap(),
+        ]
+    };
+    let mut moved = 0.0f64;
+    for a in 0..tips.len() {
+        for b in a + 1..tips.len() {
+            let (p, q) = (tip(a), tip(b));
+            moved = moved.max(((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt());
+        }
+    }
     assert!(moved > 0.002, "the drawn arm did not move ({moved} m)");
 }
 
