@@ -1,4 +1,4 @@
-//! The cost of one hop through `mimic::transport`: publish in one thread,
+//! The cost of one hop through `mimic::engine::transport`: publish in one thread,
 //! receive in another.
 //!
 //! Measured as a ping-pong between the bench thread and an echo thread and
@@ -25,11 +25,11 @@ use std::thread::{self, JoinHandle};
 use std::time::{Duration, Instant};
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
-use mimic::msg::{DetectionMsg, FrameHeader, PixelFormat};
-use mimic::transport::{
+use mimic::engine::transport::{
     service_name, Context, FramePublisher, FrameSubscriber, PortOptions, Publisher, Subscriber,
     Transport, TransportError,
 };
+use mimic::msg::{DetectionMsg, FrameHeader, PixelFormat};
 
 /// Separate from the default domain, so a running pipeline is not disturbed.
 const DOMAIN: &str = "mimic-bench";

@@ -5,7 +5,7 @@
 use criterion::{criterion_group, criterion_main, Criterion};
 use std::hint::black_box;
 
-use mimic::protocol::{Decoder, Frame, Message, Pulses, MAX_WIRE};
+use mimic::arm::protocol::{Decoder, Frame, Message, Pulses, MAX_WIRE};
 
 fn target(seq: u16) -> Frame {
     Frame::new(seq, Message::Target(Pulses::from([1167, 1833])))

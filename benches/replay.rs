@@ -6,11 +6,11 @@
 use std::time::Instant;
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use mimic::pipeline::builtin::{replay, ReplayJob};
+use mimic::engine::builtin::{replay, ReplayJob};
 use mimic::synth::{write_demo, Motion, SynthConfig};
 
 fn replay_720p(c: &mut Criterion) {
-    mimic::source::quiet_opencv_logs();
+    mimic::stages::source::file::quiet_opencv_logs();
     let dir = std::env::temp_dir().join(format!("mimic-bench-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let video = dir.join("wave720.mp4");

@@ -5,12 +5,12 @@
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use mimic::arm::Arm;
-use mimic::detect::{DetectConfig, HandDetector};
-use mimic::online::{FixedLagSmoother, SmootherConfig};
-use mimic::outlier::{LinkDistanceFilter, OnlineLinkFilter, Statistic};
-use mimic::spline::{Lambda, PathSpline};
+use mimic::stages::detect::{DetectConfig, HandDetector};
+use mimic::stages::outlier::{LinkDistanceFilter, OnlineLinkFilter, Statistic};
+use mimic::stages::smooth::fixed_lag::{FixedLagSmoother, SmootherConfig};
+use mimic::stages::smooth::spline::{Lambda, PathSpline};
+use mimic::stages::workspace::{scale_path, Workspace};
 use mimic::synth::{SynthConfig, SynthRenderer};
-use mimic::workspace::{scale_path, Workspace};
 use opencv::core::Mat;
 
 fn path(n: usize) -> (Vec<f64>, Vec<[f64; 2]>) {
@@ -30,7 +30,7 @@ fn path(n: usize) -> (Vec<f64>, Vec<[f64; 2]>) {
 }
 
 fn detection(c: &mut Criterion) {
-    mimic::source::quiet_opencv_logs();
+    mimic::stages::source::file::quiet_opencv_logs();
     let mut g = c.benchmark_group("detect");
     for (w, h) in [(640, 480), (1280, 720), (1920, 1080)] {
         let r = SynthRenderer::new(SynthConfig {

@@ -433,7 +433,7 @@ pub struct RunInfo {
     pub detector: String,
     /// The batch plan's joint timing (absent for live runs and older files).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub joints: Option<crate::replay::JointTimingInfo>,
+    pub joints: Option<crate::plan::JointTimingInfo>,
 }
 
 impl RunInfo {

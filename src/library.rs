@@ -19,7 +19,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::arm::Arm;
-use crate::output::{OutputError, Replace, Staged};
+use crate::output::staged::{OutputError, Replace, Staged};
 
 /// Why the library refused.
 #[derive(Debug, thiserror::Error)]

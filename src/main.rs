@@ -9,13 +9,13 @@ use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
 use mimic::arm::Arm;
-use mimic::outlier::Statistic;
-use mimic::pipeline::builtin::{self, ReplayJob};
-use mimic::replay::{self, PlanConfig, Summary};
-use mimic::source::{quiet_opencv_logs, Trim};
-use mimic::spline::Lambda;
+use mimic::engine::builtin::{self, ReplayJob};
+use mimic::plan::{self, PlanConfig, Summary};
+use mimic::stages::outlier::Statistic;
+use mimic::stages::smooth::spline::Lambda;
+use mimic::stages::source::file::{quiet_opencv_logs, Trim};
+use mimic::stages::workspace::Workspace;
 use mimic::synth::{self, Motion, SynthConfig};
-use mimic::workspace::Workspace;
 
 #[derive(Parser)]
 #[command(
@@ -197,7 +197,7 @@ struct ReplayArgs {
     /// Execute the learned movement on the arm at this serial port
     #[arg(long, env = "MIMIC_SERIAL")]
     serial: Option<String>,
-    #[arg(long, default_value_t = mimic::serial_arm::DEFAULT_BAUD)]
+    #[arg(long, default_value_t = mimic::arm::serial::DEFAULT_BAUD)]
     baud: u32,
     /// With --serial: at the end, hold the last pose instead of returning to the arm file's rest_deg
     #[arg(long, requires = "serial")]
@@ -282,7 +282,7 @@ struct SynthArgs {
 
 fn main() -> ExitCode {
     // Before anything else: from here on the first Ctrl-C is a clean stop.
-    mimic::signals::install();
+    mimic::engine::signals::install();
     cli::exit::quiet_broken_pipe();
     let cli = match Cli::try_parse() {
         Ok(c) => c,
@@ -399,7 +399,7 @@ fn run_replay(
         adopt: o.adopt,
         truth: o.truth,
     };
-    let expected = mimic::source::VideoSource::open(video, trim)
+    let expected = mimic::stages::source::file::VideoSource::open(video, trim)
         .map(|s| s.info().frame_count)
         .unwrap_or(0);
     let (progress, bar) = cli::term::replay_progress(expected);
@@ -409,7 +409,7 @@ fn run_replay(
 }
 
 fn print_summary(s: &Summary) {
-    print!("{}", replay::summary_text(s));
+    print!("{}", plan::summary_text(s));
 }
 
 fn cmd_replay(a: ReplayArgs) -> Result<()> {
@@ -426,7 +426,7 @@ fn cmd_replay(a: ReplayArgs) -> Result<()> {
     };
     // The arm's port is checked before the long work, not after it.
     if let Some(port) = &a.serial {
-        mimic::serial_arm::check_port(port)?;
+        mimic::arm::serial::check_port(port)?;
     }
     let trim = Trim {
         from_s: a.from,
@@ -452,7 +452,7 @@ fn cmd_replay(a: ReplayArgs) -> Result<()> {
     print_summary(&summary);
     if let Some((name, staged)) = saving {
         let arm = Arm::load_or_default(a.plan.arm.as_deref())?;
-        let commands = mimic::playback::commands_of(&summary.plan.rows);
+        let commands = mimic::arm::playback::commands_of(&summary.plan.rows);
         let duration_s = match (commands.first(), commands.last()) {
             (Some(f), Some(l)) => l.t_s - f.t_s,
             _ => 0.0,
@@ -483,13 +483,13 @@ fn cmd_replay(a: ReplayArgs) -> Result<()> {
                  speed and acceleration limits, more than x{} (unrecognisably slow); the plan is in {}, \
                  --force sends it anyway",
                 timing.scaling,
-                replay::PlanTiming::MAX_SEND_FACTOR,
+                plan::PlanTiming::MAX_SEND_FACTOR,
                 summary.out_dir.display()
             );
         }
         // The plan held in memory, through the same playback as `mimic play`.
         let arm = Arm::load_or_default(a.plan.arm.as_deref())?;
-        let commands = mimic::playback::commands_of(&summary.plan.rows);
+        let commands = mimic::arm::playback::commands_of(&summary.plan.rows);
         cli::arm_link::play_on_arm("the replay", &commands, &arm, port, a.baud, 1.0, !a.no_rest)?;
     }
     Ok(())
@@ -516,7 +516,7 @@ fn cmd_demo(a: DemoArgs) -> Result<()> {
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_else(|| "demo".into());
-    let scratch = mimic::output::Scratch::new(parent, &name)
+    let scratch = mimic::output::staged::Scratch::new(parent, &name)
         .with_context(|| format!("cannot write output directory {}", a.out.display()))?;
     let video = scratch.path("demo.mp4");
     println!(
@@ -554,7 +554,7 @@ struct Accuracy {
     raw_rmse_px: f64,
 }
 
-fn accuracy(plan: &replay::Plan, truth: &[synth::TruthRow], w: f64, h: f64) -> Accuracy {
+fn accuracy(plan: &plan::Plan, truth: &[synth::TruthRow], w: f64, h: f64) -> Accuracy {
     let (mut s2, mut ns, mut r2, mut nr) = (0.0, 0usize, 0.0, 0usize);
     for row in &plan.rows {
         let Some(t) = truth.iter().find(|t| t.frame == row.frame) else {

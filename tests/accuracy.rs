@@ -11,8 +11,8 @@
 mod common;
 
 use common::Scratch;
-use mimic::detect::Detector;
-use mimic::pipeline::builtin::{replay, ReplayJob};
+use mimic::engine::builtin::{replay, ReplayJob};
+use mimic::stages::detect::Detector;
 use mimic::synth::{write_demo, Motion, SynthConfig};
 
 struct Case {

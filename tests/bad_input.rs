@@ -278,7 +278,7 @@ fn record_from_a_file_source_writes_a_replayable_video() {
 /// A copy of the installed models in `dir` (links to the real files, a copy
 /// of the manifest), for damaging one file at a time.
 fn model_copy(dir: &Path) -> Option<std::path::PathBuf> {
-    let install = mimic::detect::landmarks::Install::locate().ok()?;
+    let install = mimic::stages::detect::landmarks::Install::locate().ok()?;
     let d = dir.join("models");
     std::fs::create_dir_all(&d).unwrap();
     std::fs::copy(install.dir.join("manifest.toml"), d.join("manifest.toml")).unwrap();
@@ -341,7 +341,9 @@ fn damaged_models_are_named_with_the_fix() {
         println!("skipped: the landmark models are not installed");
         return;
     };
-    let real = mimic::detect::landmarks::Install::locate().unwrap().dir;
+    let real = mimic::stages::detect::landmarks::Install::locate()
+        .unwrap()
+        .dir;
     let palm = "palm_detection_full.onnx";
     let bytes = std::fs::read(real.join(palm)).unwrap();
     let put = |name: &str, data: &[u8]| {
@@ -369,7 +371,7 @@ fn damaged_models_are_named_with_the_fix() {
     assert!(stdout(&o).contains("DAMAGED"), "{}", stdout(&o));
     put(palm, &bytes);
     // The onnxruntime library missing.
-    let lib = mimic::detect::landmarks::models::ORT_LIBRARY;
+    let lib = mimic::stages::detect::landmarks::models::ORT_LIBRARY;
     std::fs::remove_file(models.join(lib)).unwrap();
     let o = replay_with_models(&s, &models);
     assert_clear_failure(&o, "is missing");
@@ -386,11 +388,11 @@ fn a_library_that_is_not_onnxruntime_is_refused_by_name() {
     };
     // A "library" that matches its manifest entry but is not a shared object:
     // the manifest is rewritten to describe it, as a foreign install would.
-    let lib = mimic::detect::landmarks::models::ORT_LIBRARY;
+    let lib = mimic::stages::detect::landmarks::models::ORT_LIBRARY;
     let junk = b"not a shared library\n".repeat(100);
     std::fs::remove_file(models.join(lib)).unwrap();
     std::fs::write(models.join(lib), &junk).unwrap();
-    let sha = mimic::detect::landmarks::models::sha256_file(&models.join(lib)).unwrap();
+    let sha = mimic::stages::detect::landmarks::models::sha256_file(&models.join(lib)).unwrap();
     let manifest = std::fs::read_to_string(models.join("manifest.toml")).unwrap();
     let mut t: toml::Table = manifest.parse().unwrap();
     for f in t["file"].as_array_mut().unwrap() {

@@ -57,7 +57,7 @@ fn refuses_cores_that_do_not_exist_or_are_not_allowed() {
 
     // A core that exists but that this process may not use: restrict the
     // child to one core, then ask for another.
-    let allowed = mimic::affinity::allowed_cores().unwrap().0;
+    let allowed = mimic::engine::affinity::allowed_cores().unwrap().0;
     if allowed.len() < 2 {
         println!("skipped the not-allowed case: this machine lets us use one core only");
         return;
@@ -245,7 +245,7 @@ fn threads_run_with_baselines_reports_consistent_json_and_a_figure() {
 #[test]
 fn processes_run_pins_each_stage_to_its_core() {
     let s = Scratch::new("bench-procs");
-    let allowed = mimic::affinity::allowed_cores().unwrap().0;
+    let allowed = mimic::engine::affinity::allowed_cores().unwrap().0;
     let cores: Vec<usize> = allowed.iter().copied().take(2).collect();
     let list = cores
         .iter()
@@ -292,7 +292,7 @@ fn processes_run_pins_each_stage_to_its_core() {
         .collect();
     let want: Vec<u64> = (0..7)
         .map(|i| {
-            mimic::affinity::CoreList(cores.clone())
+            mimic::engine::affinity::CoreList(cores.clone())
                 .core_for(i)
                 .unwrap() as u64
         })
@@ -304,7 +304,9 @@ fn processes_run_pins_each_stage_to_its_core() {
 fn a_video_file_is_replayed_at_the_requested_rate() {
     let s = Scratch::new("bench-file");
     let clip = s.path("clip.mp4");
-    let cfg = mimic::live::SyntheticSource::config("circle", 2.0, 30.0, 320, 240, 1).unwrap();
+    let cfg =
+        mimic::stages::source::paced::SyntheticSource::config("circle", 2.0, 30.0, 320, 240, 1)
+            .unwrap();
     mimic::synth::write_demo(&cfg, &clip).unwrap();
     let o = bench(
         &s,

@@ -24,7 +24,7 @@ use std::sync::{Mutex, MutexGuard, OnceLock};
 use std::time::Duration;
 
 use common::{assert_clear_failure, stderr, stdout, Scratch};
-use mimic::camera::{Camera, CameraError, CameraRequest, FrameInfo};
+use mimic::stages::source::camera::{Camera, CameraError, CameraRequest, FrameInfo};
 use opencv::core::Mat;
 use opencv::prelude::*;
 
@@ -505,7 +505,11 @@ fn the_camera_path_matches_mirror_source_of_the_same_clip() {
                 .collect()
         };
     let file = by_frame(rows(&s.path("file")), &|p| p);
-    let v = mimic::source::VideoSource::open(&clip, mimic::source::Trim::default()).expect("clip");
+    let v = mimic::stages::source::file::VideoSource::open(
+        &clip,
+        mimic::stages::source::file::Trim::default(),
+    )
+    .expect("clip");
     let diag = (v.info().width as f64).hypot(v.info().height as f64);
     for (format, w, h) in [("yuyv", 640, 480), ("mjpeg", 1280, 720)] {
         let log = s.path(&format!("{format}.log"));
@@ -728,8 +732,11 @@ fn record_device_yuyv_and_mjpeg() {
             )),
             "{text}"
         );
-        let mut v = mimic::source::VideoSource::open(&s.path(&out), mimic::source::Trim::default())
-            .expect("recorded video");
+        let mut v = mimic::stages::source::file::VideoSource::open(
+            &s.path(&out),
+            mimic::stages::source::file::Trim::default(),
+        )
+        .expect("recorded video");
         assert_eq!((v.info().width, v.info().height), (w, h));
         let mut m = Mat::default();
         let mut n = 0;
@@ -807,8 +814,11 @@ fn an_unplugged_camera_ends_record_and_keeps_the_video() {
         &o,
         "camera /dev/video0: disconnected after 45 frames; the 45 frames before are in r.mp4",
     );
-    let v = mimic::source::VideoSource::open(&s.path("r.mp4"), mimic::source::Trim::default())
-        .expect("the recorded video");
+    let v = mimic::stages::source::file::VideoSource::open(
+        &s.path("r.mp4"),
+        mimic::stages::source::file::Trim::default(),
+    )
+    .expect("the recorded video");
     assert_eq!(v.info().frame_count, 45);
 }
 
@@ -1216,7 +1226,10 @@ fn mjpeg_frames_with_trailing_garbage_decode() {
             assert_eq!(cam.negotiated().fourcc, "MJPG");
             drop(cam);
             let (dirty, cam) = frames("garbage", &req, 4);
-            assert_eq!(cam.skipped(), mimic::camera::Skipped::default());
+            assert_eq!(
+                cam.skipped(),
+                mimic::stages::source::camera::Skipped::default()
+            );
             for k in 0..4 {
                 assert_eq!(
                     max_diff(frame_of(&clean, k), frame_of(&dirty, k)),

@@ -73,7 +73,7 @@ fn every_subcommand_runs() {
         assert!(s.path(&format!("r/{f}")).is_file(), "{f}");
     }
     // Every figure, as PNG, as SVG and its series as CSV: written, not empty.
-    for fig in mimic::replay::FIGURES {
+    for fig in mimic::plan::FIGURES {
         let png = s.path(&format!("r/{fig}"));
         let bytes = std::fs::read(&png).unwrap_or_else(|e| panic!("{fig}: {e}"));
         assert_eq!(&bytes[1..4], b"PNG", "{fig}");
@@ -108,7 +108,7 @@ fn every_subcommand_runs() {
         overlay.windows(4).any(|w| w == b"avc1"),
         "overlay.mp4 is not H.264"
     );
-    mimic::source::check_written(&s.path("r/overlay.mp4"), 60).unwrap();
+    mimic::stages::source::file::check_written(&s.path("r/overlay.mp4"), 60).unwrap();
 
     // The synthetic truth in the reference format, for `eval`.
     let truth = std::fs::read_to_string(s.path("clip.truth.csv")).unwrap();

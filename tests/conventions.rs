@@ -234,9 +234,11 @@ fn ctrl_c_of_record_keeps_a_playable_file_and_exits_130() {
         .unwrap_or_else(|| panic!("no frame count in: {out}"));
     assert!(frames > 0 && frames < 900, "{out}");
     // The file opens and has the frames recorded.
-    let video =
-        mimic::source::VideoSource::open(&s.path("takes/rec.mp4"), mimic::source::Trim::default())
-            .expect("the recording opens");
+    let video = mimic::stages::source::file::VideoSource::open(
+        &s.path("takes/rec.mp4"),
+        mimic::stages::source::file::Trim::default(),
+    )
+    .expect("the recording opens");
     assert_eq!(video.info().frame_count, frames);
 }
 

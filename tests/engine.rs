@@ -388,8 +388,8 @@ fn a_killed_sink_is_restarted_and_continues_the_record() {
 /// lossless pipeline it must produce the engine's trajectory exactly.
 #[test]
 fn the_single_thread_floor_computes_what_the_engine_computes() {
-    use mimic::pipeline::runtime::{run_threads, RunOptions};
-    use mimic::pipeline::{floor::run_floor, Override, Pipeline};
+    use mimic::engine::runtime::{run_threads, RunOptions};
+    use mimic::engine::{sequential::run_sequential, Override, Pipeline};
     let s = Scratch::new("floor");
     let clip = demo(&s, Motion::Wave, 2.0);
     let load = |out: &str| {
@@ -402,7 +402,8 @@ fn the_single_thread_floor_computes_what_the_engine_computes() {
         .collect();
         Pipeline::load(Path::new(&lossless()), &sets).unwrap()
     };
-    let (floor_nodes, floor_sink) = run_floor(&load("floor"), &RunOptions::new("floor-a")).unwrap();
+    let (floor_nodes, floor_sink) =
+        run_sequential(&load("floor"), &RunOptions::new("floor-a")).unwrap();
     let (engine_nodes, _) = run_threads(&load("engine"), &RunOptions::new("floor-b")).unwrap();
     let a = rows(&s.path("floor/trajectory.csv"));
     let b = rows(&s.path("engine/trajectory.csv"));
@@ -413,7 +414,7 @@ fn the_single_thread_floor_computes_what_the_engine_computes() {
     );
     assert_eq!(a, b, "floor and engine differ");
     // Per-node counts agree too: the floor reports like the engine.
-    let counts = |n: &[mimic::pipeline::runtime::NodeReport]| {
+    let counts = |n: &[mimic::engine::runtime::NodeReport]| {
         n.iter()
             .map(|r| (r.id.clone(), r.received, r.sent))
             .collect::<Vec<_>>()
@@ -421,7 +422,7 @@ fn the_single_thread_floor_computes_what_the_engine_computes() {
     assert_eq!(counts(&floor_nodes), counts(&engine_nodes));
     assert!(matches!(
         floor_sink,
-        Some(mimic::pipeline::runtime::SinkOutcome::Live { .. })
+        Some(mimic::engine::runtime::SinkOutcome::Live { .. })
     ));
 }
 
@@ -472,19 +473,19 @@ fn a_node_that_keeps_dying_is_given_up_after_five_restarts() {
 /// calibration (before, the arm was three settings that could disagree).
 #[test]
 fn mirror_arm_is_the_arm_of_map_ik_and_serial() {
+    use mimic::arm::kinematics::{Joints, TwoLink};
     use mimic::arm::Arm;
-    use mimic::kinematics::{Joints, TwoLink};
     let s = Scratch::new("mirror-arm");
     let clip = demo(&s, Motion::Circle, 2.0);
     let base = Arm::default_arm();
     let odd = Arm {
         name: "odd".into(),
         kin: TwoLink::new(0.16, 0.11, base.kin.shoulder, base.kin.elbow).unwrap(),
-        shoulder_servo: mimic::servo::ServoCalibration {
+        shoulder_servo: mimic::arm::servo::ServoCalibration {
             us_per_deg: 10.0,
             ..base.shoulder_servo
         },
-        elbow_servo: mimic::servo::ServoCalibration {
+        elbow_servo: mimic::arm::servo::ServoCalibration {
             direction: -1,
             ..base.elbow_servo
         },
@@ -513,8 +514,8 @@ fn mirror_arm_is_the_arm_of_map_ik_and_serial() {
     let (ax, ay) = (col(&t, "arm_x_m"), col(&t, "arm_y_m"));
     let (t1, t2) = (col(&t, "theta1_deg"), col(&t, "theta2_deg"));
     let (p1, p2) = (col(&t, "pulse1_us"), col(&t, "pulse2_us"));
-    let ws = mimic::workspace::Workspace::new(&odd.kin).unwrap();
-    let map = mimic::workspace::frame_map(640, 480, &ws).unwrap();
+    let ws = mimic::stages::workspace::Workspace::new(&odd.kin).unwrap();
+    let map = mimic::stages::workspace::frame_map(640, 480, &ws).unwrap();
     let mut checked = 0;
     for i in 0..t1.len() {
         if !(t1[i].is_finite() && sx[i].is_finite()) {

@@ -35,14 +35,14 @@ mod link;
 use std::time::Duration;
 
 use harness::*;
+use mimic::arm::kinematics::{Joints, TwoLink};
+use mimic::arm::playback::{load, play, PlayOptions};
+use mimic::arm::serial::LinkReport;
+use mimic::arm::servo::ServoCalibration;
 use mimic::arm::Arm;
-use mimic::detect::{Detection, Source};
-use mimic::kinematics::{Joints, TwoLink};
-use mimic::playback::{load, play, PlayOptions};
-use mimic::replay::{plan, Observation, Plan, PlanConfig};
-use mimic::serial_arm::LinkReport;
-use mimic::servo::ServoCalibration;
-use mimic::source::FrameMeta;
+use mimic::plan::{plan, Observation, Plan, PlanConfig};
+use mimic::stages::detect::{Detection, Source};
+use mimic::stages::source::file::FrameMeta;
 use mimic::synth::{Motion, SynthConfig, SynthRenderer};
 
 /// The joint angle a measured (fractional) pulse width commands, by the
@@ -102,7 +102,8 @@ fn in_the_loop(obs: &[Observation], arm: &Arm) -> InTheLoop {
     let planned = plan(obs, arm, &PlanConfig::default()).expect("plan");
     let sim = Sim::start();
     let path = sim.dir.path().join("trajectory.csv");
-    std::fs::write(&path, mimic::trajectory::to_csv(&planned.rows)).expect("write trajectory");
+    std::fs::write(&path, mimic::output::trajectory::to_csv(&planned.rows))
+        .expect("write trajectory");
     let commands = load(&path, arm).expect("the trajectory file");
     // No speed limit in the firmware (`PlayOptions::default()`): every
     // command is output as sent, which is what this test checks.

@@ -469,7 +469,11 @@ fn odd_rotation_tags_are_ignored_and_right_angles_honoured() {
         let f = s.path(&format!("r{deg}.mp4"));
         clip(&f);
         set_rotation(&f, deg);
-        let v = mimic::source::VideoSource::open(&f, mimic::source::Trim::default()).unwrap();
+        let v = mimic::stages::source::file::VideoSource::open(
+            &f,
+            mimic::stages::source::file::Trim::default(),
+        )
+        .unwrap();
         assert_eq!((v.info().width, v.info().height), size, "{deg}°");
         let o = replay(&s, f.to_str().unwrap(), &format!("o{deg}"), &[]);
         assert!(o.status.success(), "{deg}°: {}", stderr(&o));

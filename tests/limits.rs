@@ -12,8 +12,8 @@ use std::path::{Path, PathBuf};
 
 use common::Scratch;
 use mimic::arm::{Arm, JointMotion};
-use mimic::detect::Detector;
-use mimic::pipeline::builtin::{replay, ReplayJob};
+use mimic::engine::builtin::{replay, ReplayJob};
+use mimic::stages::detect::Detector;
 
 /// Every test here keeps both cores busy: one at a time.
 static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
@@ -24,7 +24,9 @@ fn exclusive() -> std::sync::MutexGuard<'static, ()> {
 
 /// The landmark detector where its models are installed, else skin colour.
 fn detector() -> Detector {
-    match mimic::detect::landmarks::models::check(mimic::detect::landmarks::Variant::Full) {
+    match mimic::stages::detect::landmarks::models::check(
+        mimic::stages::detect::landmarks::Variant::Full,
+    ) {
         Ok(_) => Detector::Landmarks,
         Err(e) => {
             println!("landmark models not installed ({e}): the skin detector");

@@ -3,7 +3,8 @@
 
 use std::path::Path;
 
-use mimic::pipeline::{Mode, Override, Pipeline, StageKind};
+use mimic::engine::{Mode, Override, Pipeline};
+use mimic::stages::StageKind;
 
 fn shipped(name: &str) -> Pipeline {
     let p = Path::new(env!("CARGO_MANIFEST_DIR"))

@@ -20,7 +20,7 @@ use std::time::Duration;
 use build::{firmware_dir, Target};
 use common::Child;
 
-use mimic::protocol::{
+use mimic::arm::protocol::{
     cobs_decode, cobs_encode, crc32, Config, Decoder, FirmwareVersion, Frame, HelloReply, Message,
     Outcome, PerJoint, PulseRange, Pulses, Status, StatusFlags, MAX_PAYLOAD,
 };

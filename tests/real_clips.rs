@@ -11,9 +11,9 @@ mod common;
 use std::path::{Path, PathBuf};
 
 use common::Scratch;
-use mimic::detect::Detector;
+use mimic::engine::builtin::{replay, ReplayJob};
 use mimic::eval::{evaluate, At, Points, Reference, Report, Track};
-use mimic::pipeline::builtin::{replay, ReplayJob};
+use mimic::stages::detect::Detector;
 
 /// The tests here each keep both cores busy (replays decode and detect in
 /// parallel; the live test runs paced and drops frames it cannot keep up
@@ -52,7 +52,7 @@ fn name(clip: &Path) -> String {
 }
 
 /// Replays `clip` with `detector` and evaluates the smooth path.
-fn replayed(s: &Scratch, clip: &Path, detector: Detector) -> (Report, mimic::replay::Summary) {
+fn replayed(s: &Scratch, clip: &Path, detector: Detector) -> (Report, mimic::plan::Summary) {
     let out = s.path(&format!("{}-{}", name(clip), detector.name()));
     let job = ReplayJob {
         video: clip.to_path_buf(),
@@ -215,8 +215,11 @@ fn live_commands_are_where_the_hand_is_when_they_go_out() {
 fn rotation_flags_and_variable_frame_rates_are_honoured() {
     let Some(clips) = clips() else { return };
     for clip in &clips {
-        let v =
-            mimic::source::VideoSource::open(clip, mimic::source::Trim::default()).expect("open");
+        let v = mimic::stages::source::file::VideoSource::open(
+            clip,
+            mimic::stages::source::file::Trim::default(),
+        )
+        .expect("open");
         let info = v.info().clone();
         let n = name(clip);
         if n.starts_with("huytung") {

@@ -1,4 +1,4 @@
-//! Integration tests of `mimic::transport`: every scenario runs on every
+//! Integration tests of `mimic::engine::transport`: every scenario runs on every
 //! transport, and the ipc transport is also exercised across processes.
 //!
 //! Child processes are this test binary itself, re-run with a filter on the
@@ -16,12 +16,12 @@ use std::sync::mpsc;
 use std::thread;
 use std::time::{Duration, Instant};
 
-use mimic::msg::{
-    ArmPointMsg, CommandMsg, DetectionMsg, FrameHeader, Message, PathPointMsg, PixelFormat,
-};
-use mimic::transport::{
+use mimic::engine::transport::{
     census, cleanup_stale, remove_domain, service_name, Context, FrameSubscriber, PortOptions,
     Transport, TransportError,
+};
+use mimic::msg::{
+    ArmPointMsg, CommandMsg, DetectionMsg, FrameHeader, Message, PathPointMsg, PixelFormat,
 };
 
 const CHILD_ROLE: &str = "MIMIC_TRANSPORT_CHILD";

@@ -1,6 +1,6 @@
 //! `mimic ports`, `mimic play`, `mimic jog` and `mimic replay --serial`:
 //! the arm link. Playing goes through the library's one
-//! [`mimic::playback::play`], with Ctrl-C wired to its cancel flag.
+//! [`mimic::arm::playback::play`], with Ctrl-C wired to its cancel flag.
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
@@ -9,10 +9,10 @@ use std::sync::Arc;
 use anyhow::Result;
 use clap::Args;
 
+use mimic::arm::playback::{self, PlayOptions, Played};
+use mimic::arm::serial::{self, LinkEvent, LinkReport, SerialConfig};
 use mimic::arm::Arm;
-use mimic::playback::{self, PlayOptions, Played};
-use mimic::serial_arm::{self, LinkEvent, LinkReport, SerialConfig};
-use mimic::trajectory::Command;
+use mimic::output::trajectory::Command;
 
 #[derive(Args)]
 pub struct PlayArgs {
@@ -35,7 +35,7 @@ pub struct PlayArgs {
     /// Serial port of the arm (see `mimic ports`)
     #[arg(long, env = "MIMIC_SERIAL")]
     pub serial: String,
-    #[arg(long, default_value_t = serial_arm::DEFAULT_BAUD)]
+    #[arg(long, default_value_t = serial::DEFAULT_BAUD)]
     pub baud: u32,
     /// Playback speed: 1 = the recorded frame rate, 0.5 = half speed
     #[arg(long, default_value_t = 1.0, value_parser = super::values::positive, allow_negative_numbers = true)]
@@ -62,7 +62,7 @@ pub struct JogArgs {
     /// Arm file (default: built-in)
     #[arg(long, env = "MIMIC_ARM")]
     pub arm: Option<PathBuf>,
-    #[arg(long, default_value_t = serial_arm::DEFAULT_BAUD)]
+    #[arg(long, default_value_t = serial::DEFAULT_BAUD)]
     pub baud: u32,
 }
 
@@ -75,7 +75,7 @@ fn pose(us: [u16; 2]) -> String {
     format!("[{}, {}] µs", us[0], us[1])
 }
 
-fn observer() -> serial_arm::Observer {
+fn observer() -> serial::Observer {
     Box::new(|e: &LinkEvent| match e {
         LinkEvent::Connected { port, firmware } => {
             eprintln!("mimic: arm on {port}, firmware {firmware}")
@@ -147,7 +147,7 @@ pub fn print_link(r: &LinkReport) {
 }
 
 pub fn cmd_ports() -> Result<()> {
-    let ports = serial_arm::list_ports()?;
+    let ports = serial::list_ports()?;
     if ports.is_empty() {
         println!("no serial ports found (an Arduino appears as /dev/ttyACM0 or /dev/ttyUSB0)");
     }
@@ -280,7 +280,7 @@ pub fn play_on_arm_with(
     loops: u32,
 ) -> Result<()> {
     let cancel = Arc::new(AtomicBool::new(false));
-    let _watch = mimic::signals::watch(cancel.clone());
+    let _watch = mimic::engine::signals::watch(cancel.clone());
     let mut opts = PlayOptions::for_arm(arm);
     opts.serial.baud = baud;
     opts.speed = speed;
@@ -306,7 +306,7 @@ pub fn play_on_arm_with(
 pub fn cmd_jog(a: JogArgs) -> Result<()> {
     let arm = Arm::load_or_default(a.arm.as_deref())?;
     let cancel = Arc::new(AtomicBool::new(false));
-    let _watch = mimic::signals::watch(cancel.clone());
+    let _watch = mimic::engine::signals::watch(cancel.clone());
     let serial = SerialConfig {
         baud: a.baud,
         max_step_us: playback::playing_step_us(&arm),

@@ -7,11 +7,12 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
 
-use mimic::affinity::CoreList;
-use mimic::bench::{BenchReport, Machine, RunResult};
-use mimic::detect::Detector;
-use mimic::pipeline::builtin::toml_str;
-use mimic::pipeline::{Mode, Pipeline, StageConfig, TransportKind};
+use mimic::engine::affinity::CoreList;
+use mimic::engine::bench::{BenchReport, Machine, RunResult};
+use mimic::engine::builtin::toml_str;
+use mimic::engine::{Mode, Pipeline, TransportKind};
+use mimic::stages::detect::Detector;
+use mimic::stages::StageConfig;
 
 use super::detector::DetectorArgs;
 use super::engine::{load_pipeline, run_tuned, Tuning};
@@ -73,7 +74,7 @@ pub struct BenchArgs {
     pub detector: Vec<Detector>,
     /// Size of the landmark networks [default: full]
     #[arg(long, value_enum)]
-    pub model: Option<mimic::detect::landmarks::Variant>,
+    pub model: Option<mimic::stages::detect::landmarks::Variant>,
     /// Arm file for the whole pipeline (default: the built-in arm)
     #[arg(long, env = "MIMIC_ARM")]
     pub arm: Option<PathBuf>,
@@ -253,7 +254,7 @@ fn feed(a: &BenchArgs, p: &Pipeline, source: &str, seconds: f64) -> Result<Feed>
             _ => ("wave".into(), 1),
         };
         // Refuse a size the renderer cannot make before anything runs.
-        mimic::live::SyntheticSource::config(
+        mimic::stages::source::paced::SyntheticSource::config(
             &motion,
             seconds,
             30.0,
@@ -287,8 +288,11 @@ fn feed(a: &BenchArgs, p: &Pipeline, source: &str, seconds: f64) -> Result<Feed>
             a.source
         );
     }
-    let v = mimic::source::VideoSource::open(&path, mimic::source::Trim::default())
-        .with_context(|| format!("--source {}", a.source))?;
+    let v = mimic::stages::source::file::VideoSource::open(
+        &path,
+        mimic::stages::source::file::Trim::default(),
+    )
+    .with_context(|| format!("--source {}", a.source))?;
     let info = v.info().clone();
     let (width, height) = (info.width as u32, info.height as u32);
     if let Some((w, h)) = size {
@@ -339,7 +343,7 @@ pub fn cmd_bench(mut a: BenchArgs) -> Result<()> {
         }
         None => CoreList::default(),
     };
-    let user_sets: Vec<mimic::pipeline::Override> = a
+    let user_sets: Vec<mimic::engine::Override> = a
         .sets
         .iter()
         .map(|s| s.parse().map_err(anyhow::Error::new))
@@ -426,7 +430,8 @@ pub fn cmd_bench(mut a: BenchArgs) -> Result<()> {
         check_writable(f)?;
     }
     if a.baseline {
-        mimic::pipeline::floor::check_linear(&p).map_err(|e| anyhow::anyhow!("--baseline: {e}"))?;
+        mimic::engine::sequential::check_linear(&p)
+            .map_err(|e| anyhow::anyhow!("--baseline: {e}"))?;
     }
 
     let mode_name = match mode {
@@ -447,7 +452,7 @@ pub fn cmd_bench(mut a: BenchArgs) -> Result<()> {
         }
     );
     let stalls = if a.probe > 0.0 {
-        let st = mimic::bench::stall_probe(&cores.0, a.probe);
+        let st = mimic::engine::bench::stall_probe(&cores.0, a.probe);
         for s in &st {
             println!(
                 "machine pauses{}: {} over 1 ms, {} over 5 ms, {} over 10 ms in {} s of spinning; worst {:.1} ms",
@@ -483,7 +488,7 @@ pub fn cmd_bench(mut a: BenchArgs) -> Result<()> {
             eprintln!("running {fps} fps for {total_s} s ({mode_name}, {detector} detector)...");
             let one = |t: &Tuning, mode: &str, transport: &str| -> Result<RunResult> {
                 let ran = run_tuned(&a.pipeline, &sets, t)?;
-                if mimic::signals::requested() {
+                if mimic::engine::signals::requested() {
                     bail!("interrupted");
                 }
                 // A source that broke off (an unplugged camera) measured a shorter run.

@@ -1,4 +1,4 @@
-//! `mimic calibrate`: the terminal step-through of [`mimic::calibrate`],
+//! `mimic calibrate`: the terminal step-through of [`mimic::arm::calibrate`],
 //! in raw mode, moving the arm as the keys say.
 
 use std::io::{IsTerminal, Read, Write};
@@ -7,11 +7,11 @@ use std::path::PathBuf;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 
+use mimic::arm::calibrate::{diff, Calibration, Key, Step, HELP};
+use mimic::arm::playback::{approach_step_us, rest_pulses};
+use mimic::arm::protocol::PulseRange;
+use mimic::arm::serial::{self, SerialArm, SerialConfig};
 use mimic::arm::Arm;
-use mimic::calibrate::{diff, Calibration, Key, Step, HELP};
-use mimic::playback::{approach_step_us, rest_pulses};
-use mimic::protocol::PulseRange;
-use mimic::serial_arm::{self, SerialArm, SerialConfig};
 
 #[derive(Args)]
 pub struct CalibrateArgs {
@@ -24,7 +24,7 @@ pub struct CalibrateArgs {
     /// Where to write the calibrated arm file (must not exist)
     #[arg(long)]
     pub out: PathBuf,
-    #[arg(long, default_value_t = serial_arm::DEFAULT_BAUD)]
+    #[arg(long, default_value_t = serial::DEFAULT_BAUD)]
     pub baud: u32,
 }
 
@@ -192,7 +192,7 @@ mod tests {
             vec![
                 Key::Plus,
                 Key::Right,
-                Key::Mark(mimic::calibrate::Mark::Zero),
+                Key::Mark(mimic::arm::calibrate::Mark::Zero),
                 Key::Down,
                 Key::Quit
             ]

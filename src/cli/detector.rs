@@ -5,10 +5,11 @@
 use anyhow::{bail, Result};
 use clap::Args;
 
-use mimic::detect::landmarks::models::{self, Install};
-use mimic::detect::landmarks::Variant;
-use mimic::detect::Detector;
-use mimic::pipeline::{Pipeline, StageConfig, StageKind};
+use mimic::engine::Pipeline;
+use mimic::stages::detect::landmarks::models::{self, Install};
+use mimic::stages::detect::landmarks::Variant;
+use mimic::stages::detect::Detector;
+use mimic::stages::{StageConfig, StageKind};
 
 #[derive(Args, Clone, Debug, Default)]
 pub struct DetectorArgs {

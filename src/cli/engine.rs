@@ -11,15 +11,15 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 
 use super::detector::DetectorArgs;
-use mimic::affinity::CoreList;
-use mimic::live::SourceSpec;
-use mimic::pipeline::runtime::{self, LiveStatus, RunOptions, SinkOutcome};
-use mimic::pipeline::supervisor::{self, NodeSummary, Supervision};
-use mimic::pipeline::{Mode, Override, Pipeline, TransportKind};
+use mimic::engine::affinity::CoreList;
+use mimic::engine::runtime::{self, LiveStatus, RunOptions, SinkOutcome};
+use mimic::engine::supervisor::{self, NodeSummary, Supervision};
+use mimic::engine::{Mode, Override, Pipeline, TransportKind};
+use mimic::stages::source::paced::SourceSpec;
 
 /// Loads `builtin:NAME` or a pipeline file.
 pub fn load_pipeline(spec: &str, sets: &[Override]) -> Result<Pipeline> {
-    Ok(mimic::pipeline::builtin::load(spec, sets)?)
+    Ok(mimic::engine::builtin::load(spec, sets)?)
 }
 
 fn parse_sets(sets: &[String]) -> Result<Vec<Override>> {
@@ -156,7 +156,7 @@ pub fn run_tuned(spec: &str, sets: &[String], tuning: &Tuning) -> Result<Ran> {
     opts.cores = tuning.cores.clone();
     opts.status = tuning.status.clone();
     if tuning.copy {
-        opts.transport = Some(mimic::transport::Transport::CrossbeamCopy);
+        opts.transport = Some(mimic::engine::transport::Transport::CrossbeamCopy);
     }
     let clock = std::time::Instant::now();
     let in_processes =
@@ -187,11 +187,11 @@ pub fn run_tuned(spec: &str, sets: &[String], tuning: &Tuning) -> Result<Ran> {
         let _ = std::fs::remove_dir_all(&report_dir);
         r?
     } else {
-        runtime::cleanup_stale(mimic::transport::DEFAULT_DOMAIN);
+        runtime::cleanup_stale(mimic::engine::transport::DEFAULT_DOMAIN);
         let result = if tuning.floor {
             // Its own thread: the floor pins the thread it runs on.
             std::thread::scope(|s| {
-                s.spawn(|| mimic::pipeline::floor::run_floor(&p, &opts))
+                s.spawn(|| mimic::engine::sequential::run_sequential(&p, &opts))
                     .join()
                     .unwrap_or_else(|_| Err(runtime::RunError::Panic("floor".into())))
             })
@@ -311,7 +311,7 @@ pub fn cmd_node(a: NodeArgs) -> Result<()> {
             runtime::run_node(
                 &p,
                 &node,
-                mimic::transport::Transport::Ipc,
+                mimic::engine::transport::Transport::Ipc,
                 &opts,
                 Some(&ready),
             )
@@ -387,7 +387,7 @@ pub fn cmd_mirror(a: MirrorArgs) -> Result<()> {
         sets.push("source.stage=file".to_string());
         sets.push(format!(
             "source.path={}",
-            mimic::pipeline::builtin::path_text(src, "video")?
+            mimic::engine::builtin::path_text(src, "video")?
         ));
         sets.push("source.realtime=true".to_string());
         // The first `--seconds` of the file (it plays in real time).
@@ -401,7 +401,7 @@ pub fn cmd_mirror(a: MirrorArgs) -> Result<()> {
         }
     }
     if let Some(port) = &a.serial {
-        mimic::serial_arm::check_port(port)?;
+        mimic::arm::serial::check_port(port)?;
     }
     mirror_with("builtin:mirror", sets, &a)
 }
@@ -416,7 +416,7 @@ fn mirror_with(spec: &str, mut sets: Vec<String>, a: &MirrorArgs) -> Result<()> 
     if let Some(out) = &a.out {
         sets.push(format!(
             "serial.out={}",
-            mimic::pipeline::builtin::path_text(out, "output directory")?
+            mimic::engine::builtin::path_text(out, "output directory")?
         ));
         if a.force {
             sets.push("serial.force=true".into());
@@ -437,7 +437,7 @@ fn mirror_with(spec: &str, mut sets: Vec<String>, a: &MirrorArgs) -> Result<()> 
         }
     }
     let commands: u64 = r.nodes.iter().filter_map(|n| n.commands).sum();
-    if commands == 0 && !mimic::signals::requested() {
+    if commands == 0 && !mimic::engine::signals::requested() {
         let from = match &a.source {
             Some(f) => f.display().to_string(),
             None => format!("camera {}", a.device),
@@ -505,7 +505,7 @@ pub fn live_status_line(what: &str, st: Arc<LiveStatus>) -> super::term::Status 
     })
 }
 
-use mimic::pipeline::builtin::toml_str;
+use mimic::engine::builtin::toml_str;
 
 /// Where `--view` without an address serves.
 pub const DEFAULT_VIEW: &str = "127.0.0.1:8080";
@@ -531,13 +531,13 @@ pub fn view_set(view: Option<&str>) -> Result<Option<String>> {
         anyhow::anyhow!("--view {parsed}: cannot listen: {e}{hint}")
     })?;
     drop(probe);
-    if mimic::view::is_exposed(&parsed) {
+    if mimic::stages::view::is_exposed(&parsed) {
         eprintln!("mimic: warning: --view {parsed} is reachable from the network: anyone who can reach it sees the camera");
     }
     eprintln!("mimic: live view on http://{parsed}/");
     Ok(Some(format!(
         "{}.addr={}",
-        mimic::pipeline::config::VIEW_NODE,
+        mimic::engine::config::VIEW_NODE,
         toml_str(addr)
     )))
 }
@@ -547,10 +547,10 @@ pub fn arm_set(arm: Option<&std::path::Path>) -> Result<Option<String>> {
     let Some(f) = arm else { return Ok(None) };
     // Read it now: a bad arm file is an error before anything starts.
     mimic::arm::Arm::load(f)?;
-    let (node, key) = mimic::pipeline::config::ARM_OVERRIDE;
+    let (node, key) = mimic::engine::config::ARM_OVERRIDE;
     Ok(Some(format!(
         "{node}.{key}={}",
-        mimic::pipeline::builtin::path_text(f, "arm file")?
+        mimic::engine::builtin::path_text(f, "arm file")?
     )))
 }
 
@@ -596,10 +596,10 @@ pub fn cmd_record(a: RecordArgs) -> Result<()> {
         Some(p) => SourceSpec::File {
             path: p.clone(),
             realtime: true,
-            trim: mimic::source::Trim::default(),
+            trim: mimic::stages::source::file::Trim::default(),
             fps: None,
         },
-        None => SourceSpec::Camera(mimic::camera::CameraRequest {
+        None => SourceSpec::Camera(mimic::stages::source::camera::CameraRequest {
             device: a.device.clone().into(),
             width: a.size.width,
             height: a.size.height,
@@ -615,7 +615,7 @@ pub fn cmd_record(a: RecordArgs) -> Result<()> {
     for k in (1..=a.countdown).rev() {
         eprint!("recording in {k}... ");
         for _ in 0..20 {
-            if mimic::signals::requested() {
+            if mimic::engine::signals::requested() {
                 eprintln!();
                 return Err(super::exit::Interrupted("nothing recorded".into()).into());
             }
@@ -635,7 +635,7 @@ pub fn cmd_record(a: RecordArgs) -> Result<()> {
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
         .progress_chars("=> "),
     );
-    let mut on_frame = |p: &mimic::record::Progress| {
+    let mut on_frame = |p: &mimic::stages::source::record::Progress| {
         bar.set_length(p.limit.max(1));
         bar.set_position(p.frames);
         bar.set_prefix(format!("{:.1}", p.frames as f64 / p.fps.max(1e-9)));
@@ -644,13 +644,13 @@ pub fn cmd_record(a: RecordArgs) -> Result<()> {
         } else {
             "record".to_string()
         });
-        if mimic::signals::requested() {
+        if mimic::engine::signals::requested() {
             std::ops::ControlFlow::Break(())
         } else {
             std::ops::ControlFlow::Continue(())
         }
     };
-    let r = mimic::record::record(&spec, a.seconds, &a.out, &mut on_frame);
+    let r = mimic::stages::source::record::record(&spec, a.seconds, &a.out, &mut on_frame);
     bar.finish_and_clear();
     let r = r?;
     if let Some(s) = &r.source {
@@ -673,7 +673,7 @@ pub fn cmd_record(a: RecordArgs) -> Result<()> {
         r.path.display()
     );
     println!("next: mimic replay {} --from S --to S", r.path.display());
-    if mimic::signals::requested() {
+    if mimic::engine::signals::requested() {
         return Err(super::exit::Interrupted(format!(
             "the {} frames before are in {}",
             r.frames,

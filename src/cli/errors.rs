@@ -4,10 +4,10 @@
 
 use std::path::Path;
 
-use mimic::pipeline::builtin::JobError;
-use mimic::pipeline::runtime::RunError;
-use mimic::pipeline::sinks::SinkError;
-use mimic::replay::ReplayError;
+use mimic::engine::builtin::JobError;
+use mimic::engine::runtime::RunError;
+use mimic::plan::ReplayError;
+use mimic::stages::sinks::SinkError;
 
 use super::exit::Interrupted;
 

@@ -9,7 +9,7 @@
 
 use std::process::ExitCode;
 
-use mimic::signals::EXIT_INTERRUPTED;
+use mimic::engine::signals::EXIT_INTERRUPTED;
 
 /// A command line that cannot work (flags that contradict): exit status 2.
 #[derive(Debug)]
@@ -122,7 +122,7 @@ pub fn finish(outcome: std::thread::Result<anyhow::Result<()>>) -> ExitCode {
         Err(payload) if is_broken_pipe(payload.as_ref()) => return ExitCode::SUCCESS,
         Err(payload) => std::panic::resume_unwind(payload),
     };
-    let interrupted = mimic::signals::requested();
+    let interrupted = mimic::engine::signals::requested();
     match result {
         Ok(()) if interrupted => {
             eprintln!("mimic: interrupted");

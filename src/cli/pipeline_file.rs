@@ -5,7 +5,7 @@
 use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
 
-use mimic::pipeline::{Mode, Pipeline, Queue, TransportKind};
+use mimic::engine::{Mode, Pipeline, Queue, TransportKind};
 
 #[derive(Args)]
 pub struct CheckArgs {
@@ -173,7 +173,7 @@ pub fn cmd_graph(a: GraphArgs) -> Result<()> {
 pub fn print(spec: &str) -> Result<()> {
     load(spec, &[])?;
     let text = match spec.strip_prefix("builtin:") {
-        Some(name) => mimic::pipeline::builtin::BUILTIN
+        Some(name) => mimic::engine::builtin::BUILTIN
             .iter()
             .find(|(n, _)| *n == name)
             .map(|(_, t)| t.to_string())

@@ -19,7 +19,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-use mimic::pipeline::runtime::{Progress, ProgressFn};
+use mimic::engine::runtime::{Progress, ProgressFn};
 
 static QUIET: AtomicBool = AtomicBool::new(false);
 

@@ -198,8 +198,8 @@ pub fn write_video(
 /// not, a test that needs them prints why it skips; under CI (`CI=true`),
 /// where `setup.sh` installs them, their absence is a failure.
 pub fn models_installed(what: &str) -> bool {
-    let v = mimic::detect::landmarks::Variant::Full;
-    match mimic::detect::landmarks::models::check(v) {
+    let v = mimic::stages::detect::landmarks::Variant::Full;
+    match mimic::stages::detect::landmarks::models::check(v) {
         Ok(_) => true,
         Err(e) => {
             if std::env::var("CI").is_ok_and(|v| v == "true") {

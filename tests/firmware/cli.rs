@@ -144,7 +144,7 @@ fn mimic_replay_serial_executes_the_learned_movement() {
         let (out, err) = (stdout(&o), stderr(&o));
         println!("mimic replay --serial:\n{out}{err}");
         assert!(o.status.success(), "mimic replay --serial failed: {err}");
-        let commands = mimic::trajectory::read_commands(
+        let commands = mimic::output::trajectory::read_commands(
             &dir.join("run/trajectory.csv"),
             &mimic::arm::Arm::default_arm(),
         )
@@ -305,7 +305,7 @@ fn mimic_play_obeys_the_arm_files_speed_limit() {
             m.max_speed_deg_s = 90.0;
         }
         let (arm_path, arm) = write_arm(&dir, &arm);
-        let step = mimic::playback::playing_step_us(&arm);
+        let step = mimic::arm::playback::playing_step_us(&arm);
         assert_eq!(step, 20);
         // 0.5 s at one pose, a jump, 1.5 s at the other.
         let (a, b) = ([1000u16, 2000u16], [1800u16, 1200u16]);
@@ -333,21 +333,21 @@ fn mimic_play_obeys_the_arm_files_speed_limit() {
         // The firmware's limit is the layer below: commands that jump anyway
         // (played from memory, past the file check) are slewed on the pins at
         // the limit the host set from the arm file.
-        let commands: Vec<mimic::trajectory::Command> = rows
+        let commands: Vec<mimic::output::trajectory::Command> = rows
             .iter()
             .enumerate()
-            .map(|(k, (t, p))| mimic::trajectory::Command {
+            .map(|(k, (t, p))| mimic::output::trajectory::Command {
                 frame: k as u64,
                 t_s: *t,
                 pulse_us: *p,
             })
             .collect();
-        let played = mimic::playback::play(
+        let played = mimic::arm::playback::play(
             "jump",
             &commands,
             &arm,
             &sim.pty,
-            &mimic::playback::PlayOptions::for_arm(&arm),
+            &mimic::arm::playback::PlayOptions::for_arm(&arm),
             None,
             None,
         )
@@ -397,9 +397,9 @@ fn mimic_play_starts_gently_and_returns_to_rest() {
         let mut arm = mimic::arm::Arm::default_arm();
         arm.name = "resting".into();
         arm.motion.approach_speed_deg_s = 45.0;
-        arm.motion.rest = Some(mimic::kinematics::Joints::from_deg(90.0, 0.0));
+        arm.motion.rest = Some(mimic::arm::kinematics::Joints::from_deg(90.0, 0.0));
         let (arm_path, arm) = write_arm(&dir, &arm);
-        let step = mimic::playback::approach_step_us(&arm);
+        let step = mimic::arm::playback::approach_step_us(&arm);
         assert_eq!(step, 10);
         let rest = [1500u16, 1500u16];
         let rows = two_seconds();
@@ -502,7 +502,7 @@ fn mimic_jog_moves_to_the_requested_angles() {
         arm.elbow_servo.direction = -1;
         arm.elbow_servo.us_per_deg = 10.5;
         let (arm_path, arm) = write_arm(&dir, &arm);
-        let step = mimic::playback::approach_step_us(&arm);
+        let step = mimic::arm::playback::approach_step_us(&arm);
         assert_eq!(step, 6);
         let exact = |t1: f64, t2: f64| {
             [
@@ -682,7 +682,7 @@ fn ctrl_c_during_replay_serial_stops_the_arm() {
             "the arm did not hold after SIGINT (held {held_s:.2} s)"
         );
         // Interrupted, not finished: the 4 s plan was not sent to its end.
-        let commands = mimic::trajectory::read_commands(
+        let commands = mimic::output::trajectory::read_commands(
             &dir.join("run/trajectory.csv"),
             &mimic::arm::Arm::default_arm(),
         )
@@ -1100,7 +1100,7 @@ fn saved_movements_and_minimal_csvs_play_through_the_binary() {
         let out = ok(&run(dir, &["list", "--library", "lib"]), "list");
         assert!(out.contains("wave") && out.contains("clip.mp4"), "{out}");
 
-        let commands = mimic::trajectory::read_commands(
+        let commands = mimic::output::trajectory::read_commands(
             &dir.join("lib/wave/trajectory.csv"),
             &mimic::arm::Arm::default_arm(),
         )

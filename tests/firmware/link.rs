@@ -7,29 +7,29 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use mimic::arm::Arm;
-use mimic::msg::CommandMsg;
-use mimic::pipeline::serial_link::LiveLink;
-use mimic::pipeline::stages::CommandsConfig;
-use mimic::playback::{load, play, PlayError, PlayOptions};
-use mimic::protocol::{
+use mimic::arm::playback::{load, play, PlayError, PlayOptions};
+use mimic::arm::protocol::{
     Decoder, FirmwareVersion, Frame, HelloReply, Message, MsgType, Outcome, PerJoint, PulseRange,
     Pulses, Status, StatusFlags,
 };
-use mimic::serial_arm::{LinkEvent, Sent, SerialArm, SerialArmError, SerialConfig};
+use mimic::arm::serial::{LinkEvent, Sent, SerialArm, SerialArmError, SerialConfig};
+use mimic::arm::Arm;
+use mimic::msg::CommandMsg;
+use mimic::stages::command::serial::LiveLink;
+use mimic::stages::registry::CommandsConfig;
 use serialport::{SerialPort, TTYPort};
 
 use super::harness::*;
 
 fn default_limits() -> [PulseRange; 2] {
-    mimic::serial_arm::arm_limits(&Arm::default_arm())
+    mimic::arm::serial::arm_limits(&Arm::default_arm())
 }
 
 /// 30 s of targets at 30 fps into the firmware: every frame shows up as a
 /// pulse, in order, and in simulated time the pulses keep to the schedule
 /// (no drift between the first and the second half). The host's lateness
 /// against its deadlines is wall-clock time: printed, never asserted (the
-/// arithmetic of [`mimic::serial_arm::Lateness`] has its unit tests).
+/// arithmetic of [`mimic::arm::serial::Lateness`] has its unit tests).
 #[test]
 fn pacing_30s_at_30fps_has_no_drift() {
     if skip_without_firmware("pacing_30s_at_30fps_has_no_drift") {
@@ -378,7 +378,7 @@ fn corrupted_frames_are_counted_and_never_acted_on() {
         let s = host.seq;
         host.expect(Duration::from_secs(2), |f| f.seq == s);
         let limits = default_limits();
-        host.send(Message::Config(mimic::protocol::Config {
+        host.send(Message::Config(mimic::arm::protocol::Config {
             watchdog_ms: 1000,
             max_step_us: 0,
             limits: PerJoint::from(limits),
@@ -744,7 +744,7 @@ fn live_sink_reconnects_without_stalling_the_pipeline() {
         // after the outage the firmware's speed limit (from the arm file's
         // joint speeds) takes the arm from where it held to the frame that
         // is due instead of jumping there.
-        let step = mimic::playback::playing_step_us(&Arm::default_arm());
+        let step = mimic::arm::playback::playing_step_us(&Arm::default_arm());
         let slewing = commanded_or_slewing(&cmds, &per, step, "live reconnect");
         println!("live reconnect: {slewing} periods slewing at {step} µs per period");
         let mut shown: Vec<usize> = per
@@ -882,7 +882,7 @@ fn out_of_limit_trajectory_is_refused_before_anything_moves() {
             // second row).
             matches!(
                 &e,
-                PlayError::Trajectory(mimic::trajectory::TrajectoryError::Cell {
+                PlayError::Trajectory(mimic::output::trajectory::TrajectoryError::Cell {
                     line: 3,
                     column,
                     ..
@@ -983,10 +983,10 @@ fn play_honours_speed() {
     });
 }
 
-/// A trajectory file with the fixed columns of `mimic::trajectory`.
+/// A trajectory file with the fixed columns of `mimic::output::trajectory`.
 pub fn trajectory_csv(rows: &[(f64, [u16; 2])]) -> String {
-    let mut s = format!("{}\n", mimic::trajectory::header());
-    let landmarks = ",".repeat(3 * mimic::trajectory::LANDMARKS);
+    let mut s = format!("{}\n", mimic::output::trajectory::header());
+    let landmarks = ",".repeat(3 * mimic::output::trajectory::LANDMARKS);
     for (k, (t, p)) in rows.iter().enumerate() {
         s.push_str(&format!(
             "{k},{t:.6},1,,,1,,,,,,,{},{},,,,,{landmarks}\n",
@@ -1005,7 +1005,7 @@ fn trajectory_without_pulse_columns_is_refused_before_opening_the_port() {
     let e = load(&path, &Arm::default_arm()).expect_err("bad file");
     assert!(matches!(e, PlayError::Trajectory(_)), "{e:?}");
     assert!(e.to_string().contains("t.csv"), "{e}");
-    let commands = [mimic::trajectory::Command {
+    let commands = [mimic::output::trajectory::Command {
         frame: 0,
         t_s: 0.0,
         pulse_us: [1500, 1500],
@@ -1287,7 +1287,7 @@ fn live_sink_approaches_the_first_command_gently() {
             .position(|p| p.whole_us() == cmds[0])
             .expect("the first command on the pins");
         let ramp = &per[start - 1..=arrive];
-        let step = mimic::playback::approach_step_us(&Arm::default_arm());
+        let step = mimic::arm::playback::approach_step_us(&Arm::default_arm());
         println!(
             "live approach: {a:?} → {:?} µs in {} periods, largest change {} µs per period (limit {step}); \
              {} commands sent",

@@ -1,0 +1,728 @@
+//! The overlay video (`--render`): what the method saw and what the arm does.
+//!
+//! Left: the demonstration with the raw detection of each frame (o when
+//! kept, × when rejected as an outlier, in the colours of `detections.png`),
+//! the landmark skeleton, and the smooth path of the last
+//! [`TRAIL_S`] seconds, coloured by time and fading with age. Right: the
+//! 2-link arm in its workspace following the commanded angles, the planned
+//! path and the fading trace of the executed end effector, a readout of
+//! time, θ1/θ2, pulses and detection confidence, and a legend. Colours are
+//! [`crate::output::style`]'s, shared with the figures.
+//!
+//! The video is H.264 (what browsers, notebooks and code-hosting previews
+//! play): through OpenCV's FFmpeg back end when its libavcodec has an H.264
+//! encoder (Debian's links libx264), else piped to an `ffmpeg` binary, else
+//! MPEG-4 part 2 with a warning ([`Encoder`]). It is decoded a second time
+//! rather than kept in memory: a minute of 720p is gigabytes of pixels.
+
+use std::io::Write as _;
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+
+use opencv::core::{self, Mat, Point, Rect, Scalar, Size};
+use opencv::imgproc;
+use opencv::prelude::*;
+use opencv::videoio::{VideoWriter, VideoWriterTrait, CAP_FFMPEG};
+
+use crate::arm::kinematics::Joints;
+use crate::arm::Arm;
+use crate::output::style::{self, Rgb};
+use crate::output::trajectory::Row;
+use crate::stages::source::file::{SourceError, Trim, VideoSource};
+use crate::stages::workspace::Workspace;
+
+/// Seconds of path history drawn; older points have faded out.
+pub const TRAIL_S: f64 = 2.0;
+
+#[derive(Debug, thiserror::Error)]
+pub enum RenderError {
+    #[error(transparent)]
+    Source(#[from] SourceError),
+    #[error("overlay: OpenCV failed: {0}")]
+    OpenCv(#[from] opencv::Error),
+    #[error("overlay: cannot open a video writer for {0}")]
+    Writer(String),
+    #[error("overlay: writing {0}: {1}")]
+    Written(String, String),
+    #[error("overlay: the video changed between passes (frame {0} has no trajectory row)")]
+    Mismatch(u64),
+}
+
+fn sc(c: Rgb) -> Scalar {
+    let [b, g, r, a] = c.bgr();
+    Scalar::new(b, g, r, a)
+}
+
+fn p(x: f64, y: f64) -> Point {
+    Point::new((x * 16.0).round() as i32, (y * 16.0).round() as i32)
+}
+
+/// The bones of the 21-landmark hand: the thumb and four fingers from the
+/// wrist, and the palm's edge across the knuckles.
+const BONES: [(usize, usize); 21] = [
+    (0, 1),
+    (1, 2),
+    (2, 3),
+    (3, 4),
+    (0, 5),
+    (5, 6),
+    (6, 7),
+    (7, 8),
+    (9, 10),
+    (10, 11),
+    (11, 12),
+    (13, 14),
+    (14, 15),
+    (15, 16),
+    (0, 17),
+    (17, 18),
+    (18, 19),
+    (19, 20),
+    (5, 9),
+    (9, 13),
+    (13, 17),
+];
+
+/// The landmark network's hand skeleton, thin and pale so the detection and
+/// path stay readable over it.
+fn draw_hand(
+    canvas: &mut Mat,
+    lm: &[[f32; 3]; crate::output::trajectory::LANDMARKS],
+    thick: i32,
+) -> opencv::Result<()> {
+    let colour = sc(style::HAND);
+    let at = |i: usize| p(lm[i][0] as f64, lm[i][1] as f64);
+    for (a, b) in BONES {
+        imgproc::line(
+            canvas,
+            at(a),
+            at(b),
+            colour,
+            thick.max(1),
+            imgproc::LINE_AA,
+            4,
+        )?;
+    }
+    for i in 0..crate::output::trajectory::LANDMARKS {
+        imgproc::circle(
+            canvas,
+            at(i),
+            16 * 2 * thick,
+            colour,
+            -1,
+            imgproc::LINE_AA,
+            4,
+        )?;
+    }
+    Ok(())
+}
+
+/// An equal-scale window of the arm's plane (metres) mapped into a pixel
+/// rectangle, y up.
+struct View {
+    area: Rect,
+    x: (f64, f64),
+    y: (f64, f64),
+}
+
+impl View {
+    fn new(area: Rect, x: (f64, f64), y: (f64, f64)) -> Self {
+        let pad = |(a, b): (f64, f64)| {
+            let s = (b - a).abs().max(1e-9);
+            (a - 0.05 * s, b + 0.05 * s)
+        };
+        let (x, y) = (pad(x), pad(y));
+        let s = ((x.1 - x.0) / area.width as f64).max((y.1 - y.0) / area.height as f64);
+        let (cx, cy) = ((x.0 + x.1) / 2.0, (y.0 + y.1) / 2.0);
+        let (hw, hh) = (s * area.width as f64 / 2.0, s * area.height as f64 / 2.0);
+        Self {
+            area,
+            x: (cx - hw, cx + hw),
+            y: (cy - hh, cy + hh),
+        }
+    }
+
+    /// Pixel position of a point, with 4 fractional bits (`shift` 4).
+    fn px(&self, q: [f64; 2]) -> Point {
+        let fx = (q[0] - self.x.0) / (self.x.1 - self.x.0);
+        let fy = 1.0 - (q[1] - self.y.0) / (self.y.1 - self.y.0);
+        p(
+            self.area.x as f64 + fx * self.area.width as f64,
+            self.area.y as f64 + fy * self.area.height as f64,
+        )
+    }
+}
+
+/// How `overlay.mp4` is encoded.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Encoder {
+    /// H.264 through OpenCV's FFmpeg back end.
+    OpenCvH264,
+    /// H.264 by an `ffmpeg` binary fed raw frames on a pipe.
+    FfmpegPipe,
+    /// MPEG-4 part 2 through OpenCV (no H.264 encoder found).
+    Mpeg4,
+}
+
+impl Encoder {
+    pub fn name(self) -> &'static str {
+        match self {
+            Encoder::OpenCvH264 => "H.264 (OpenCV/FFmpeg)",
+            Encoder::FfmpegPipe => "H.264 (ffmpeg)",
+            Encoder::Mpeg4 => "MPEG-4 part 2",
+        }
+    }
+}
+
+enum Sink {
+    OpenCv(VideoWriter),
+    Pipe(Child),
+}
+
+/// The video writer: the first of [`Encoder`]'s ways that opens.
+struct Out {
+    sink: Sink,
+    encoder: Encoder,
+}
+
+impl Out {
+    fn open(path: &Path, fps: f64, size: Size) -> Result<Self, RenderError> {
+        let writer = |c: [char; 4]| -> Result<Option<VideoWriter>, RenderError> {
+            let fourcc = VideoWriter::fourcc(c[0], c[1], c[2], c[3])?;
+            let w = VideoWriter::new_with_backend(
+                path.as_os_str(),
+                CAP_FFMPEG,
+                fourcc,
+                fps,
+                size,
+                true,
+            )?;
+            Ok(w.is_opened()?.then_some(w))
+        };
+        if let Some(w) = writer(['a', 'v', 'c', '1'])? {
+            return Ok(Out {
+                sink: Sink::OpenCv(w),
+                encoder: Encoder::OpenCvH264,
+            });
+        }
+        let _ = std::fs::remove_file(path);
+        if let Some(child) = ffmpeg(path, fps, size) {
+            return Ok(Out {
+                sink: Sink::Pipe(child),
+                encoder: Encoder::FfmpegPipe,
+            });
+        }
+        let _ = std::fs::remove_file(path);
+        if let Some(w) = writer(['m', 'p', '4', 'v'])? {
+            tracing::warn!(
+                file = %path.display(),
+                "overlay: no H.264 encoder (neither OpenCV's FFmpeg nor an ffmpeg binary has one); writing MPEG-4 part 2, which browsers do not play"
+            );
+            return Ok(Out {
+                sink: Sink::OpenCv(w),
+                encoder: Encoder::Mpeg4,
+            });
+        }
+        Err(RenderError::Writer(path.display().to_string()))
+    }
+
+    fn write(&mut self, frame: &Mat, path: &Path) -> Result<(), RenderError> {
+        match &mut self.sink {
+            Sink::OpenCv(w) => Ok(w.write(frame)?),
+            Sink::Pipe(child) => {
+                let bytes = frame.data_bytes()?;
+                let stdin = child.stdin.as_mut().ok_or_else(|| {
+                    RenderError::Written(
+                        path.display().to_string(),
+                        "ffmpeg closed its input".into(),
+                    )
+                })?;
+                stdin.write_all(bytes).map_err(|e| {
+                    RenderError::Written(path.display().to_string(), format!("ffmpeg: {e}"))
+                })
+            }
+        }
+    }
+
+    fn finish(self, path: &Path) -> Result<Encoder, RenderError> {
+        match self.sink {
+            Sink::OpenCv(mut w) => w.release()?,
+            Sink::Pipe(mut child) => {
+                drop(child.stdin.take());
+                let out = child.wait_with_output().map_err(|e| {
+                    RenderError::Written(path.display().to_string(), format!("ffmpeg: {e}"))
+                })?;
+                if !out.status.success() {
+                    let err = String::from_utf8_lossy(&out.stderr);
+                    let last = err.lines().last().unwrap_or("").trim().to_string();
+                    return Err(RenderError::Written(
+                        path.display().to_string(),
+                        format!("ffmpeg failed ({}): {last}", out.status),
+                    ));
+                }
+            }
+        }
+        Ok(self.encoder)
+    }
+}
+
+/// An `ffmpeg` binary encoding raw BGR frames from its input to H.264, if
+/// there is one on `PATH` that starts.
+fn ffmpeg(path: &Path, fps: f64, size: Size) -> Option<Child> {
+    Command::new("ffmpeg")
+        .args(["-hide_banner", "-loglevel", "error", "-y", "-f", "rawvideo"])
+        .args(["-pix_fmt", "bgr24", "-s"])
+        .arg(format!("{}x{}", size.width, size.height))
+        .args(["-r", &format!("{fps}"), "-i", "-"])
+        .args([
+            "-c:v",
+            "libx264",
+            "-pix_fmt",
+            "yuv420p",
+            "-movflags",
+            "+faststart",
+        ])
+        .arg(path)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .ok()
+}
+
+/// Text with a light box behind it, so it reads over any frame.
+fn label(canvas: &mut Mat, s: &str, at: Point, scale: f64, colour: Scalar) -> opencv::Result<()> {
+    let mut base = 0;
+    let sz = imgproc::get_text_size(s, imgproc::FONT_HERSHEY_SIMPLEX, scale, 1, &mut base)?;
+    let r = Rect::new(
+        at.x - 3,
+        at.y - sz.height - 4,
+        sz.width + 6,
+        sz.height + base + 6,
+    );
+    let r = r & Rect::new(0, 0, canvas.cols(), canvas.rows());
+    if r.width > 0 && r.height > 0 {
+        let mut roi = Mat::roi_mut(canvas, r)?;
+        let mut lighter = Mat::default();
+        core::add_weighted(&roi, 0.3, &roi, 0.0, 178.0, &mut lighter, -1)?;
+        lighter.copy_to(&mut roi)?;
+    }
+    imgproc::put_text(
+        canvas,
+        s,
+        at,
+        imgproc::FONT_HERSHEY_SIMPLEX,
+        scale,
+        colour,
+        1,
+        imgproc::LINE_AA,
+        false,
+    )
+}
+
+/// Draws the points of a trail in four age bands, each blended more
+/// faintly the older it is: a fading trail rather than a growing scribble.
+fn trail(
+    canvas: &mut Mat,
+    pts: &[(f64, Point)],
+    now: f64,
+    span: (f64, f64),
+    thick: i32,
+    fixed: Option<Scalar>,
+) -> opencv::Result<()> {
+    const BANDS: usize = 4;
+    let mut layer = Mat::default();
+    for band in 0..BANDS {
+        // Oldest band first: [TRAIL_S·(1 - (band+1)/BANDS), ...] seconds ago.
+        let (age_hi, age_lo) = (
+            TRAIL_S * (1.0 - band as f64 / BANDS as f64),
+            TRAIL_S * (1.0 - (band + 1) as f64 / BANDS as f64),
+        );
+        let seg: Vec<&[(f64, Point)]> = pts
+            .windows(2)
+            .filter(|w| {
+                let age = now - w[1].0;
+                age <= age_hi && age >= age_lo
+            })
+            .collect();
+        if seg.is_empty() {
+            continue;
+        }
+        canvas.copy_to(&mut layer)?;
+        for w in seg {
+            let f = ((w[0].0 + w[1].0) / 2.0 - span.0) / (span.1 - span.0).max(1e-9);
+            let colour = fixed.unwrap_or_else(|| sc(style::time_colour(f)));
+            imgproc::line(
+                &mut layer,
+                w[0].1,
+                w[1].1,
+                colour,
+                thick,
+                imgproc::LINE_AA,
+                4,
+            )?;
+        }
+        let alpha = (band + 1) as f64 / BANDS as f64;
+        let mut mixed = Mat::default();
+        core::add_weighted(&layer, alpha, &*canvas, 1.0 - alpha, 0.0, &mut mixed, -1)?;
+        mixed.copy_to(canvas)?;
+    }
+    Ok(())
+}
+
+/// A kept detection's o or a rejected one's ×.
+fn mark(canvas: &mut Mat, at: Point, kept: bool, size: i32, thick: i32) -> opencv::Result<()> {
+    if kept {
+        imgproc::circle(
+            canvas,
+            at,
+            16 * size,
+            sc(style::DETECTION),
+            thick,
+            imgproc::LINE_AA,
+            4,
+        )
+    } else {
+        let s = 16 * size;
+        for (a, b) in [((-s, -s), (s, s)), ((-s, s), (s, -s))] {
+            imgproc::line(
+                canvas,
+                Point::new(at.x + a.0, at.y + a.1),
+                Point::new(at.x + b.0, at.y + b.1),
+                sc(style::OUTLIER),
+                thick,
+                imgproc::LINE_AA,
+                4,
+            )?;
+        }
+        Ok(())
+    }
+}
+
+/// What the overlay shows on one camera frame: the overlay video's left
+/// half, and the live view's image (`crate::stages::view`), drawn by
+/// [`draw_frame_overlay`].
+pub struct FrameOverlay<'a> {
+    /// The smooth path of the last [`TRAIL_S`] seconds, `(t_s, pixel)`,
+    /// oldest first: a trail coloured by time and fading with age.
+    pub trail: &'a [(f64, Point)],
+    /// The time of this frame (the trail's age is counted from it).
+    pub now: f64,
+    /// The times that map to the two ends of the time colour scale.
+    pub span: (f64, f64),
+    /// Recent detections the outlier filter rejected (×).
+    pub rejected: &'a [[f64; 2]],
+    /// This frame's raw detection and whether it was kept (o) or not (×).
+    pub raw: Option<([f64; 2], bool)>,
+    pub landmarks: Option<&'a [[f32; 3]; crate::output::trajectory::LANDMARKS]>,
+    /// The current smooth point: a dot in the colour of its time.
+    pub smooth: Option<[f64; 2]>,
+}
+
+/// A trail point in the overlay's pixel convention (4 fractional bits).
+pub fn trail_point(x: f64, y: f64) -> Point {
+    p(x, y)
+}
+
+/// Draws `o` onto a camera frame; `thick` is the line width in pixels.
+pub fn draw_frame_overlay(canvas: &mut Mat, o: &FrameOverlay, thick: i32) -> opencv::Result<()> {
+    if let Some(lm) = o.landmarks {
+        draw_hand(canvas, lm, thick)?;
+    }
+    trail(canvas, o.trail, o.now, o.span, thick, None)?;
+    for r in o.rejected {
+        mark(canvas, p(r[0], r[1]), false, 2 * thick, (thick / 2).max(1))?;
+    }
+    if let Some((raw, kept)) = o.raw {
+        mark(canvas, p(raw[0], raw[1]), kept, 3 * thick, thick)?;
+    }
+    if let Some(s) = o.smooth {
+        let f = (o.now - o.span.0) / (o.span.1 - o.span.0).max(1e-9);
+        imgproc::circle(
+            canvas,
+            p(s[0], s[1]),
+            16 * 2 * thick,
+            sc(style::time_colour(f)),
+            -1,
+            imgproc::LINE_AA,
+            4,
+        )?;
+    }
+    Ok(())
+}
+
+/// The legend of both panels, drawn once into the background.
+fn legend(canvas: &mut Mat, x: i32, y: i32, scale: f64) -> opencv::Result<()> {
+    let step = (22.0 * scale / 0.5) as i32;
+    let entries: [(&str, u8); 6] = [
+        ("detection, kept", 0),
+        ("rejected outlier", 1),
+        ("smooth path, last 2 s (colour: time)", 2),
+        ("planned arm path", 3),
+        ("executed (FK of pulses), last 2 s", 4),
+        ("hand landmarks", 5),
+    ];
+    for (i, (text, kind)) in entries.iter().enumerate() {
+        let cy = y + i as i32 * step;
+        let a = Point::new(16 * x, 16 * (cy - 4));
+        match kind {
+            0 => mark(canvas, Point::new(16 * (x + 12), 16 * (cy - 4)), true, 6, 2)?,
+            1 => mark(
+                canvas,
+                Point::new(16 * (x + 12), 16 * (cy - 4)),
+                false,
+                6,
+                2,
+            )?,
+            2 => {
+                for k in 0..6 {
+                    let c = sc(style::time_colour(k as f64 / 5.0));
+                    imgproc::line(
+                        canvas,
+                        Point::new(a.x + 16 * 4 * k, a.y),
+                        Point::new(a.x + 16 * 4 * (k + 1), a.y),
+                        c,
+                        3,
+                        imgproc::LINE_AA,
+                        4,
+                    )?;
+                }
+            }
+            _ => {
+                let (c, t) = match kind {
+                    3 => (style::PLANNED.lighten(0.35), 3),
+                    4 => (style::EXECUTED, 2),
+                    _ => (style::HAND, 2),
+                };
+                imgproc::line(
+                    canvas,
+                    a,
+                    Point::new(a.x + 16 * 24, a.y),
+                    sc(c),
+                    t,
+                    imgproc::LINE_AA,
+                    4,
+                )?;
+            }
+        }
+        imgproc::put_text(
+            canvas,
+            text,
+            Point::new(x + 32, cy),
+            imgproc::FONT_HERSHEY_SIMPLEX,
+            scale,
+            sc(style::INK),
+            1,
+            imgproc::LINE_AA,
+            false,
+        )?;
+    }
+    Ok(())
+}
+
+/// Renders `out` (mp4) from the video and its trajectory rows; returns how
+/// it was encoded.
+pub fn render_overlay(
+    video: &Path,
+    trim: Trim,
+    rows: &[Row],
+    arm: &Arm,
+    workspace: &Workspace,
+    out: &Path,
+    progress: &mut dyn FnMut(u64),
+) -> Result<Encoder, RenderError> {
+    let mut src = VideoSource::open(video, trim)?;
+    let info = src.info().clone();
+    let (w, h) = (info.width, info.height);
+    // H.264 in 4:2:0 needs even sizes: the canvas is rounded up.
+    let panel = h.max(360);
+    let (cw, ch) = ((w + panel + 1) / 2 * 2, (h.max(360) + 1) / 2 * 2);
+    let mut writer = Out::open(out, info.fps, Size::new(cw, ch))?;
+    tracing::info!(file = %out.display(), encoder = writer.encoder.name(), "overlay");
+    let bb = workspace.bounding_box();
+    let scale = (ch as f64 / 720.0 * 0.55).clamp(0.4, 0.9);
+    let legend_h = (6.0 * 22.0 * scale / 0.5) as i32 + 10;
+    let view = View::new(
+        Rect::new(w + 20, 100, panel - 40, (ch - 100 - legend_h - 10).max(50)),
+        (bb.x0.min(0.0), bb.x1.max(0.0)),
+        (bb.y0.min(0.0), bb.y1.max(0.0)),
+    );
+    // The static part: the workspace, the planned path, the legend.
+    let mut background =
+        Mat::new_rows_cols_with_default(ch, cw, core::CV_8UC3, Scalar::all(255.0))?;
+    let poly = |pts: &[[f64; 2]]| -> core::Vector<core::Vector<Point>> {
+        let mut all = core::Vector::new();
+        all.push(pts.iter().map(|&q| view.px(q)).collect());
+        all
+    };
+    imgproc::fill_poly(
+        &mut background,
+        &poly(workspace.polygon()),
+        sc(style::WORKSPACE),
+        imgproc::LINE_AA,
+        4,
+        Point::new(0, 0),
+    )?;
+    for hole in workspace.holes() {
+        imgproc::fill_poly(
+            &mut background,
+            &poly(hole),
+            Scalar::all(255.0),
+            imgproc::LINE_AA,
+            4,
+            Point::new(0, 0),
+        )?;
+    }
+    let planned: Vec<[f64; 2]> = rows.iter().filter_map(|r| r.arm).collect();
+    if planned.len() >= 2 {
+        imgproc::polylines(
+            &mut background,
+            &poly(&planned),
+            false,
+            sc(style::PLANNED.lighten(0.35)),
+            3,
+            imgproc::LINE_AA,
+            4,
+        )?;
+    }
+    legend(&mut background, w + 20, ch - legend_h + 10, scale)?;
+
+    let span = (
+        rows.first().map(|r| r.t_s).unwrap_or(0.0),
+        rows.last().map(|r| r.t_s).unwrap_or(1.0),
+    );
+    let mut frame = Mat::default();
+    let mut canvas = Mat::default();
+    let mut row_i = 0usize;
+    let mut smooth_px: Vec<(f64, Point)> = Vec::with_capacity(rows.len());
+    let mut executed: Vec<(f64, Point)> = Vec::with_capacity(rows.len());
+    let thick = (h / 240).max(2);
+    while let Some(meta) = src.read(&mut frame)? {
+        while row_i < rows.len() && rows[row_i].frame < meta.index {
+            row_i += 1;
+        }
+        let row = rows
+            .get(row_i)
+            .filter(|r| r.frame == meta.index)
+            .ok_or(RenderError::Mismatch(meta.index))?;
+        background.copy_to(&mut canvas)?;
+        {
+            let mut left = Mat::roi_mut(&mut canvas, Rect::new(0, 0, w, h))?;
+            frame.copy_to(&mut left)?;
+        }
+        if let Some(s) = row.smooth {
+            smooth_px.push((row.t_s, p(s[0], s[1])));
+        }
+        let old = smooth_px.partition_point(|q| q.0 < meta.t_s - TRAIL_S);
+        if old > 0 {
+            smooth_px.drain(..old.saturating_sub(1));
+        }
+        draw_frame_overlay(
+            &mut canvas,
+            &FrameOverlay {
+                trail: &smooth_px,
+                now: meta.t_s,
+                span,
+                rejected: &[],
+                raw: row.raw.map(|r| (r, row.kept)),
+                landmarks: row.landmarks.as_ref(),
+                smooth: row.smooth,
+            },
+            thick,
+        )?;
+        if let (Some(deg), Some(fk)) = (row.theta_deg, row.fk) {
+            executed.push((row.t_s, view.px(fk)));
+            let old = executed.partition_point(|q| q.0 < meta.t_s - TRAIL_S);
+            if old > 0 {
+                executed.drain(..old.saturating_sub(1));
+            }
+            trail(
+                &mut canvas,
+                &executed,
+                meta.t_s,
+                span,
+                2,
+                Some(sc(style::EXECUTED)),
+            )?;
+            let j = Joints::from_deg(deg[0], deg[1]);
+            let elbow = arm.kin.elbow_position(j.theta1);
+            let tip = arm.kin.fk(j);
+            let (b, e, t) = (view.px([0.0, 0.0]), view.px(elbow), view.px(tip));
+            imgproc::line(&mut canvas, b, e, sc(style::ARM), 6, imgproc::LINE_AA, 4)?;
+            imgproc::line(&mut canvas, e, t, sc(style::ARM), 5, imgproc::LINE_AA, 4)?;
+            for q in [b, e] {
+                imgproc::circle(
+                    &mut canvas,
+                    q,
+                    16 * 6,
+                    sc(style::GRID),
+                    -1,
+                    imgproc::LINE_AA,
+                    4,
+                )?;
+            }
+            imgproc::circle(
+                &mut canvas,
+                t,
+                16 * 4,
+                sc(style::LIMIT),
+                -1,
+                imgproc::LINE_AA,
+                4,
+            )?;
+        }
+        // The readout, top of the arm panel.
+        let line_h = (26.0 * scale / 0.55) as i32;
+        let x0 = w + 20;
+        let readout = [
+            format!("t {:.2} s   frame {}", meta.t_s, meta.index),
+            match row.theta_deg {
+                Some(d) => format!("theta1 {:6.1} deg   theta2 {:6.1} deg", d[0], d[1]),
+                None => "theta: no command".into(),
+            },
+            match (row.pulse_us, row.confidence) {
+                (Some(pl), Some(c)) => format!(
+                    "pulses {} / {} us   hand {:.2} ({})",
+                    pl[0],
+                    pl[1],
+                    c,
+                    row.detector.unwrap_or("?")
+                ),
+                (Some(pl), None) => {
+                    format!("pulses {} / {} us   no hand in this frame", pl[0], pl[1])
+                }
+                (None, Some(c)) => format!("hand {c:.2}"),
+                (None, None) => "no hand in this frame".into(),
+            },
+        ];
+        for (i, s) in readout.iter().enumerate() {
+            label(
+                &mut canvas,
+                s,
+                Point::new(x0, 10 + line_h * (i as i32 + 1)),
+                scale,
+                sc(style::INK),
+            )?;
+        }
+        writer.write(&canvas, out)?;
+        progress(1);
+    }
+    let encoder = writer.finish(out)?;
+    crate::stages::source::file::check_written(out, rows.len() as u64)
+        .map_err(|reason| RenderError::Written(out.display().to_string(), reason))?;
+    Ok(encoder)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_arm_view_keeps_equal_scale_and_y_up() {
+        let v = View::new(Rect::new(100, 50, 400, 200), (0.0, 1.0), (0.0, 1.0));
+        assert!(v.px([0.5, 1.0]).y < v.px([0.5, 0.0]).y);
+        let dx = (v.px([1.0, 0.0]).x - v.px([0.0, 0.0]).x).abs();
+        let dy = (v.px([0.0, 1.0]).y - v.px([0.0, 0.0]).y).abs();
+        assert!((dx - dy).abs() <= 16, "{dx} vs {dy}");
+    }
+}

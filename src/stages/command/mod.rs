@@ -1,0 +1,3 @@
+//! Stage 7: servo commands sent to the arm over serial (or a dry run).
+
+pub mod serial;

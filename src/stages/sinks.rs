@@ -1,0 +1,583 @@
+//! The pipeline's ends: the batch plan (stages 3–7 over a whole clip) and
+//! the live command sink (serial arm or dry run, with latency).
+
+use std::path::{Path, PathBuf};
+
+use hdrhistogram::Histogram;
+
+use crate::engine::clock::monotonic_ns;
+use crate::engine::runtime::{Progress, ProgressFn};
+use crate::msg::{CommandMsg, DetectionMsg};
+use crate::output::staged::Staged;
+use crate::output::trajectory::{self, Row};
+use crate::plan::{self, Observation, PlanConfig, ReplayError, Summary};
+use crate::stages::detect::{Detection, Source as DetSource};
+use crate::stages::nodes::{load_arm, statistic, NodeError};
+use crate::stages::registry::{BatchPlanConfig, CommandsConfig};
+use crate::stages::smooth::spline::Lambda;
+use crate::stages::source::file::{FrameMeta, Trim, VideoInfo, VideoSource};
+
+#[derive(Debug, thiserror::Error)]
+pub enum SinkError {
+    #[error(transparent)]
+    Node(#[from] NodeError),
+    #[error(transparent)]
+    Replay(#[from] ReplayError),
+    #[error(transparent)]
+    Output(#[from] crate::output::staged::OutputError),
+    #[error(transparent)]
+    Write(#[from] plan::WriteError),
+    #[error("{what}: {source}")]
+    Io {
+        what: String,
+        source: std::io::Error,
+    },
+    #[error("{0}")]
+    Other(String),
+    /// Asked to stop (Ctrl-C) before the results were complete: nothing
+    /// is committed.
+    #[error("stopped before the results were complete")]
+    Stopped,
+}
+
+fn source_of(code: u8) -> DetSource {
+    match code {
+        DetectionMsg::SOURCE_CASCADE => DetSource::Cascade,
+        DetectionMsg::SOURCE_MOTION => DetSource::Motion,
+        DetectionMsg::SOURCE_LANDMARKS => DetSource::Landmarks,
+        _ => DetSource::Skin,
+    }
+}
+
+/// Collects a clip's detections and runs the batch stages at its end.
+pub struct BatchPlanSink {
+    cfg: BatchPlanConfig,
+    /// Created at the start so an unwritable output fails before any decoding.
+    staged: Staged,
+    obs: Vec<Observation>,
+    size: (u32, u32),
+    detector: u8,
+    started: std::time::Instant,
+}
+
+impl BatchPlanSink {
+    pub fn new(cfg: &BatchPlanConfig) -> Result<Self, SinkError> {
+        if cfg.out.is_empty() {
+            return Err(SinkError::Other(
+                "batch_plan: `out` (the output directory) is not set; use --set sink.out=DIR"
+                    .into(),
+            ));
+        }
+        // Load the arm now so a bad arm file fails before any frame is decoded.
+        load_arm(cfg.arm.as_deref())?;
+        statistic(&cfg.outliers)?;
+        Ok(Self {
+            staged: Staged::new(
+                Path::new(&cfg.out),
+                crate::output::staged::Replace::from_force(cfg.force),
+            )?,
+            cfg: cfg.clone(),
+            obs: Vec::new(),
+            size: (0, 0),
+            detector: 0,
+            started: std::time::Instant::now(),
+        })
+    }
+
+    pub fn push(&mut self, m: &DetectionMsg) {
+        self.size = (m.width, m.height);
+        self.detector = m.detector;
+        let hand = (m.detected != 0).then(|| Detection {
+            x: m.x_px,
+            y: m.y_px,
+            radius: m.radius_px,
+            confidence: m.confidence as f64,
+            source: source_of(m.source),
+        });
+        self.obs.push(Observation {
+            meta: FrameMeta {
+                index: m.frame,
+                t_s: m.t_ns as f64 * 1e-9,
+            },
+            hand,
+            landmarks: (m.has_landmarks != 0).then_some(m.landmarks),
+        });
+    }
+
+    /// Runs stages 3–7 and writes DIR (all files or none). `progress` is
+    /// told when planning and rendering start and how rendering gets on;
+    /// when `stopped` says so (Ctrl-C), nothing is committed.
+    pub fn finish(
+        self,
+        trim: Trim,
+        progress: Option<&ProgressFn>,
+        stopped: &dyn Fn() -> bool,
+    ) -> Result<Summary, SinkError> {
+        let tell = |p: Progress| {
+            if let Some(f) = progress {
+                f(p)
+            }
+        };
+        tell(Progress::Planning);
+        let arm = load_arm(self.cfg.arm.as_deref())?;
+        let staged = self.staged;
+        if self.obs.is_empty() {
+            return Err(SinkError::Replay(
+                if trim == Trim::default() && !self.cfg.video.is_empty() {
+                    ReplayError::Source(crate::stages::source::file::SourceError::ZeroFrames(
+                        PathBuf::from(&self.cfg.video),
+                    ))
+                } else {
+                    ReplayError::EmptyWindow
+                },
+            ));
+        }
+        let video = if self.cfg.video.is_empty() {
+            VideoInfo {
+                path: PathBuf::new(),
+                width: self.size.0 as i32,
+                height: self.size.1 as i32,
+                fps: estimate_fps(&self.obs),
+                frame_count: self.obs.len() as u64,
+            }
+        } else {
+            VideoSource::open(Path::new(&self.cfg.video), trim)
+                .map_err(ReplayError::from)?
+                .info()
+                .clone()
+        };
+        let detect_s = self.started.elapsed().as_secs_f64();
+        let cfg = PlanConfig {
+            statistic: statistic(&self.cfg.outliers)?,
+            k: self.cfg.k,
+            lambda: self.cfg.lambda.map(Lambda::Fixed).unwrap_or(Lambda::Gcv),
+        };
+        let plan = plan::plan(&self.obs, &arm, &cfg)?;
+        // A video that moves into the output with it (the demo's) is named
+        // by where it will be, not by the scratch file it is read from now.
+        let recorded = match Path::new(&self.cfg.video).file_name() {
+            Some(name) if self.cfg.adopt.contains(&self.cfg.video) => VideoInfo {
+                path: Path::new(&self.cfg.out).join(name),
+                ..video.clone()
+            },
+            _ => video.clone(),
+        };
+        let extra = figure_inputs(&self.cfg, trim)?;
+        plan::write_outputs(
+            &staged,
+            &plan,
+            &recorded,
+            &arm,
+            DetectionMsg::detector_name(self.detector),
+            &extra,
+        )?;
+        let plan_s = self.started.elapsed().as_secs_f64() - detect_s;
+        let mut render_s = None;
+        if self.cfg.render && !self.cfg.video.is_empty() && !stopped() {
+            let t0 = std::time::Instant::now();
+            let total = video.frame_count;
+            tell(Progress::Rendering { done: 0, total });
+            plan::render(
+                &staged,
+                &plan,
+                Path::new(&self.cfg.video),
+                trim,
+                &arm,
+                &mut |done| tell(Progress::Rendering { done, total }),
+            )?;
+            render_s = Some(t0.elapsed().as_secs_f64());
+        }
+        if stopped() {
+            // The staging directory goes with `staged`; the previous result stays.
+            return Err(SinkError::Stopped);
+        }
+        for f in &self.cfg.adopt {
+            let from = Path::new(f);
+            let Some(name) = from.file_name().and_then(|n| n.to_str()) else {
+                return Err(SinkError::Other(format!("cannot adopt {f}: no file name")));
+            };
+            std::fs::rename(from, staged.path(name)).map_err(|source| SinkError::Io {
+                what: format!("moving {f} into the output"),
+                source,
+            })?;
+        }
+        let out_dir = staged.commit()?;
+        Ok(Summary {
+            frames: self.obs.len(),
+            video: recorded,
+            plan,
+            wall_s: self.started.elapsed().as_secs_f64(),
+            detect_s,
+            plan_s,
+            render_s,
+            out_dir,
+        })
+    }
+}
+
+/// The first frame and the ground truth, for the figures. A first frame
+/// that cannot be read again only leaves the background out (the clip
+/// was just decoded); a truth file that cannot be read is an error.
+fn figure_inputs(cfg: &BatchPlanConfig, trim: Trim) -> Result<plan::FigureInputs, SinkError> {
+    let first_frame = if cfg.video.is_empty() {
+        None
+    } else {
+        match crate::output::figures::replay::Frame::first_of(Path::new(&cfg.video), trim) {
+            Ok(f) => f,
+            Err(e) => {
+                tracing::warn!(video = %cfg.video, error = %e, "detections.png drawn without the first frame");
+                None
+            }
+        }
+    };
+    let truth = if cfg.truth.is_empty() {
+        Vec::new()
+    } else {
+        crate::synth::read_truth_csv(Path::new(&cfg.truth))
+            .map_err(|e| SinkError::Other(format!("ground truth {}: {e}", cfg.truth)))?
+    };
+    Ok(plan::FigureInputs { first_frame, truth })
+}
+
+fn estimate_fps(obs: &[Observation]) -> f64 {
+    match (obs.first(), obs.last()) {
+        (Some(a), Some(b)) if b.meta.t_s > a.meta.t_s && obs.len() > 1 => {
+            (obs.len() - 1) as f64 / (b.meta.t_s - a.meta.t_s)
+        }
+        _ => 30.0,
+    }
+}
+
+/// Latency and throughput of a live run.
+#[derive(Clone, Debug)]
+pub struct LiveStats {
+    pub commands: u64,
+    /// End to end, µs: capture → command handed to the sink.
+    pub latency_us: Histogram<u64>,
+    /// Source frames (by `seq`) whose commands are not in the latency.
+    pub warmup: u64,
+    /// p50, p99 and max latency (µs) of each second of the measured window,
+    /// by capture time: shows whether latency grows with the run's length.
+    pub per_second: Vec<[u64; 3]>,
+    window: Histogram<u64>,
+    window_start_ns: Option<u64>,
+    window_last_ns: u64,
+}
+
+impl LiveStats {
+    pub fn new(warmup: u64) -> Self {
+        Self {
+            commands: 0,
+            latency_us: crate::engine::runtime::histogram(),
+            warmup,
+            per_second: Vec::new(),
+            // Two significant digits are plenty for a second's quantiles,
+            // and keep the once-a-second reset small.
+            window: Histogram::new_with_bounds(1, 60_000_000, 2)
+                .unwrap_or_else(|_| crate::engine::runtime::histogram()),
+            window_start_ns: None,
+            window_last_ns: 0,
+        }
+    }
+
+    /// Counts one command, for frame `seq` captured at `capture_ns` and
+    /// handed on at `emit_ns`, and records its latency unless the frame is
+    /// part of the warm-up.
+    pub fn record(&mut self, seq: u64, capture_ns: u64, emit_ns: u64) {
+        self.commands += 1;
+        if seq < self.warmup {
+            return;
+        }
+        let us = (emit_ns.saturating_sub(capture_ns) / 1000).max(1);
+        let _ = self.latency_us.record(us);
+        let start = *self.window_start_ns.get_or_insert(capture_ns);
+        if capture_ns >= start + 1_000_000_000 {
+            self.close_window();
+            self.window_start_ns =
+                Some(start + (capture_ns - start) / 1_000_000_000 * 1_000_000_000);
+        }
+        self.window_last_ns = capture_ns;
+        let _ = self.window.record(us);
+    }
+
+    fn close_window(&mut self) {
+        if !self.window.is_empty() {
+            self.per_second.push([
+                self.window.value_at_quantile(0.5),
+                self.window.value_at_quantile(0.99),
+                self.window.max(),
+            ]);
+            self.window.reset();
+        }
+    }
+
+    /// Ends the last window, if it covers at least half a second (a short
+    /// tail would otherwise weigh as much as a full second) or is the only one.
+    pub fn finish(&mut self) {
+        let covered = self
+            .window_start_ns
+            .map(|s| self.window_last_ns.saturating_sub(s))
+            .unwrap_or(0);
+        if covered >= 500_000_000 || self.per_second.is_empty() {
+            self.close_window();
+        }
+    }
+}
+
+/// The live sink: hands commands to the serial arm (or nobody, in a dry
+/// run), stamps the hand-off time and records the end-to-end latency. With
+/// an output directory, every command becomes a row of `trajectory.csv` as
+/// it goes: a writer thread formats and appends it (flushed at least once a
+/// second), so nothing is held in memory, a killed run keeps what it had
+/// and a restarted sink continues the same file.
+pub struct CommandSink {
+    cfg: CommandsConfig,
+    pub stats: LiveStats,
+    serial: Option<crate::stages::command::serial::LiveLink>,
+    writer: Option<RowWriter>,
+}
+
+/// Which run a row belongs to, written in its last two columns.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct RunTag {
+    /// The run's id (the same in every process of a run).
+    pub run: String,
+    /// How often this sink's process was restarted before this one.
+    pub restart: u32,
+}
+
+/// Columns a live row has after replay's.
+pub const LIVE_COLUMNS: &str = "capture_ns,emit_ns,latency_us,emit_frame,run,restart";
+
+/// How often buffered rows are written out at the latest.
+const FLUSH_EVERY: std::time::Duration = std::time::Duration::from_secs(1);
+
+struct RowWriter {
+    tx: Option<crossbeam_channel::Sender<(CommandMsg, u64)>>,
+    handle: Option<std::thread::JoinHandle<Result<PathBuf, SinkError>>>,
+}
+
+fn io_err(what: &str) -> impl Fn(std::io::Error) -> SinkError + '_ {
+    move |source| SinkError::Io {
+        what: what.to_string(),
+        source,
+    }
+}
+
+impl RowWriter {
+    fn start(cfg: &CommandsConfig, tag: &RunTag) -> Result<Self, SinkError> {
+        use std::io::{Seek, Write};
+        let arm = load_arm(cfg.arm.as_deref())?;
+        let dir = crate::output::staged::LiveDir::open(
+            Path::new(&cfg.out),
+            &tag.run,
+            crate::output::staged::Replace::from_force(cfg.force),
+        )?;
+        let path = dir.path.join("trajectory.csv");
+        let mut file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .read(true)
+            .open(&path)
+            .map_err(io_err("opening trajectory.csv"))?;
+        if dir.resumed {
+            // A row the killed process was writing may be cut short: the
+            // file continues after its last complete line.
+            let text = std::fs::read(&path).map_err(io_err("reading trajectory.csv"))?;
+            let keep = text.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
+            if keep < text.len() {
+                file.set_len(keep as u64)
+                    .map_err(io_err("trimming trajectory.csv"))?;
+                file.seek(std::io::SeekFrom::End(0))
+                    .map_err(io_err("trimming trajectory.csv"))?;
+            }
+        }
+        if file.metadata().map(|m| m.len()).unwrap_or(0) == 0 {
+            writeln!(file, "{},{LIVE_COLUMNS}", trajectory::header())
+                .map_err(io_err("writing trajectory.csv"))?;
+        }
+        let (tx, rx) = crossbeam_channel::bounded::<(CommandMsg, u64)>(4096);
+        let tag = tag.clone();
+        let out = dir.path.clone();
+        let handle = std::thread::Builder::new()
+            .name("trajectory".into())
+            .spawn(move || -> Result<PathBuf, SinkError> {
+                let mut w = std::io::BufWriter::new(file);
+                let mut line = String::with_capacity(2048);
+                let mut last_flush = std::time::Instant::now();
+                let (mut size, mut detector, mut rows) = ((0, 0), 0u8, 0u64);
+                let (mut first, mut last): (Option<(u64, f64)>, Option<(u64, f64)>) = (None, None);
+                for (c, emit_ns) in rx {
+                    let t = c.track;
+                    size = (t.width, t.height);
+                    detector = t.detector;
+                    let row = command_row(&arm, &c);
+                    first.get_or_insert((row.frame, row.t_s));
+                    last = Some((row.frame, row.t_s));
+                    line.clear();
+                    trajectory::write_row(&mut line, &row);
+                    use std::fmt::Write as _;
+                    let _ = writeln!(
+                        line,
+                        ",{},{emit_ns},{:.1},{},{},{}",
+                        c.capture_ns,
+                        emit_ns.saturating_sub(c.capture_ns) as f64 / 1000.0,
+                        c.frame,
+                        tag.run,
+                        tag.restart
+                    );
+                    w.write_all(line.as_bytes())
+                        .map_err(io_err("writing trajectory.csv"))?;
+                    rows += 1;
+                    if last_flush.elapsed() >= FLUSH_EVERY {
+                        w.flush().map_err(io_err("writing trajectory.csv"))?;
+                        last_flush = std::time::Instant::now();
+                    }
+                }
+                w.flush().map_err(io_err("writing trajectory.csv"))?;
+                w.get_ref()
+                    .sync_all()
+                    .map_err(io_err("writing trajectory.csv"))?;
+                let fps = match (first, last) {
+                    (Some((f0, t0)), Some((f1, t1))) if t1 > t0 && f1 > f0 => {
+                        (f1 - f0) as f64 / (t1 - t0)
+                    }
+                    _ => 0.0,
+                };
+                let info = crate::eval::RunInfo {
+                    video: String::new(),
+                    width: size.0,
+                    height: size.1,
+                    fps,
+                    frames: rows,
+                    detector: DetectionMsg::detector_name(detector).to_string(),
+                    joints: None,
+                };
+                crate::output::staged::write_atomic(
+                    &out.join(crate::eval::RunInfo::FILE),
+                    info.to_json().as_bytes(),
+                )
+                .map_err(io_err("writing summary.json"))?;
+                Ok(out)
+            })
+            .map_err(io_err("starting the trajectory writer"))?;
+        Ok(Self {
+            tx: Some(tx),
+            handle: Some(handle),
+        })
+    }
+
+    /// Queues one row; an error of the writer (a full disk) comes back here.
+    fn push(&mut self, c: &CommandMsg, emit_ns: u64) -> Result<(), SinkError> {
+        let sent = self.tx.as_ref().map(|tx| tx.send((*c, emit_ns)).is_ok());
+        if sent == Some(true) {
+            return Ok(());
+        }
+        // The writer has stopped: only an error stops it early.
+        self.finish().and_then(|_| {
+            Err(SinkError::Other(
+                "the trajectory writer stopped unexpectedly".into(),
+            ))
+        })
+    }
+
+    fn finish(&mut self) -> Result<PathBuf, SinkError> {
+        self.tx = None;
+        match self.handle.take().map(|h| h.join()) {
+            Some(Ok(r)) => r,
+            Some(Err(_)) => Err(SinkError::Other("the trajectory writer panicked".into())),
+            None => Err(SinkError::Other(
+                "the trajectory writer has already finished".into(),
+            )),
+        }
+    }
+}
+
+/// The trajectory row of one live command: the point's track, the angles
+/// and pulses, and the forward kinematics of what the pulses command.
+fn command_row(arm: &crate::arm::Arm, c: &CommandMsg) -> Row {
+    let t = c.track;
+    let executed = arm.joints_from_pulses(c.pulse_us);
+    let fk = arm.kin.fk(executed);
+    let target = [t.arm_x_m, t.arm_y_m];
+    Row {
+        frame: t.point_frame,
+        t_s: t.t_ns as f64 * 1e-9,
+        raw: (t.detected != 0).then_some([t.raw_x_px, t.raw_y_px]),
+        kept: t.kept != 0,
+        smooth: Some([t.smooth_x_px, t.smooth_y_px]),
+        arm: Some(target),
+        theta_deg: Some([c.theta1_deg, c.theta2_deg]),
+        pulse_us: Some(c.pulse_us),
+        confidence: None,
+        detector: None,
+        fk: Some(fk),
+        error_m: Some(((fk[0] - target[0]).powi(2) + (fk[1] - target[1]).powi(2)).sqrt()),
+        landmarks: (t.has_landmarks != 0).then_some(t.landmarks),
+        // Live commands go out as they come; the limiter bounds their rates.
+        ..Row::default()
+    }
+}
+
+impl CommandSink {
+    /// A sink for run `tag`; with an output directory, its trajectory file
+    /// is opened (or, for a restarted sink of the same run, continued) now.
+    pub fn new(cfg: &CommandsConfig, warmup: u64, tag: &RunTag) -> Result<Self, SinkError> {
+        // The arm file is checked before anything runs, output or not.
+        load_arm(cfg.arm.as_deref())?;
+        let writer = if cfg.out.is_empty() {
+            None
+        } else {
+            Some(RowWriter::start(cfg, tag)?)
+        };
+        Ok(Self {
+            cfg: cfg.clone(),
+            stats: LiveStats::new(warmup),
+            serial: None,
+            writer,
+        })
+    }
+
+    /// Attaches the arm the commands are sent to.
+    pub fn with_serial(mut self, link: crate::stages::command::serial::LiveLink) -> Self {
+        self.serial = Some(link);
+        self
+    }
+
+    pub fn push(&mut self, c: &CommandMsg) -> Result<(), SinkError> {
+        if let Some(link) = self.serial.as_mut() {
+            link.send(c).map_err(SinkError::Other)?;
+        }
+        let emit_ns = monotonic_ns();
+        if self.cfg.latency {
+            self.stats.record(c.seq, c.capture_ns, emit_ns);
+        } else {
+            self.stats.commands += 1;
+        }
+        if let Some(w) = self.writer.as_mut() {
+            w.push(c, emit_ns)?;
+        }
+        Ok(())
+    }
+
+    /// Writes out what is still buffered and checks what the arm did; the
+    /// output directory, if any. The trajectory is written out first, so an
+    /// arm that refused commands does not cost the record.
+    pub fn finish(mut self) -> Result<Option<PathBuf>, SinkError> {
+        let out = match self.writer.as_mut() {
+            Some(w) => w.finish().map(Some),
+            None => Ok(None),
+        };
+        if let Some(link) = self.serial.take() {
+            let r = link.finish()?;
+            tracing::info!(
+                sent = r.sent,
+                acked = r.acked,
+                refused = r.refused,
+                skipped = r.skipped,
+                "arm link"
+            );
+        }
+        out
+    }
+}

@@ -1,0 +1,632 @@
+//! Online (live) versions of stages 4 and 6: a fixed-lag spline smoother and
+//! a joint speed and acceleration limiter.
+//!
+//! The batch replay fits one smoothing spline through the whole clip. Live,
+//! the future is unknown, so [`FixedLagSmoother`] fits the same cubic
+//! smoothing spline ([`crate::stages::smooth::spline::PathSpline`], the same code) through
+//! the kept detections of the last `window` frames and reports the curve
+//! `lag` frames behind the newest frame, optionally `lead_s` ahead along its
+//! tangent. The default lag is 0: the command is computed for the frame that
+//! just arrived, so the arm follows the hand with no delay but the
+//! pipeline's own. A spline's end is its least certain part (nothing
+//! constrains it from the future side), so a lag of a few frames buys more
+//! smoothness for `lag / fps` of delay — 100 ms at 30 fps for a lag of 3,
+//! which on a fast movement costs several times the detection error.
+//! Measured on the dev clips with the landmark detector, against the
+//! reference at the frame whose arrival produced the command (median / p90,
+//! % of the diagonal): lag 3 gives 0.15–1.74 / 0.40–5.1, lag 0 0.01–0.25 /
+//! 0.12–2.1; a forecast of 10 or 33 ms did not help on the 30 fps clips.
+//! Every input frame yields one output point (for the frame `lag` before
+//! it), whether or not it had a detection, so the arm moves at the frame
+//! rate through gaps.
+//!
+//! [`JointLimiter`] bounds each joint's speed and acceleration to the arm
+//! file's limits, so a late re-acquisition or a jump in the path becomes a
+//! fast but physically possible motion rather than a servo slamming across
+//! its range.
+
+use std::collections::VecDeque;
+
+use crate::arm::kinematics::Joints;
+use crate::arm::JointMotion;
+use crate::stages::smooth::spline::{Lambda, PathSpline, SplineError, SplineWorkspace};
+
+/// Settings of the fixed-lag smoother.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SmootherConfig {
+    /// Frames of history the spline is fitted over.
+    pub window: usize,
+    /// Frames between the newest input and the point reported.
+    pub lag: usize,
+    /// Smoothing parameter (same units as the batch spline: px²·s³ per px²,
+    /// i.e. time in seconds).
+    pub lambda: f64,
+    /// How far past the reported frame's time the curve is evaluated, s: a
+    /// forecast along the curve's end (a natural spline continues in a
+    /// straight line), to make up for the pipeline's own latency.
+    pub lead_s: f64,
+}
+
+impl Default for SmootherConfig {
+    fn default() -> Self {
+        Self {
+            window: 21,
+            lag: 0,
+            // Tuned on the synthetic clips: closest to the batch spline (0.1 %
+            // of the diagonal) with the least jitter; the batch GCV picks
+            // 1e-5..1e-4 on the same clips.
+            lambda: 3e-5,
+            lead_s: 0.0,
+        }
+    }
+}
+
+/// Why a smoother could not be built.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum OnlineError {
+    #[error("smoother window must be at least 3 frames, got {0}")]
+    Window(usize),
+    #[error("smoother lag {lag} must be less than the window {window}")]
+    Lag { lag: usize, window: usize },
+    #[error("smoother lambda must be positive and finite, got {0}")]
+    Lambda(f64),
+    #[error("smoother lead must be between 0 and 1 s, got {0}")]
+    Lead(f64),
+    #[error("maximum joint speed must be positive and finite, got {0} deg/s")]
+    Speed(f64),
+    #[error("maximum joint acceleration must be positive and finite, got {0} deg/s2")]
+    Accel(f64),
+}
+
+/// One smoothed point.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SmoothPoint {
+    /// The frame the point is for (`lag` frames before the newest input).
+    pub frame: u64,
+    pub t_s: f64,
+    pub x: f64,
+    pub y: f64,
+}
+
+/// Fixed-lag smoothing spline over a sliding window.
+pub struct FixedLagSmoother {
+    cfg: SmootherConfig,
+    /// Recent frames: (frame, t, kept point).
+    frames: VecDeque<(u64, f64, Option<[f64; 2]>)>,
+    ws: SplineWorkspace,
+    spline: Option<PathSpline>,
+    t: Vec<f64>,
+    x: Vec<f64>,
+    y: Vec<f64>,
+    last: Option<SmoothPoint>,
+}
+
+impl FixedLagSmoother {
+    pub fn new(cfg: SmootherConfig) -> Result<Self, OnlineError> {
+        if cfg.window < 3 {
+            return Err(OnlineError::Window(cfg.window));
+        }
+        if cfg.lag >= cfg.window {
+            return Err(OnlineError::Lag {
+                lag: cfg.lag,
+                window: cfg.window,
+            });
+        }
+        if !(cfg.lambda.is_finite() && cfg.lambda > 0.0) {
+            return Err(OnlineError::Lambda(cfg.lambda));
+        }
+        if !(0.0..=1.0).contains(&cfg.lead_s) {
+            return Err(OnlineError::Lead(cfg.lead_s));
+        }
+        Ok(Self {
+            cfg,
+            frames: VecDeque::with_capacity(cfg.window + 1),
+            ws: SplineWorkspace::new(),
+            spline: None,
+            t: Vec::with_capacity(cfg.window),
+            x: Vec::with_capacity(cfg.window),
+            y: Vec::with_capacity(cfg.window),
+            last: None,
+        })
+    }
+
+    pub fn config(&self) -> SmootherConfig {
+        self.cfg
+    }
+
+    /// Forgets everything (a new demonstration).
+    pub fn reset(&mut self) {
+        self.frames.clear();
+        self.last = None;
+    }
+
+    /// Takes frame `frame` at time `t_s` with its kept detection, if any, and
+    /// returns the smooth point for `frame − lag` — or `None` until the lag
+    /// has filled or while no detection has been seen yet.
+    pub fn push(
+        &mut self,
+        frame: u64,
+        t_s: f64,
+        point: Option<[f64; 2]>,
+    ) -> Result<Option<SmoothPoint>, SplineError> {
+        if self.frames.len() == self.cfg.window {
+            self.frames.pop_front();
+        }
+        self.frames.push_back((frame, t_s, point));
+        if self.frames.len() <= self.cfg.lag {
+            return Ok(None);
+        }
+        let (target_frame, target_t, _) = self.frames[self.frames.len() - 1 - self.cfg.lag];
+        self.t.clear();
+        self.x.clear();
+        self.y.clear();
+        for &(_, t, p) in &self.frames {
+            if let Some([px, py]) = p {
+                self.t.push(t);
+                self.x.push(px);
+                self.y.push(py);
+            }
+        }
+        if self.t.is_empty() {
+            // A gap longer than the window: hold the last point.
+            return Ok(self.last.map(|l| SmoothPoint {
+                frame: target_frame,
+                t_s: target_t,
+                ..l
+            }));
+        }
+        let lambda = Lambda::Fixed(self.cfg.lambda);
+        match &mut self.spline {
+            Some(s) => s.refit(&mut self.ws, &self.t, &self.x, &self.y, None, lambda)?,
+            None => {
+                self.spline = Some(PathSpline::fit_with(
+                    &mut self.ws,
+                    &self.t,
+                    &self.x,
+                    &self.y,
+                    None,
+                    lambda,
+                )?)
+            }
+        }
+        let (x, y) = match &self.spline {
+            Some(s) => forecast(s, target_t, self.cfg.lead_s),
+            None => return Ok(None),
+        };
+        let p = SmoothPoint {
+            frame: target_frame,
+            t_s: target_t,
+            x,
+            y,
+        };
+        self.last = Some(p);
+        Ok(Some(p))
+    }
+}
+
+/// The path at `t + lead`: on the curve while that is inside its knots, and
+/// along the tangent at its last knot beyond (the spline itself holds its
+/// end value there).
+fn forecast(s: &PathSpline, t: f64, lead: f64) -> (f64, f64) {
+    let at = t + lead;
+    let end = s.knots().last().copied().unwrap_or(at);
+    if lead <= 0.0 || at <= end {
+        return s.eval(at);
+    }
+    // The derivative just inside the last knot (at the knot itself the spline
+    // reports the held value's zero slope).
+    let inside = end - 1e-9 * end.abs().max(1.0);
+    let (x, y) = s.eval(end);
+    let (dx, dy) = s.eval_derivative(inside);
+    (x + dx * (at - end), y + dy * (at - end))
+}
+
+/// Limits each joint's speed and acceleration, per joint, to the arm file's
+/// `max_speed_deg_s` and `max_accel_deg_s2`.
+///
+/// Each command moves a joint from where the last one left it toward the
+/// target at a speed `v` chosen, in this order, to be
+///
+/// * the speed that reaches the target in this step, but no faster than the
+///   joint's maximum speed, and no faster than the speed from which it can
+///   still stop on the target decelerating at its maximum, step by step
+///   (`braking_speed`), so a joint moving toward a still target ends on it
+///   without overshoot;
+/// * within `±a·dt` of the previous step's speed (the acceleration limit).
+///
+/// So between consecutive commands no joint moves faster than its limit or
+/// changes speed faster than its limit, and a still target is reached and
+/// held. The first command goes to its target directly (the arm's approach
+/// move brings it there); a command whose time does not advance holds.
+#[derive(Clone, Debug)]
+pub struct JointLimiter {
+    /// Per joint: (max speed rad/s, max acceleration rad/s²).
+    limits: [(f64, f64); 2],
+    /// Time, position and per-joint speed (rad/s) of the last command.
+    last: Option<(f64, Joints, [f64; 2])>,
+    limited: u64,
+}
+
+impl JointLimiter {
+    /// A limiter for joints `[shoulder, elbow]`.
+    pub fn new(limits: [JointMotion; 2]) -> Result<Self, OnlineError> {
+        for m in limits {
+            if !(m.max_speed_deg_s.is_finite() && m.max_speed_deg_s > 0.0) {
+                return Err(OnlineError::Speed(m.max_speed_deg_s));
+            }
+            if !(m.max_accel_deg_s2.is_finite() && m.max_accel_deg_s2 > 0.0) {
+                return Err(OnlineError::Accel(m.max_accel_deg_s2));
+            }
+        }
+        Ok(Self {
+            limits: limits.map(|m| {
+                (
+                    m.max_speed_deg_s.to_radians(),
+                    m.max_accel_deg_s2.to_radians(),
+                )
+            }),
+            last: None,
+            limited: 0,
+        })
+    }
+
+    /// How many commands were slowed down so far.
+    pub fn limited(&self) -> u64 {
+        self.limited
+    }
+
+    /// Forgets the last command (the next one goes straight to its target).
+    pub fn reset(&mut self) {
+        self.last = None;
+    }
+
+    /// The command to send at `t_s` toward `target`.
+    pub fn apply(&mut self, t_s: f64, target: Joints) -> Joints {
+        let Some((t0, prev, v_prev)) = self.last else {
+            self.last = Some((t_s, target, [0.0; 2]));
+            return target;
+        };
+        let dt = t_s - t0;
+        if !(dt > 0.0 && dt.is_finite()) {
+            if prev != target {
+                self.limited += 1;
+            }
+            return prev;
+        }
+        let from = [prev.theta1, prev.theta2];
+        let to = [target.theta1, target.theta2];
+        let mut pos = [0.0; 2];
+        let mut vel = [0.0; 2];
+        for j in 0..2 {
+            let (vmax, amax) = self.limits[j];
+            let e = to[j] - from[j];
+            let cap = vmax.min(braking_speed(e.abs(), dt, amax * dt));
+            let want = (e / dt).clamp(-cap, cap);
+            let v = want.clamp(v_prev[j] - amax * dt, v_prev[j] + amax * dt);
+            // Reaching the target exactly when the step allows it, so a held
+            // target is held without rounding drift.
+            pos[j] = if v == e / dt { to[j] } else { from[j] + v * dt };
+            vel[j] = v;
+        }
+        let out = Joints::new(pos[0], pos[1]);
+        if out != target {
+            self.limited += 1;
+        }
+        self.last = Some((t_s, out, vel));
+        out
+    }
+}
+
+/// The fastest step (rad/s) from which a joint `distance` (rad) from a still
+/// target can still stop on it, slowing by at most `dv` (rad/s) per step of
+/// `dt`: the steps `v, v − dv, …, v − m·dv` then 0 cover
+/// `dt·((m+1)·v − dv·m(m+1)/2)`, `m = ⌊v / dv⌋`; solved for `v`.
+fn braking_speed(distance: f64, dt: f64, dv: f64) -> f64 {
+    let x = distance / (dt * dv);
+    let m = ((-1.0 + (1.0 + 8.0 * x).sqrt()) / 2.0).floor().max(0.0);
+    distance / (dt * (m + 1.0)) + dv * m / 2.0
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn truth(t: f64) -> [f64; 2] {
+        [
+            320.0 + 150.0 * (2.0 * t).sin(),
+            240.0 + 60.0 * (3.0 * t).cos(),
+        ]
+    }
+
+    /// Deterministic pseudo-noise in [-1, 1].
+    fn noise(i: u64) -> f64 {
+        let z = crate::rng::mix(i.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        (z as f64 / u64::MAX as f64) * 2.0 - 1.0
+    }
+
+    fn lagged(lag: usize) -> SmootherConfig {
+        SmootherConfig {
+            lag,
+            ..SmootherConfig::default()
+        }
+    }
+
+    #[test]
+    fn with_no_lag_every_frame_gets_its_own_point_and_a_forecast_leads() {
+        let mut s = FixedLagSmoother::new(SmootherConfig::default()).unwrap();
+        let mut lead = FixedLagSmoother::new(SmootherConfig {
+            lead_s: 0.1,
+            ..SmootherConfig::default()
+        })
+        .unwrap();
+        for k in 0..30u64 {
+            let t = k as f64 / 30.0;
+            // A straight line at 300 px/s: the forecast is 30 px ahead.
+            let p = [100.0 + 300.0 * t, 200.0];
+            let o = s.push(k, t, Some(p)).unwrap().unwrap();
+            assert_eq!(o.frame, k);
+            assert!((o.x - p[0]).abs() < 1e-6, "{k}: {o:?}");
+            let f = lead.push(k, t, Some(p)).unwrap().unwrap();
+            if k >= 2 {
+                assert!((f.x - (p[0] + 30.0)).abs() < 1e-6, "{k}: {f:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn every_frame_after_the_lag_gets_a_point_for_frame_minus_lag() {
+        let mut s = FixedLagSmoother::new(lagged(3)).unwrap();
+        let mut outs = Vec::new();
+        for k in 0..60u64 {
+            let t = k as f64 / 30.0;
+            let p = (k % 7 != 3).then(|| truth(t));
+            if let Some(o) = s.push(k, t, p).unwrap() {
+                assert_eq!(o.frame, k - 3);
+                outs.push(o);
+            }
+        }
+        assert_eq!(outs.len(), 57);
+    }
+
+    #[test]
+    fn smooths_noise_and_follows_the_path() {
+        let mut s = FixedLagSmoother::new(lagged(3)).unwrap();
+        let (mut raw_err, mut out_err, mut n) = (0.0, 0.0, 0);
+        let mut raw = Vec::new();
+        let mut out = Vec::new();
+        for k in 0..300u64 {
+            let t = k as f64 / 30.0;
+            let tr = truth(t);
+            let p = [tr[0] + 4.0 * noise(2 * k), tr[1] + 4.0 * noise(2 * k + 1)];
+            raw.push(p);
+            if let Some(o) = s.push(k, t, Some(p)).unwrap() {
+                let tt = truth(o.t_s);
+                out_err += (o.x - tt[0]).powi(2) + (o.y - tt[1]).powi(2);
+                raw_err += (raw[o.frame as usize][0] - tt[0]).powi(2)
+                    + (raw[o.frame as usize][1] - tt[1]).powi(2);
+                out.push([o.x, o.y]);
+                n += 1;
+            }
+        }
+        let (raw_rmse, out_rmse) = ((raw_err / n as f64).sqrt(), (out_err / n as f64).sqrt());
+        assert!(
+            out_rmse < 0.7 * raw_rmse,
+            "smoothed {out_rmse} vs raw {raw_rmse}"
+        );
+        let jitter = |v: &[[f64; 2]]| {
+            let s: f64 = v
+                .windows(3)
+                .map(|w| {
+                    (w[2][0] - 2.0 * w[1][0] + w[0][0]).powi(2)
+                        + (w[2][1] - 2.0 * w[1][1] + w[0][1]).powi(2)
+                })
+                .sum();
+            (s / (v.len() - 2) as f64).sqrt()
+        };
+        assert!(
+            jitter(&raw) > 5.0 * jitter(&out),
+            "jitter raw {} vs smooth {}",
+            jitter(&raw),
+            jitter(&out)
+        );
+    }
+
+    #[test]
+    fn long_gap_holds_the_last_point() {
+        let cfg = SmootherConfig {
+            window: 5,
+            lag: 1,
+            lambda: 1e-4,
+            lead_s: 0.0,
+        };
+        let mut s = FixedLagSmoother::new(cfg).unwrap();
+        for k in 0..5u64 {
+            s.push(k, k as f64 / 30.0, Some([10.0, 20.0])).unwrap();
+        }
+        let mut last = None;
+        for k in 5..20u64 {
+            last = s.push(k, k as f64 / 30.0, None).unwrap();
+        }
+        let l = last.unwrap();
+        assert_eq!(l.frame, 18);
+        assert!((l.x - 10.0).abs() < 1e-6 && (l.y - 20.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn bad_settings_are_refused() {
+        let bad = |window, lag, lambda| {
+            FixedLagSmoother::new(SmootherConfig {
+                window,
+                lag,
+                lambda,
+                lead_s: 0.0,
+            })
+            .err()
+        };
+        assert_eq!(bad(2, 1, 1.0), Some(OnlineError::Window(2)));
+        assert_eq!(bad(5, 5, 1.0), Some(OnlineError::Lag { lag: 5, window: 5 }));
+        assert!(matches!(bad(5, 2, 0.0), Some(OnlineError::Lambda(_))));
+        assert!(FixedLagSmoother::new(SmootherConfig {
+            lead_s: -0.1,
+            ..SmootherConfig::default()
+        })
+        .is_err());
+    }
+
+    const SERVO: [JointMotion; 2] = [JointMotion::HOBBY_SERVO; 2];
+
+    /// Runs the limiter over `targets` at `dt` and checks every step's speed
+    /// and acceleration against `limits`; returns the commands.
+    fn run_checked(
+        limits: [JointMotion; 2],
+        dt: f64,
+        targets: impl IntoIterator<Item = Joints>,
+    ) -> (Vec<Joints>, JointLimiter) {
+        let mut l = JointLimiter::new(limits).unwrap();
+        let mut out: Vec<Joints> = Vec::new();
+        let mut v_prev = [0.0f64; 2];
+        for (k, target) in targets.into_iter().enumerate() {
+            let j = l.apply(k as f64 * dt, target);
+            if let Some(p) = out.last() {
+                let v = [
+                    (j.theta1 - p.theta1).to_degrees() / dt,
+                    (j.theta2 - p.theta2).to_degrees() / dt,
+                ];
+                for i in 0..2 {
+                    let m = limits[i];
+                    assert!(
+                        v[i].abs() <= m.max_speed_deg_s * (1.0 + 1e-9),
+                        "step {k}: speed {v:?}"
+                    );
+                    // The first move starts from rest.
+                    let a = (v[i] - v_prev[i]) / dt;
+                    assert!(
+                        a.abs() <= m.max_accel_deg_s2 * (1.0 + 1e-6),
+                        "step {k}: accel {a} of joint {i}"
+                    );
+                }
+                v_prev = v;
+            }
+            out.push(j);
+        }
+        (out, l)
+    }
+
+    #[test]
+    fn limiter_bounds_speed_and_acceleration_and_settles_on_a_still_target() {
+        let dt = 1.0 / 30.0;
+        let start = Joints::from_deg(0.0, 0.0);
+        let target = Joints::from_deg(90.0, -45.0);
+        let targets = std::iter::once(start).chain(std::iter::repeat_n(target, 60));
+        let (out, l) = run_checked(SERVO, dt, targets);
+        let last = out.last().unwrap().to_deg();
+        assert!(
+            (last[0] - 90.0).abs() < 1e-12 && (last[1] + 45.0).abs() < 1e-12,
+            "{last:?}"
+        );
+        // Never past the target: the braking speed stops it there.
+        for j in &out {
+            let d = j.to_deg();
+            assert!(d[0] <= 90.0 + 1e-9 && d[1] >= -45.0 - 1e-9, "{d:?}");
+        }
+        // 90° at 300 °/s with a 0.1 s ramp at each end: about 0.4 s.
+        let reached = out
+            .iter()
+            .position(|j| j.to_deg()[0] >= 90.0 - 1e-9)
+            .unwrap();
+        assert!(
+            (11..=16).contains(&reached),
+            "reached after {reached} frames"
+        );
+        assert!(l.limited() > 0);
+    }
+
+    #[test]
+    fn limiter_follows_a_movement_within_the_limits_exactly() {
+        let dt = 1.0 / 30.0;
+        // 30° amplitude at 0.5 Hz: 94 °/s, 296 °/s² peak.
+        let targets = (0..90).map(|k| {
+            let a = std::f64::consts::PI * k as f64 * dt;
+            Joints::from_deg(60.0 + 30.0 * a.cos(), -20.0 * a.cos())
+        });
+        let targets: Vec<Joints> = targets.collect();
+        let (out, l) = run_checked(SERVO, dt, targets.clone());
+        assert_eq!(l.limited(), 0);
+        assert_eq!(out, targets);
+    }
+
+    #[test]
+    fn per_joint_limits_and_time_that_does_not_advance() {
+        let slow_elbow = [
+            JointMotion::HOBBY_SERVO,
+            JointMotion {
+                max_speed_deg_s: 60.0,
+                max_accel_deg_s2: 600.0,
+            },
+        ];
+        let dt = 0.01;
+        let targets = std::iter::once(Joints::from_deg(0.0, 0.0))
+            .chain(std::iter::repeat_n(Joints::from_deg(30.0, 30.0), 200));
+        let (out, _) = run_checked(slow_elbow, dt, targets);
+        let at = |k: usize| out[k].to_deg();
+        // After 0.15 s the shoulder is further along than the elbow.
+        assert!(at(15)[0] > at(15)[1] + 5.0, "{:?}", at(15));
+        assert!((at(200)[1] - 30.0).abs() < 1e-9);
+
+        let mut l = JointLimiter::new(SERVO).unwrap();
+        let a = l.apply(1.0, Joints::from_deg(10.0, 10.0));
+        assert_eq!(l.apply(1.0, Joints::from_deg(50.0, 50.0)), a);
+        assert_eq!(l.apply(0.5, Joints::from_deg(50.0, 50.0)), a);
+        assert_eq!(l.apply(f64::NAN, Joints::from_deg(50.0, 50.0)), a);
+        l.reset();
+        let b = Joints::from_deg(50.0, 50.0);
+        assert_eq!(l.apply(2.0, b), b);
+    }
+
+    #[test]
+    fn limiter_settings_are_checked() {
+        let bad = |v: f64, a: f64| {
+            JointLimiter::new([
+                JointMotion::HOBBY_SERVO,
+                JointMotion {
+                    max_speed_deg_s: v,
+                    max_accel_deg_s2: a,
+                },
+            ])
+            .err()
+        };
+        assert_eq!(bad(0.0, 1.0), Some(OnlineError::Speed(0.0)));
+        assert!(matches!(bad(f64::NAN, 1.0), Some(OnlineError::Speed(_))));
+        assert_eq!(bad(1.0, -1.0), Some(OnlineError::Accel(-1.0)));
+        assert!(matches!(
+            bad(1.0, f64::INFINITY),
+            Some(OnlineError::Accel(_))
+        ));
+        assert!(bad(1.0, 1.0).is_none());
+    }
+
+    proptest::proptest! {
+        /// Whatever the targets (jumps across the range, noise), every step
+        /// is within the limits, and a target then held is reached.
+        #[test]
+        fn prop_limits_hold_and_a_held_target_is_reached(
+            pts in proptest::collection::vec((-120.0f64..120.0, -90.0f64..90.0), 1..40),
+            v in 20.0f64..600.0,
+            a in 100.0f64..6000.0,
+        ) {
+            let limits = [JointMotion { max_speed_deg_s: v, max_accel_deg_s2: a }; 2];
+            let dt = 1.0 / 30.0;
+            let last = *pts.last().unwrap();
+            // Long enough to cross 240° at v with ramps at both ends.
+            let settle = (30.0 * (240.0 / v + 2.0 * v / a) + 10.0) as usize;
+            let targets: Vec<Joints> = pts
+                .iter()
+                .map(|p| Joints::from_deg(p.0, p.1))
+                .chain(std::iter::repeat_n(Joints::from_deg(last.0, last.1), settle))
+                .collect();
+            let (out, _) = run_checked(limits, dt, targets);
+            let end = out.last().unwrap().to_deg();
+            proptest::prop_assert!((end[0] - last.0).abs() < 1e-9 && (end[1] - last.1).abs() < 1e-9, "{:?} vs {:?}", end, last);
+        }
+    }
+}

@@ -1,0 +1,7 @@
+//! Stage 1: the demonstration's frames — a camera, a video file, the
+//! synthetic renderer — and recording them.
+
+pub mod camera;
+pub mod file;
+pub mod paced;
+pub mod record;
