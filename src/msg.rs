@@ -324,6 +324,8 @@ pub trait Message:
     fn seq(&self) -> u64;
     /// `monotonic_ns()` of that frame's capture.
     fn capture_ns(&self) -> u64;
+    /// Sets `seq` (the end of a stream is a message whose `seq` is `u64::MAX`).
+    fn set_seq(&mut self, seq: u64);
 }
 
 macro_rules! impl_message {
@@ -335,6 +337,9 @@ macro_rules! impl_message {
             }
             fn capture_ns(&self) -> u64 {
                 self.capture_ns
+            }
+            fn set_seq(&mut self, seq: u64) {
+                self.seq = seq;
             }
         }
     )*};

@@ -12,7 +12,7 @@ use clap::Args;
 
 use super::detector::DetectorArgs;
 use mimic::engine::affinity::CoreList;
-use mimic::engine::runtime::{self, LiveStatus, RunOptions, SinkOutcome};
+use mimic::engine::runtime::{self, LiveStatus, RunOptions};
 use mimic::engine::supervisor::{self, NodeSummary, Supervision};
 use mimic::engine::{Mode, Override, Pipeline, TransportKind};
 use mimic::stages::source::paced::SourceSpec;
@@ -203,7 +203,7 @@ pub fn run_tuned(spec: &str, sets: &[String], tuning: &Tuning) -> Result<Ran> {
             .iter()
             .map(|r| {
                 let s = if r.kind.ends_run() {
-                    sink.as_ref()
+                    sink.as_deref()
                 } else {
                     None
                 };
@@ -308,7 +308,7 @@ pub fn cmd_node(a: NodeArgs) -> Result<()> {
     let ready = std::sync::atomic::AtomicBool::new(false);
     let announce = std::thread::scope(|s| {
         let h = s.spawn(|| {
-            runtime::run_node(
+            mimic::engine::node::run_node(
                 &p,
                 &node,
                 mimic::engine::transport::Transport::Ipc,
@@ -329,9 +329,13 @@ pub fn cmd_node(a: NodeArgs) -> Result<()> {
         Ok(r) => r?,
         Err(_) => bail!("node {:?} panicked", a.node),
     };
-    let summary = NodeSummary::from_report(&outcome.report, outcome.sink.as_ref());
-    if let Some(SinkOutcome::Batch(s)) = &outcome.sink {
-        tracing::info!(frames = s.frames, "batch plan written");
+    let summary = NodeSummary::from_report(&outcome.report, outcome.sink.as_deref());
+    if let Some(b) = outcome
+        .sink
+        .as_ref()
+        .and_then(|o| o.as_any().downcast_ref::<mimic::plan::sink::BatchOutcome>())
+    {
+        tracing::info!(frames = b.0.frames, "batch plan written");
     }
     summary
         .write(&a.report)

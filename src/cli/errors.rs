@@ -7,7 +7,7 @@ use std::path::Path;
 use mimic::engine::builtin::JobError;
 use mimic::engine::runtime::RunError;
 use mimic::plan::ReplayError;
-use mimic::stages::sinks::SinkError;
+use mimic::stages::SinkError;
 
 use super::exit::Interrupted;
 
@@ -19,14 +19,12 @@ pub const NO_HAND_HINT: &str = "try more even light, a plain background behind t
 /// called it: a file, a camera, a port), or left out when `name` has none.
 pub fn run(e: RunError, name: &dyn Fn(&str) -> Option<String>) -> anyhow::Error {
     let (node, text) = match &e {
-        RunError::Node { node, source } => (node, source.to_string()),
-        RunError::Source { node, source } => (node, source.to_string()),
-        RunError::Sink { node, source } => {
-            let text = match source {
-                SinkError::Replay(ReplayError::NoHand { .. }) => {
+        RunError::Stage { node, source } => {
+            let text = match source.downcast_ref::<SinkError>() {
+                Some(SinkError::Replay(ReplayError::NoHand { .. })) => {
                     format!("{source}; {NO_HAND_HINT}")
                 }
-                other => other.to_string(),
+                _ => source.to_string(),
             };
             (node, text)
         }

@@ -5,7 +5,7 @@
 use std::path::{Path, PathBuf};
 
 use crate::engine::config::{ConfigError, Override, Pipeline};
-use crate::engine::runtime::{run_threads, ProgressFn, RunError, RunOptions, SinkOutcome};
+use crate::engine::runtime::{run_threads, ProgressFn, RunError, RunOptions};
 use crate::plan::Summary;
 use crate::stages::source::file::Trim;
 
@@ -178,9 +178,9 @@ pub fn replay(job: &ReplayJob, progress: Option<ProgressFn>) -> Result<Summary, 
     let mut opts = RunOptions::new(&format!("mimicreplay{}x{run}", std::process::id()));
     opts.progress = progress;
     let (_, sink) = run_threads(&p, &opts)?;
-    match sink {
-        Some(SinkOutcome::Batch(s)) => Ok(*s),
-        _ => Err(JobError::Run(RunError::Other {
+    match sink.and_then(|o| o.into_any().downcast::<crate::plan::sink::BatchOutcome>().ok()) {
+        Some(b) => Ok(b.0),
+        None => Err(JobError::Run(RunError::Other {
             node: "sink".into(),
             reason: "the replay pipeline ended without a plan".into(),
         })),

@@ -11,9 +11,11 @@ pub mod bench;
 pub mod builtin;
 pub mod clock;
 pub mod config;
+pub mod node;
 pub mod runtime;
 pub mod sequential;
 pub mod signals;
+pub mod stage;
 pub mod supervisor;
 pub mod transport;
 

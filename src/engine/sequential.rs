@@ -10,34 +10,10 @@
 
 use std::time::Instant;
 
-use opencv::core::Mat;
-use opencv::prelude::*;
-
 use crate::engine::config::{Node, Pipeline};
-use crate::engine::runtime::{source_spec, NodeReport, RunError, RunOptions, SinkOutcome};
-use crate::msg::{ArmPointMsg, CommandMsg, DetectionMsg, PathPointMsg};
-use crate::stages::nodes::{DetectNode, IkNode, MapNode, OutlierNode, SplineNode};
-use crate::stages::registry::StageConfig;
-use crate::stages::sinks::CommandSink;
-
-/// A message between two stages of the chain.
-enum Msg {
-    Detection(DetectionMsg),
-    Point(PathPointMsg),
-    Target(ArmPointMsg),
-    Command(CommandMsg),
-}
-
-// A handful of these live for the whole run: their size does not matter.
-#[allow(clippy::large_enum_variant)]
-enum Step {
-    Detect(DetectNode),
-    Outlier(OutlierNode),
-    Spline(SplineNode),
-    Map(MapNode),
-    Ik(IkNode),
-    Sink(CommandSink),
-}
+use crate::engine::node::stage_err;
+use crate::engine::runtime::{NodeReport, RunError, RunOptions};
+use crate::engine::stage::{AnyStage, Built, FrameRef, Made, Outcome, Received, RunCtx, Sink};
 
 /// The nodes of `p` from its source to its sink, if `p` is one chain.
 fn chain(p: &Pipeline) -> Result<Vec<&Node>, RunError> {
@@ -73,11 +49,11 @@ pub fn check_linear(p: &Pipeline) -> Result<(), RunError> {
     chain(p).map(|_| ())
 }
 
-/// Runs `p` in this thread and reports per node as [`crate::engine::runtime::run_threads`] does.
+/// Runs `p` in this thread and reports per node as [`super::runtime::run_threads`] does.
 pub fn run_sequential(
     p: &Pipeline,
     opts: &RunOptions,
-) -> Result<(Vec<NodeReport>, Option<SinkOutcome>), RunError> {
+) -> Result<(Vec<NodeReport>, Option<Box<dyn Outcome>>), RunError> {
     let nodes = chain(p)?;
     let other = |node: &Node, reason: String| RunError::Other {
         node: node.id.clone(),
@@ -87,118 +63,72 @@ pub fn run_sequential(
         crate::engine::affinity::pin_current_thread(core)
             .map_err(|e| other(nodes[0], e.to_string()))?;
     }
-    let ne = |node: &Node| {
-        let id = node.id.clone();
-        move |source| RunError::Node {
-            node: id.clone(),
-            source,
-        }
-    };
-    let mut steps = Vec::with_capacity(nodes.len() - 1);
-    for n in &nodes[1..] {
-        steps.push(match &n.config {
-            StageConfig::Detect(c) => Step::Detect(DetectNode::new(c).map_err(ne(n))?),
-            StageConfig::OutlierOnline(c) => Step::Outlier(OutlierNode::new(c).map_err(ne(n))?),
-            StageConfig::SplineOnline(c) => Step::Spline(SplineNode::new(c).map_err(ne(n))?),
-            StageConfig::WorkspaceMap(c) => Step::Map(MapNode::new(c).map_err(ne(n))?),
-            StageConfig::Ik(c) => Step::Ik(IkNode::new(c).map_err(ne(n))?),
-            StageConfig::Commands(c) => {
-                if !c.port.is_empty() {
-                    return Err(other(
-                        n,
-                        "the floor runs dry; it does not drive an arm".into(),
-                    ));
-                }
-                Step::Sink(
-                    CommandSink::new(c, opts.warmup, &opts.tag()).map_err(|source| {
-                        RunError::Sink {
-                            node: n.id.clone(),
-                            source,
-                        }
-                    })?,
-                )
-            }
+    let build = |n: &Node| crate::stages::registry::build(p, n, opts).map_err(|e| stage_err(&n.id, e));
+    let mut stages: Vec<Box<dyn AnyStage>> = Vec::new();
+    let mut sink: Option<Box<dyn Sink>> = None;
+    for (i, n) in nodes.iter().enumerate().skip(1) {
+        match build(n)? {
+            Built::Stage(s) => stages.push(s),
+            Built::Sink(s) if i == nodes.len() - 1 => sink = Some(s),
             _ => {
                 return Err(other(
                     n,
-                    format!("stage {} cannot run in the floor", n.kind.name()),
+                    format!("stage {} cannot run in the sequential runner", n.kind.name()),
                 ))
             }
-        });
+        }
     }
-    let spec = source_spec(&nodes[0].config).map_err(|r| other(nodes[0], r))?;
-    let mut src = crate::stages::source::paced::open(&spec).map_err(|source| RunError::Source {
-        node: nodes[0].id.clone(),
-        source,
-    })?;
-    let info = src.info();
+    let Built::Source(mut src) = build(nodes[0])? else {
+        return Err(other(nodes[0], "the first node is not a source".into()));
+    };
     let mut reports: Vec<NodeReport> = nodes.iter().map(|n| NodeReport::new(n)).collect();
-    let mut frame = Mat::default();
+    reports[0].note = src.describe();
+    let stop = || opts.stopped();
+    let ctxs: Vec<RunCtx> = nodes
+        .iter()
+        .map(|n| RunCtx {
+            node: &n.id,
+            warmup: opts.warmup,
+            status: opts.status.as_deref(),
+            progress: opts.progress.as_ref(),
+            stop: &stop,
+        })
+        .collect();
+    let mut pixels = vec![0u8; src.frame_len()];
+    let limit = src.limit();
+    let started = Instant::now();
     let mut seq = 0u64;
-    let mut lag = 0u32;
-    while !opts.stopped() {
-        let Some(c) = src.next(&mut frame).map_err(|source| RunError::Source {
-            node: nodes[0].id.clone(),
-            source,
-        })?
+    while !opts.stopped() && limit.is_none_or(|l| started.elapsed() < l) {
+        let Some(made) = src
+            .next(seq, &mut pixels)
+            .map_err(|e| stage_err(&nodes[0].id, e))?
         else {
             break;
         };
-        if frame.cols() != info.width || frame.rows() != info.height || !frame.is_continuous() {
-            return Err(other(nodes[0], "the source changed frame size".into()));
-        }
-        let header = c.header(seq, &info);
         seq += 1;
+        let header = made.header;
         reports[0].received += 1;
         reports[0].sent += 1;
-        reports[0].served(opts.warmup, header.seq, c.work_ns / 1000);
-        let pixels = frame.data_bytes().map_err(|e| other(nodes[0], e.message))?;
-        let mut msg: Option<Msg> = None;
-        for (i, step) in steps.iter_mut().enumerate() {
-            let node = nodes[i + 1];
-            let report = &mut reports[i + 1];
+        reports[0].served(opts.warmup, header.seq, made.work_ns / 1000);
+        let frame = FrameRef {
+            header,
+            pixels: &pixels,
+        };
+        let mut msg: Option<Made> = None;
+        let mut i = 1;
+        for stage in stages.iter_mut() {
+            let input = match &msg {
+                None => Received::Frame(&frame),
+                Some(m) => m.as_received(),
+            };
+            let report = &mut reports[i];
             report.received += 1;
             let t0 = Instant::now();
-            // What the step passes on, and whether it consumed its input (a sink).
-            let (out, consumed) = match (step, msg.take()) {
-                (Step::Detect(s), None) => (
-                    Some(Msg::Detection(
-                        s.process(&header, pixels).map_err(|e| ne(node)(e))?,
-                    )),
-                    false,
-                ),
-                (Step::Outlier(s), Some(Msg::Detection(m))) => {
-                    (Some(Msg::Detection(s.process(m))), false)
-                }
-                (Step::Spline(s), Some(Msg::Detection(m))) => (
-                    s.process(m).map_err(|e| ne(node)(e))?.map(Msg::Point),
-                    false,
-                ),
-                (Step::Map(s), Some(Msg::Point(m))) => (
-                    Some(Msg::Target(s.process(m).map_err(|e| ne(node)(e))?)),
-                    false,
-                ),
-                (Step::Ik(s), Some(Msg::Target(m))) => (s.process(m).map(Msg::Command), false),
-                (Step::Sink(s), Some(Msg::Command(m))) => {
-                    lag = (m.frame - m.track.point_frame) as u32;
-                    s.push(&m).map_err(|source| RunError::Sink {
-                        node: node.id.clone(),
-                        source,
-                    })?;
-                    (None, true)
-                }
-                _ => {
-                    return Err(other(
-                        node,
-                        "its input is not what the previous stage makes".into(),
-                    ))
-                }
-            };
-            let us = t0.elapsed().as_micros() as u64;
-            report.served(opts.warmup, header.seq, us);
-            if consumed {
-                report.sent += 1;
-            }
+            let out = stage
+                .step(input, &ctxs[i])
+                .map_err(|e| stage_err(&nodes[i].id, e))?;
+            report.served(opts.warmup, header.seq, t0.elapsed().as_micros() as u64);
+            i += 1;
             match out {
                 Some(m) => {
                     report.sent += 1;
@@ -207,23 +137,23 @@ pub fn run_sequential(
                 None => break,
             }
         }
-    }
-    let sink = match steps.pop() {
-        Some(Step::Sink(s)) => {
-            let mut stats = s.stats.clone();
-            stats.finish();
-            let node = nodes[nodes.len() - 1];
-            let trajectory = s.finish().map_err(|source| RunError::Sink {
-                node: node.id.clone(),
-                source,
-            })?;
-            Some(SinkOutcome::Live {
-                stats: Box::new(stats),
-                lag_frames: lag,
-                trajectory,
-            })
+        if let (Some(s), Some(m), true) = (sink.as_mut(), &msg, i == nodes.len() - 1) {
+            let report = &mut reports[i];
+            report.received += 1;
+            let t0 = Instant::now();
+            s.take(m.as_received(), &ctxs[i])
+                .map_err(|e| stage_err(&nodes[i].id, e))?;
+            report.sent += 1;
+            report.served(opts.warmup, header.seq, t0.elapsed().as_micros() as u64);
         }
-        _ => None,
+    }
+    let complete = !opts.stopped();
+    let last = nodes.len() - 1;
+    let outcome = match sink {
+        Some(s) => s
+            .finish(complete, &ctxs[last])
+            .map_err(|e| stage_err(&nodes[last].id, e))?,
+        None => None,
     };
-    Ok((reports, sink))
+    Ok((reports, outcome))
 }

@@ -22,7 +22,8 @@ use std::time::{Duration, Instant};
 use serde::{Deserialize, Serialize};
 
 use crate::engine::config::Pipeline;
-use crate::engine::runtime::{NodeReport, RunError, RunOptions, SinkOutcome};
+use crate::engine::runtime::{NodeReport, RunError, RunOptions};
+use crate::engine::stage::Outcome;
 
 /// Latency or service-time quantiles, µs.
 #[derive(Clone, Copy, Debug, Default, Serialize, Deserialize, PartialEq)]
@@ -105,7 +106,7 @@ pub struct NodeSummary {
 }
 
 impl NodeSummary {
-    pub fn from_report(r: &NodeReport, sink: Option<&SinkOutcome>) -> Self {
+    pub fn from_report(r: &NodeReport, sink: Option<&dyn Outcome>) -> Self {
         let mut s = NodeSummary {
             id: r.id.clone(),
             stage: r.kind.name().to_string(),
@@ -119,23 +120,8 @@ impl NodeSummary {
             failure: r.failure.clone(),
             ..NodeSummary::default()
         };
-        match sink {
-            Some(SinkOutcome::Live {
-                stats,
-                lag_frames,
-                trajectory,
-            }) => {
-                s.commands = Some(stats.commands);
-                s.latency_us = Some(Quantiles::of(&stats.latency_us));
-                s.latency_spectrum = Some(spectrum(&stats.latency_us));
-                s.latency_per_second = Some(stats.per_second.clone());
-                s.lag_frames = Some(*lag_frames);
-                s.trajectory = trajectory.as_ref().map(|p| p.display().to_string());
-            }
-            Some(SinkOutcome::Batch(summary)) => {
-                s.summary = Some(crate::plan::summary_text(summary))
-            }
-            None => {}
+        if let Some(o) = sink {
+            o.summarize(&mut s);
         }
         s
     }

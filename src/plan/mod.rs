@@ -9,6 +9,7 @@
 
 pub mod branch;
 pub mod timing;
+pub mod sink;
 
 use std::path::{Path, PathBuf};
 

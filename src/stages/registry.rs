@@ -9,6 +9,10 @@
 
 use serde::Deserialize;
 
+use crate::engine::config::{Node, Pipeline};
+use crate::engine::runtime::RunOptions;
+use crate::engine::stage::{Built, StageError};
+
 pub use crate::msg::MessageType;
 
 /// Every stage kind.
@@ -599,6 +603,49 @@ impl Default for ViewConfig {
             stamp: false,
         }
     }
+}
+
+/// Builds the stage of `node` from its typed configuration: the one place
+/// that knows which type serves which kind.
+pub fn build(p: &Pipeline, node: &Node, opts: &RunOptions) -> Result<Built, StageError> {
+    use crate::stages::{command, detect, ik, outlier, smooth, source, workspace};
+    Ok(match &node.config {
+        StageConfig::Camera(_) | StageConfig::File(_) | StageConfig::Synthetic(_) => {
+            Built::source(source::node::SourceNode::new(&node.config)?)
+        }
+        StageConfig::Detect(c) => Built::stage(detect::node::DetectNode::new(c)?),
+        StageConfig::OutlierOnline(c) => Built::stage(outlier::node::OutlierNode::new(c)?),
+        StageConfig::SplineOnline(c) => Built::stage(smooth::node::SplineNode::new(c)?),
+        StageConfig::WorkspaceMap(c) => Built::stage(workspace::node::MapNode::new(c)?),
+        StageConfig::Ik(c) => Built::stage(ik::node::IkNode::new(c)?),
+        StageConfig::Commands(c) => {
+            let tag = command::node::RunTag {
+                run: opts.run_id.clone(),
+                restart: opts.restart,
+            };
+            let mut sink = command::node::CommandSink::new(c, opts.warmup, &tag)?;
+            if !c.port.is_empty() {
+                sink = sink.with_serial(command::serial::LiveLink::open(c)?);
+            }
+            Built::sink(sink)
+        }
+        StageConfig::BatchPlan(c) => {
+            // The file source's trim, for the summary and the overlay.
+            let trim = p
+                .nodes
+                .iter()
+                .find_map(|n| match &n.config {
+                    StageConfig::File(f) => Some(crate::stages::source::file::Trim {
+                        from_s: f.from_s,
+                        to_s: f.to_s,
+                    }),
+                    _ => None,
+                })
+                .unwrap_or_default();
+            Built::sink(crate::plan::sink::BatchPlanSink::new(c, trim)?)
+        }
+        StageConfig::View(c) => Built::sink(crate::stages::view::ViewNode::start(c)?),
+    })
 }
 
 #[cfg(test)]

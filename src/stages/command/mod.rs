@@ -1,3 +1,4 @@
 //! Stage 7: servo commands sent to the arm over serial (or a dry run).
 
 pub mod serial;
+pub mod node;

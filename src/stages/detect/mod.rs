@@ -24,6 +24,7 @@ pub mod landmarks;
 pub mod motion;
 pub mod palm;
 pub mod skin;
+pub mod node;
 
 use std::path::PathBuf;
 

@@ -99,6 +99,8 @@
 //! detection, against the statistic of a sliding window of recent accepted
 //! links.
 
+pub mod node;
+
 use thiserror::Error;
 
 /// Which centre and spread define the long-link threshold τ = centre + k·spread.

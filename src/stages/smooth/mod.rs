@@ -2,3 +2,4 @@
 
 pub mod fixed_lag;
 pub mod spline;
+pub mod node;

@@ -5,3 +5,4 @@ pub mod camera;
 pub mod file;
 pub mod paced;
 pub mod record;
+pub mod node;

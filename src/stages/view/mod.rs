@@ -17,6 +17,7 @@
 //! commands ┘   (pairs)   (JPEG)      └── /frame.jpg, /state.json
 //! ```
 
+pub mod node;
 pub mod server;
 
 use std::collections::VecDeque;

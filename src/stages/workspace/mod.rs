@@ -54,6 +54,8 @@
 //! [`scale_path`] is the paper's stage 5 for a recorded path, [`frame_map`]
 //! the fixed mapping of a whole camera frame used for live mirroring.
 
+pub mod node;
+
 use std::f64::consts::{FRAC_PI_2, PI, TAU};
 
 use thiserror::Error;

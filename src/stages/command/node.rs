@@ -1,252 +1,18 @@
-//! The pipeline's ends: the batch plan (stages 3–7 over a whole clip) and
-//! the live command sink (serial arm or dry run, with latency).
+//! Stage 7 as a pipeline node: the live command sink. It hands commands to
+//! the serial arm (or nobody, in a dry run), stamps the hand-off time,
+//! records the end-to-end latency and writes `trajectory.csv` as it goes.
 
 use std::path::{Path, PathBuf};
 
 use hdrhistogram::Histogram;
 
 use crate::engine::clock::monotonic_ns;
-use crate::engine::runtime::{Progress, ProgressFn};
+use crate::engine::stage::{Outcome, Received, RunCtx, Sink, StageError};
+use crate::engine::supervisor::{spectrum, NodeSummary, Quantiles};
 use crate::msg::{CommandMsg, DetectionMsg};
-use crate::output::staged::Staged;
 use crate::output::trajectory::{self, Row};
-use crate::plan::{self, Observation, PlanConfig, ReplayError, Summary};
-use crate::stages::detect::{Detection, Source as DetSource};
-use crate::stages::nodes::{load_arm, statistic, NodeError};
-use crate::stages::registry::{BatchPlanConfig, CommandsConfig};
-use crate::stages::smooth::spline::Lambda;
-use crate::stages::source::file::{FrameMeta, Trim, VideoInfo, VideoSource};
-
-#[derive(Debug, thiserror::Error)]
-pub enum SinkError {
-    #[error(transparent)]
-    Node(#[from] NodeError),
-    #[error(transparent)]
-    Replay(#[from] ReplayError),
-    #[error(transparent)]
-    Output(#[from] crate::output::staged::OutputError),
-    #[error(transparent)]
-    Write(#[from] plan::WriteError),
-    #[error("{what}: {source}")]
-    Io {
-        what: String,
-        source: std::io::Error,
-    },
-    #[error("{0}")]
-    Other(String),
-    /// Asked to stop (Ctrl-C) before the results were complete: nothing
-    /// is committed.
-    #[error("stopped before the results were complete")]
-    Stopped,
-}
-
-fn source_of(code: u8) -> DetSource {
-    match code {
-        DetectionMsg::SOURCE_CASCADE => DetSource::Cascade,
-        DetectionMsg::SOURCE_MOTION => DetSource::Motion,
-        DetectionMsg::SOURCE_LANDMARKS => DetSource::Landmarks,
-        _ => DetSource::Skin,
-    }
-}
-
-/// Collects a clip's detections and runs the batch stages at its end.
-pub struct BatchPlanSink {
-    cfg: BatchPlanConfig,
-    /// Created at the start so an unwritable output fails before any decoding.
-    staged: Staged,
-    obs: Vec<Observation>,
-    size: (u32, u32),
-    detector: u8,
-    started: std::time::Instant,
-}
-
-impl BatchPlanSink {
-    pub fn new(cfg: &BatchPlanConfig) -> Result<Self, SinkError> {
-        if cfg.out.is_empty() {
-            return Err(SinkError::Other(
-                "batch_plan: `out` (the output directory) is not set; use --set sink.out=DIR"
-                    .into(),
-            ));
-        }
-        // Load the arm now so a bad arm file fails before any frame is decoded.
-        load_arm(cfg.arm.as_deref())?;
-        statistic(&cfg.outliers)?;
-        Ok(Self {
-            staged: Staged::new(
-                Path::new(&cfg.out),
-                crate::output::staged::Replace::from_force(cfg.force),
-            )?,
-            cfg: cfg.clone(),
-            obs: Vec::new(),
-            size: (0, 0),
-            detector: 0,
-            started: std::time::Instant::now(),
-        })
-    }
-
-    pub fn push(&mut self, m: &DetectionMsg) {
-        self.size = (m.width, m.height);
-        self.detector = m.detector;
-        let hand = (m.detected != 0).then(|| Detection {
-            x: m.x_px,
-            y: m.y_px,
-            radius: m.radius_px,
-            confidence: m.confidence as f64,
-            source: source_of(m.source),
-        });
-        self.obs.push(Observation {
-            meta: FrameMeta {
-                index: m.frame,
-                t_s: m.t_ns as f64 * 1e-9,
-            },
-            hand,
-            landmarks: (m.has_landmarks != 0).then_some(m.landmarks),
-        });
-    }
-
-    /// Runs stages 3–7 and writes DIR (all files or none). `progress` is
-    /// told when planning and rendering start and how rendering gets on;
-    /// when `stopped` says so (Ctrl-C), nothing is committed.
-    pub fn finish(
-        self,
-        trim: Trim,
-        progress: Option<&ProgressFn>,
-        stopped: &dyn Fn() -> bool,
-    ) -> Result<Summary, SinkError> {
-        let tell = |p: Progress| {
-            if let Some(f) = progress {
-                f(p)
-            }
-        };
-        tell(Progress::Planning);
-        let arm = load_arm(self.cfg.arm.as_deref())?;
-        let staged = self.staged;
-        if self.obs.is_empty() {
-            return Err(SinkError::Replay(
-                if trim == Trim::default() && !self.cfg.video.is_empty() {
-                    ReplayError::Source(crate::stages::source::file::SourceError::ZeroFrames(
-                        PathBuf::from(&self.cfg.video),
-                    ))
-                } else {
-                    ReplayError::EmptyWindow
-                },
-            ));
-        }
-        let video = if self.cfg.video.is_empty() {
-            VideoInfo {
-                path: PathBuf::new(),
-                width: self.size.0 as i32,
-                height: self.size.1 as i32,
-                fps: estimate_fps(&self.obs),
-                frame_count: self.obs.len() as u64,
-            }
-        } else {
-            VideoSource::open(Path::new(&self.cfg.video), trim)
-                .map_err(ReplayError::from)?
-                .info()
-                .clone()
-        };
-        let detect_s = self.started.elapsed().as_secs_f64();
-        let cfg = PlanConfig {
-            statistic: statistic(&self.cfg.outliers)?,
-            k: self.cfg.k,
-            lambda: self.cfg.lambda.map(Lambda::Fixed).unwrap_or(Lambda::Gcv),
-        };
-        let plan = plan::plan(&self.obs, &arm, &cfg)?;
-        // A video that moves into the output with it (the demo's) is named
-        // by where it will be, not by the scratch file it is read from now.
-        let recorded = match Path::new(&self.cfg.video).file_name() {
-            Some(name) if self.cfg.adopt.contains(&self.cfg.video) => VideoInfo {
-                path: Path::new(&self.cfg.out).join(name),
-                ..video.clone()
-            },
-            _ => video.clone(),
-        };
-        let extra = figure_inputs(&self.cfg, trim)?;
-        plan::write_outputs(
-            &staged,
-            &plan,
-            &recorded,
-            &arm,
-            DetectionMsg::detector_name(self.detector),
-            &extra,
-        )?;
-        let plan_s = self.started.elapsed().as_secs_f64() - detect_s;
-        let mut render_s = None;
-        if self.cfg.render && !self.cfg.video.is_empty() && !stopped() {
-            let t0 = std::time::Instant::now();
-            let total = video.frame_count;
-            tell(Progress::Rendering { done: 0, total });
-            plan::render(
-                &staged,
-                &plan,
-                Path::new(&self.cfg.video),
-                trim,
-                &arm,
-                &mut |done| tell(Progress::Rendering { done, total }),
-            )?;
-            render_s = Some(t0.elapsed().as_secs_f64());
-        }
-        if stopped() {
-            // The staging directory goes with `staged`; the previous result stays.
-            return Err(SinkError::Stopped);
-        }
-        for f in &self.cfg.adopt {
-            let from = Path::new(f);
-            let Some(name) = from.file_name().and_then(|n| n.to_str()) else {
-                return Err(SinkError::Other(format!("cannot adopt {f}: no file name")));
-            };
-            std::fs::rename(from, staged.path(name)).map_err(|source| SinkError::Io {
-                what: format!("moving {f} into the output"),
-                source,
-            })?;
-        }
-        let out_dir = staged.commit()?;
-        Ok(Summary {
-            frames: self.obs.len(),
-            video: recorded,
-            plan,
-            wall_s: self.started.elapsed().as_secs_f64(),
-            detect_s,
-            plan_s,
-            render_s,
-            out_dir,
-        })
-    }
-}
-
-/// The first frame and the ground truth, for the figures. A first frame
-/// that cannot be read again only leaves the background out (the clip
-/// was just decoded); a truth file that cannot be read is an error.
-fn figure_inputs(cfg: &BatchPlanConfig, trim: Trim) -> Result<plan::FigureInputs, SinkError> {
-    let first_frame = if cfg.video.is_empty() {
-        None
-    } else {
-        match crate::output::figures::replay::Frame::first_of(Path::new(&cfg.video), trim) {
-            Ok(f) => f,
-            Err(e) => {
-                tracing::warn!(video = %cfg.video, error = %e, "detections.png drawn without the first frame");
-                None
-            }
-        }
-    };
-    let truth = if cfg.truth.is_empty() {
-        Vec::new()
-    } else {
-        crate::synth::read_truth_csv(Path::new(&cfg.truth))
-            .map_err(|e| SinkError::Other(format!("ground truth {}: {e}", cfg.truth)))?
-    };
-    Ok(plan::FigureInputs { first_frame, truth })
-}
-
-fn estimate_fps(obs: &[Observation]) -> f64 {
-    match (obs.first(), obs.last()) {
-        (Some(a), Some(b)) if b.meta.t_s > a.meta.t_s && obs.len() > 1 => {
-            (obs.len() - 1) as f64 / (b.meta.t_s - a.meta.t_s)
-        }
-        _ => 30.0,
-    }
-}
+use crate::stages::registry::CommandsConfig;
+use crate::stages::{load_arm, SinkError};
 
 /// Latency and throughput of a live run.
 #[derive(Clone, Debug)]
@@ -335,6 +101,8 @@ pub struct CommandSink {
     pub stats: LiveStats,
     serial: Option<crate::stages::command::serial::LiveLink>,
     writer: Option<RowWriter>,
+    /// The latest command's lag (its frame − the point's frame).
+    lag: u32,
 }
 
 /// Which run a row belongs to, written in its last two columns.
@@ -535,6 +303,7 @@ impl CommandSink {
             stats: LiveStats::new(warmup),
             serial: None,
             writer,
+            lag: 0,
         })
     }
 
@@ -579,5 +348,66 @@ impl CommandSink {
             );
         }
         out
+    }
+}
+
+/// What a live run produced: latency statistics and the trajectory's directory.
+#[derive(Debug)]
+pub struct LiveOutcome {
+    pub stats: LiveStats,
+    /// Frames between a command's frame and the point it is for.
+    pub lag_frames: u32,
+    pub trajectory: Option<PathBuf>,
+}
+
+impl Outcome for LiveOutcome {
+    fn summarize(&self, s: &mut NodeSummary) {
+        s.commands = Some(self.stats.commands);
+        s.latency_us = Some(Quantiles::of(&self.stats.latency_us));
+        s.latency_spectrum = Some(spectrum(&self.stats.latency_us));
+        s.latency_per_second = Some(self.stats.per_second.clone());
+        s.lag_frames = Some(self.lag_frames);
+        s.trajectory = self.trajectory.as_ref().map(|p| p.display().to_string());
+    }
+    fn as_any(&self) -> &dyn std::any::Any {
+        self
+    }
+    fn into_any(self: Box<Self>) -> Box<dyn std::any::Any> {
+        self
+    }
+}
+
+impl Sink for CommandSink {
+    fn take(&mut self, m: Received<'_>, ctx: &RunCtx) -> Result<(), StageError> {
+        let Received::Command(c) = m else {
+            return Err(format!("commands takes commands, not {}", m.ty()).into());
+        };
+        self.lag = (c.frame - c.track.point_frame) as u32;
+        if let Some(st) = ctx.status {
+            use std::sync::atomic::Ordering::Relaxed;
+            st.commands_out.fetch_add(1, Relaxed);
+            for (slot, deg) in st.theta_centideg.iter().zip([c.theta1_deg, c.theta2_deg]) {
+                slot.store((deg * 100.0).round() as i64, Relaxed);
+            }
+            let age = monotonic_ns().saturating_sub(c.capture_ns);
+            st.latency_us.store(age / 1000, Relaxed);
+        }
+        Ok(self.push(c)?)
+    }
+
+    fn finish(
+        self: Box<Self>,
+        _complete: bool,
+        _ctx: &RunCtx,
+    ) -> Result<Option<Box<dyn Outcome>>, StageError> {
+        let mut stats = self.stats.clone();
+        stats.finish();
+        let lag_frames = self.lag;
+        let trajectory = CommandSink::finish(*self)?;
+        Ok(Some(Box::new(LiveOutcome {
+            stats,
+            lag_frames,
+            trajectory,
+        })))
     }
 }

@@ -1,0 +1,274 @@
+//! The batch replay's sink: it collects a clip's detections from the
+//! pipeline and, at the end of the stream, runs [`crate::plan::plan`] over
+//! them and writes the outputs (all files or none).
+
+use std::path::{Path, PathBuf};
+
+use crate::engine::runtime::{Progress, ProgressFn};
+use crate::engine::stage::{Outcome, Received, RunCtx, Sink, StageError, Stopped};
+use crate::engine::supervisor::NodeSummary;
+use crate::msg::DetectionMsg;
+use crate::output::staged::Staged;
+use crate::plan::{self, Observation, PlanConfig, ReplayError, Summary};
+use crate::stages::detect::{Detection, Source as DetSource};
+use crate::stages::registry::BatchPlanConfig;
+use crate::stages::smooth::spline::Lambda;
+use crate::stages::source::file::{FrameMeta, Trim, VideoInfo, VideoSource};
+use crate::stages::{load_arm, statistic, SinkError};
+
+fn source_of(code: u8) -> DetSource {
+    match code {
+        DetectionMsg::SOURCE_CASCADE => DetSource::Cascade,
+        DetectionMsg::SOURCE_MOTION => DetSource::Motion,
+        DetectionMsg::SOURCE_LANDMARKS => DetSource::Landmarks,
+        _ => DetSource::Skin,
+    }
+}
+
+/// Collects a clip's detections and runs the batch stages at its end.
+pub struct BatchPlanSink {
+    cfg: BatchPlanConfig,
+    /// Created at the start so an unwritable output fails before any decoding.
+    staged: Staged,
+    obs: Vec<Observation>,
+    size: (u32, u32),
+    detector: u8,
+    started: std::time::Instant,
+    /// The file source's trim, for the summary and the overlay.
+    trim: Trim,
+}
+
+impl BatchPlanSink {
+    pub fn new(cfg: &BatchPlanConfig, trim: Trim) -> Result<Self, SinkError> {
+        if cfg.out.is_empty() {
+            return Err(SinkError::Other(
+                "batch_plan: `out` (the output directory) is not set; use --set sink.out=DIR"
+                    .into(),
+            ));
+        }
+        // Load the arm now so a bad arm file fails before any frame is decoded.
+        load_arm(cfg.arm.as_deref())?;
+        statistic(&cfg.outliers)?;
+        Ok(Self {
+            staged: Staged::new(
+                Path::new(&cfg.out),
+                crate::output::staged::Replace::from_force(cfg.force),
+            )?,
+            cfg: cfg.clone(),
+            obs: Vec::new(),
+            size: (0, 0),
+            detector: 0,
+            started: std::time::Instant::now(),
+            trim,
+        })
+    }
+
+    pub fn push(&mut self, m: &DetectionMsg) {
+        self.size = (m.width, m.height);
+        self.detector = m.detector;
+        let hand = (m.detected != 0).then(|| Detection {
+            x: m.x_px,
+            y: m.y_px,
+            radius: m.radius_px,
+            confidence: m.confidence as f64,
+            source: source_of(m.source),
+        });
+        self.obs.push(Observation {
+            meta: FrameMeta {
+                index: m.frame,
+                t_s: m.t_ns as f64 * 1e-9,
+            },
+            hand,
+            landmarks: (m.has_landmarks != 0).then_some(m.landmarks),
+        });
+    }
+
+    /// Runs stages 3–7 and writes DIR (all files or none). `progress` is
+    /// told when planning and rendering start and how rendering gets on;
+    /// when `stopped` says so (Ctrl-C), nothing is committed.
+    pub fn finish(
+        self,
+        progress: Option<&ProgressFn>,
+        stopped: &dyn Fn() -> bool,
+    ) -> Result<Summary, SinkError> {
+        let tell = |p: Progress| {
+            if let Some(f) = progress {
+                f(p)
+            }
+        };
+        tell(Progress::Planning);
+        let trim = self.trim;
+        let arm = load_arm(self.cfg.arm.as_deref())?;
+        let staged = self.staged;
+        if self.obs.is_empty() {
+            return Err(SinkError::Replay(
+                if trim == Trim::default() && !self.cfg.video.is_empty() {
+                    ReplayError::Source(crate::stages::source::file::SourceError::ZeroFrames(
+                        PathBuf::from(&self.cfg.video),
+                    ))
+                } else {
+                    ReplayError::EmptyWindow
+                },
+            ));
+        }
+        let video = if self.cfg.video.is_empty() {
+            VideoInfo {
+                path: PathBuf::new(),
+                width: self.size.0 as i32,
+                height: self.size.1 as i32,
+                fps: estimate_fps(&self.obs),
+                frame_count: self.obs.len() as u64,
+            }
+        } else {
+            VideoSource::open(Path::new(&self.cfg.video), trim)
+                .map_err(ReplayError::from)?
+                .info()
+                .clone()
+        };
+        let detect_s = self.started.elapsed().as_secs_f64();
+        let cfg = PlanConfig {
+            statistic: statistic(&self.cfg.outliers)?,
+            k: self.cfg.k,
+            lambda: self.cfg.lambda.map(Lambda::Fixed).unwrap_or(Lambda::Gcv),
+        };
+        let plan = plan::plan(&self.obs, &arm, &cfg)?;
+        // A video that moves into the output with it (the demo's) is named
+        // by where it will be, not by the scratch file it is read from now.
+        let recorded = match Path::new(&self.cfg.video).file_name() {
+            Some(name) if self.cfg.adopt.contains(&self.cfg.video) => VideoInfo {
+                path: Path::new(&self.cfg.out).join(name),
+                ..video.clone()
+            },
+            _ => video.clone(),
+        };
+        let extra = figure_inputs(&self.cfg, trim)?;
+        plan::write_outputs(
+            &staged,
+            &plan,
+            &recorded,
+            &arm,
+            DetectionMsg::detector_name(self.detector),
+            &extra,
+        )?;
+        let plan_s = self.started.elapsed().as_secs_f64() - detect_s;
+        let mut render_s = None;
+        if self.cfg.render && !self.cfg.video.is_empty() && !stopped() {
+            let t0 = std::time::Instant::now();
+            let total = video.frame_count;
+            tell(Progress::Rendering { done: 0, total });
+            plan::render(
+                &staged,
+                &plan,
+                Path::new(&self.cfg.video),
+                trim,
+                &arm,
+                &mut |done| tell(Progress::Rendering { done, total }),
+            )?;
+            render_s = Some(t0.elapsed().as_secs_f64());
+        }
+        if stopped() {
+            // The staging directory goes with `staged`; the previous result stays.
+            return Err(SinkError::Stopped);
+        }
+        for f in &self.cfg.adopt {
+            let from = Path::new(f);
+            let Some(name) = from.file_name().and_then(|n| n.to_str()) else {
+                return Err(SinkError::Other(format!("cannot adopt {f}: no file name")));
+            };
+            std::fs::rename(from, staged.path(name)).map_err(|source| SinkError::Io {
+                what: format!("moving {f} into the output"),
+                source,
+            })?;
+        }
+        let out_dir = staged.commit()?;
+        Ok(Summary {
+            frames: self.obs.len(),
+            video: recorded,
+            plan,
+            wall_s: self.started.elapsed().as_secs_f64(),
+            detect_s,
+            plan_s,
+            render_s,
+            out_dir,
+        })
+    }
+}
+
+/// The first frame and the ground truth, for the figures. A first frame
+/// that cannot be read again only leaves the background out (the clip
+/// was just decoded); a truth file that cannot be read is an error.
+fn figure_inputs(cfg: &BatchPlanConfig, trim: Trim) -> Result<plan::FigureInputs, SinkError> {
+    let first_frame = if cfg.video.is_empty() {
+        None
+    } else {
+        match crate::output::figures::replay::Frame::first_of(Path::new(&cfg.video), trim) {
+            Ok(f) => f,
+            Err(e) => {
+                tracing::warn!(video = %cfg.video, error = %e, "detections.png drawn without the first frame");
+                None
+            }
+        }
+    };
+    let truth = if cfg.truth.is_empty() {
+        Vec::new()
+    } else {
+        crate::synth::read_truth_csv(Path::new(&cfg.truth))
+            .map_err(|e| SinkError::Other(format!("ground truth {}: {e}", cfg.truth)))?
+    };
+    Ok(plan::FigureInputs { first_frame, truth })
+}
+
+fn estimate_fps(obs: &[Observation]) -> f64 {
+    match (obs.first(), obs.last()) {
+        (Some(a), Some(b)) if b.meta.t_s > a.meta.t_s && obs.len() > 1 => {
+            (obs.len() - 1) as f64 / (b.meta.t_s - a.meta.t_s)
+        }
+        _ => 30.0,
+    }
+}
+
+/// What a batch run produced: the summary of stages 3–7.
+#[derive(Debug)]
+pub struct BatchOutcome(pub Summary);
+
+impl Outcome for BatchOutcome {
+    fn summarize(&self, s: &mut NodeSummary) {
+        s.summary = Some(plan::summary_text(&self.0));
+    }
+    fn as_any(&self) -> &dyn std::any::Any {
+        self
+    }
+    fn into_any(self: Box<Self>) -> Box<dyn std::any::Any> {
+        self
+    }
+}
+
+impl Sink for BatchPlanSink {
+    fn take(&mut self, m: Received<'_>, ctx: &RunCtx) -> Result<(), StageError> {
+        let Received::Detection(d) = m else {
+            return Err(format!("batch_plan takes detections, not {}", m.ty()).into());
+        };
+        self.push(d);
+        if let Some(p) = ctx.progress {
+            p(Progress::Received(self.obs.len() as u64));
+        }
+        Ok(())
+    }
+
+    fn finish(
+        self: Box<Self>,
+        complete: bool,
+        ctx: &RunCtx,
+    ) -> Result<Option<Box<dyn Outcome>>, StageError> {
+        // A source stopped by Ctrl-C ends its stream early too: never write
+        // a plan of half a clip.
+        if !complete || ctx.stopped() {
+            return Err(Box::new(Stopped));
+        }
+        match (*self).finish(ctx.progress, &|| ctx.stopped()) {
+            Ok(s) => Ok(Some(Box::new(BatchOutcome(s)))),
+            Err(SinkError::Stopped) => Err(Box::new(Stopped)),
+            Err(e) => Err(Box::new(e)),
+        }
+    }
+}
