@@ -644,6 +644,13 @@ mod tests {
         p[1] += r * a.sin();
     }
 
+    /// What the filter with statistic `stat` and default settings keeps.
+    fn kept_by(stat: Statistic, frames: &[u64], points: &[[f64; 2]]) -> Vec<bool> {
+        LinkDistanceFilter::new(stat)
+            .reject(frames, points)
+            .unwrap()
+    }
+
     fn rejected(kept: &[bool]) -> Vec<usize> {
         kept.iter()
             .enumerate()
@@ -665,9 +672,7 @@ mod tests {
                 for &s in &spikes {
                     kick(&mut rng, &mut points[s]);
                 }
-                let kept = LinkDistanceFilter::new(stat)
-                    .reject(&frames, &points)
-                    .unwrap();
+                let kept = kept_by(stat, &frames, &points);
                 assert_eq!(rejected(&kept), spikes, "{stat:?} seed {seed}");
             }
         }
@@ -684,9 +689,7 @@ mod tests {
                 for p in &mut points[90..90 + run] {
                     *p = [600.0 + rng.normal(), 80.0 + rng.normal()];
                 }
-                let kept = LinkDistanceFilter::new(stat)
-                    .reject(&frames, &points)
-                    .unwrap();
+                let kept = kept_by(stat, &frames, &points);
                 assert_eq!(
                     rejected(&kept),
                     (90..90 + run).collect::<Vec<_>>(),
@@ -700,9 +703,7 @@ mod tests {
             for p in &mut points[90..96] {
                 *p = [600.0 + rng.normal(), 80.0 + rng.normal()];
             }
-            let kept = LinkDistanceFilter::new(stat)
-                .reject(&frames, &points)
-                .unwrap();
+            let kept = kept_by(stat, &frames, &points);
             assert!(kept[91..95].iter().all(|&k| k), "{stat:?}");
             let no_runs = LinkDistanceFilter {
                 max_run: 0,
@@ -726,12 +727,7 @@ mod tests {
             let mut total = 0;
             for seed in 0..20 {
                 let points = wave(&mut Rng::new(100 + seed), &frames, 2.0);
-                total += rejected(
-                    &LinkDistanceFilter::new(stat)
-                        .reject(&frames, &points)
-                        .unwrap(),
-                )
-                .len();
+                total += rejected(&kept_by(stat, &frames, &points)).len();
             }
             assert!(
                 total <= 12,
@@ -752,9 +748,7 @@ mod tests {
             let mut total = 0;
             for seed in 0..50 {
                 let points = still(&mut Rng::new(200 + seed), 300, 2.0);
-                let kept = LinkDistanceFilter::new(stat)
-                    .reject(&frames, &points)
-                    .unwrap();
+                let kept = kept_by(stat, &frames, &points);
                 let n = rejected(&kept).len();
                 // Simulated over 1000 recordings: at most 16 (MedianMad), 10 (MeanStd).
                 assert!(n <= 18, "{stat:?} seed {seed}: {n} of 300 rejected");
@@ -803,12 +797,7 @@ mod tests {
             p[0] += 300.0;
         }
         for stat in BOTH {
-            assert!(rejected(
-                &LinkDistanceFilter::new(stat)
-                    .reject(&frames, &points)
-                    .unwrap()
-            )
-            .is_empty());
+            assert!(rejected(&kept_by(stat, &frames, &points)).is_empty());
         }
     }
 
@@ -861,12 +850,7 @@ mod tests {
             })
             .collect();
         for stat in BOTH {
-            assert!(rejected(
-                &LinkDistanceFilter::new(stat)
-                    .reject(&frames, &points)
-                    .unwrap()
-            )
-            .is_empty());
+            assert!(rejected(&kept_by(stat, &frames, &points)).is_empty());
         }
     }
 

@@ -678,17 +678,18 @@ impl SmoothingSpline {
         &self.values
     }
 
-    /// The interval `i` (knots i, i+1) holding `t`, with `t − t_i`; `None`
-    /// outside `[t_0, t_{n−1}]` or with a single knot.
+    /// The interval `i` (knots i, i+1) holding `t`, with `s = t − t_i` and
+    /// the interval's [`coefficients`](Self::coefficients); `None` outside
+    /// `[t_0, t_{n−1}]`, at NaN, or with a single knot.
     #[inline]
-    fn locate(&self, t: f64) -> Option<(usize, f64)> {
+    fn piece(&self, t: f64) -> Option<(usize, f64, (f64, f64, f64))> {
         let n = self.knots.len();
         if n < 2 || !(t >= self.knots[0] && t <= self.knots[n - 1]) {
             return None;
         }
         // First knot > t, minus one, kept inside the last interval at t = t_{n−1}.
         let i = (self.knots.partition_point(|&k| k <= t) - 1).min(n - 2);
-        Some((i, t - self.knots[i]))
+        Some((i, t - self.knots[i], self.coefficients(i)))
     }
 
     /// Cubic coefficients (b, c, d) of interval `i`: f = g_i + b s + c s² + d s³.
@@ -707,11 +708,8 @@ impl SmoothingSpline {
         if t.is_nan() {
             return f64::NAN;
         }
-        match self.locate(t) {
-            Some((i, s)) => {
-                let (b, c, d) = self.coefficients(i);
-                self.values[i] + s * (b + s * (c + s * d))
-            }
+        match self.piece(t) {
+            Some((i, s, (b, c, d))) => self.values[i] + s * (b + s * (c + s * d)),
             None if t < self.knots[0] => self.values[0],
             None => self.values[self.values.len() - 1],
         }
@@ -723,11 +721,8 @@ impl SmoothingSpline {
         if t.is_nan() {
             return f64::NAN;
         }
-        match self.locate(t) {
-            Some((i, s)) => {
-                let (b, c, d) = self.coefficients(i);
-                b + s * (2.0 * c + 3.0 * d * s)
-            }
+        match self.piece(t) {
+            Some((_, s, (b, c, d))) => b + s * (2.0 * c + 3.0 * d * s),
             None => 0.0,
         }
     }

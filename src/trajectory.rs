@@ -95,6 +95,13 @@ fn opt(out: &mut String, v: Option<f64>, digits: usize) {
     }
 }
 
+/// Two cells, `x,y`, both empty for `None`.
+fn opt_pair(out: &mut String, v: Option<[f64; 2]>, digits: usize) {
+    opt(out, v.map(|p| p[0]), digits);
+    out.push(',');
+    opt(out, v.map(|p| p[1]), digits);
+}
+
 /// Renders rows as CSV text with the full header.
 pub fn to_csv(rows: &[Row]) -> String {
     let mut s = String::with_capacity(1024 + rows.len() * 260);
@@ -111,21 +118,13 @@ pub fn to_csv(rows: &[Row]) -> String {
 pub fn write_row(s: &mut String, r: &Row) {
     {
         let _ = write!(s, "{},{:.6},{},", r.frame, r.t_s, r.raw.is_some() as u8);
-        opt(s, r.raw.map(|p| p[0]), 2);
-        s.push(',');
-        opt(s, r.raw.map(|p| p[1]), 2);
+        opt_pair(s, r.raw, 2);
         let _ = write!(s, ",{},", r.kept as u8);
-        opt(s, r.smooth.map(|p| p[0]), 3);
+        opt_pair(s, r.smooth, 3);
         s.push(',');
-        opt(s, r.smooth.map(|p| p[1]), 3);
+        opt_pair(s, r.arm, 6);
         s.push(',');
-        opt(s, r.arm.map(|p| p[0]), 6);
-        s.push(',');
-        opt(s, r.arm.map(|p| p[1]), 6);
-        s.push(',');
-        opt(s, r.theta_deg.map(|p| p[0]), 4);
-        s.push(',');
-        opt(s, r.theta_deg.map(|p| p[1]), 4);
+        opt_pair(s, r.theta_deg, 4);
         s.push(',');
         if let Some(p) = r.pulse_us {
             let _ = write!(s, "{},{}", p[0], p[1]);
@@ -137,9 +136,7 @@ pub fn write_row(s: &mut String, r: &Row) {
         s.push(',');
         s.push_str(r.detector.unwrap_or(""));
         s.push(',');
-        opt(s, r.fk.map(|p| p[0]), 6);
-        s.push(',');
-        opt(s, r.fk.map(|p| p[1]), 6);
+        opt_pair(s, r.fk, 6);
         s.push(',');
         opt(s, r.error_m, 7);
         match &r.landmarks {

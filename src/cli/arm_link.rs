@@ -189,9 +189,12 @@ pub fn cmd_play(a: PlayArgs) -> Result<()> {
             );
         }
     }
-    play_on_arm_with(
-        &origin, &commands, &arm, &a.serial, a.baud, a.speed, !a.no_rest, a.loops,
-    )
+    let mut opts = PlayOptions::for_arm(&arm);
+    opts.serial.baud = a.baud;
+    opts.speed = a.speed;
+    opts.rest = !a.no_rest;
+    opts.loops = a.loops;
+    play_on_arm_with(&origin, &commands, &arm, &a.serial, &opts)
 }
 
 /// `mimic list`: the saved movements.
@@ -264,34 +267,29 @@ pub fn play_on_arm(
     speed: f64,
     rest: bool,
 ) -> Result<()> {
-    play_on_arm_with(origin, commands, arm, port, baud, speed, rest, 1)
+    let mut opts = PlayOptions::for_arm(arm);
+    opts.serial.baud = baud;
+    opts.speed = speed;
+    opts.rest = rest;
+    play_on_arm_with(origin, commands, arm, port, &opts)
 }
 
-/// [`play_on_arm`], `loops` times.
-#[allow(clippy::too_many_arguments)]
+/// [`play_on_arm`] with all of [`PlayOptions`] (loops, for one).
 pub fn play_on_arm_with(
     origin: &str,
     commands: &[Command],
     arm: &Arm,
     port: &str,
-    baud: u32,
-    speed: f64,
-    rest: bool,
-    loops: u32,
+    opts: &PlayOptions,
 ) -> Result<()> {
     let cancel = Arc::new(AtomicBool::new(false));
     let _watch = mimic::signals::watch(cancel.clone());
-    let mut opts = PlayOptions::for_arm(arm);
-    opts.serial.baud = baud;
-    opts.speed = speed;
-    opts.rest = rest;
-    opts.loops = loops;
     let played: Played = playback::play(
         origin,
         commands,
         arm,
         port,
-        &opts,
+        opts,
         Some(&cancel),
         Some(observer()),
     )?;

@@ -92,6 +92,25 @@ pub(crate) fn cv<T>(r: opencv::Result<T>, what: &'static str) -> Result<T, Detec
     r.map_err(|e| DetectError::OpenCv(what, e))
 }
 
+/// Makes `mask` an 8-bit one-channel `w` x `h` image: left as it is when it
+/// has that size already, else a new one of zeros.
+pub(crate) fn mask_of_size(
+    mask: &mut opencv::core::Mat,
+    w: i32,
+    h: i32,
+    what: &'static str,
+) -> Result<(), DetectError> {
+    use opencv::core;
+    use opencv::prelude::*;
+    if mask.rows() != h || mask.cols() != w {
+        *mask = cv(
+            core::Mat::new_rows_cols_with_default(h, w, core::CV_8UC1, core::Scalar::all(0.0)),
+            what,
+        )?;
+    }
+    Ok(())
+}
+
 /// Detector settings.
 #[derive(Clone, Debug)]
 pub struct DetectConfig {

@@ -17,7 +17,7 @@ use opencv::core::{self, Mat, Point, Size};
 use opencv::imgproc;
 use opencv::prelude::*;
 
-use super::{cv, DetectError};
+use super::{cv, mask_of_size, DetectError};
 
 /// How much the short motion history decays per frame (255 = just moved):
 /// about 8 frames of memory.
@@ -186,12 +186,7 @@ impl MotionDetector {
             .max(self.min_threshold as f64)
             .min(80.0) as u8;
         self.last_threshold = thr;
-        if self.mask.rows() != h || self.mask.cols() != w {
-            self.mask = cv(
-                Mat::new_rows_cols_with_default(h, w, core::CV_8UC1, core::Scalar::all(0.0)),
-                "motion: mask",
-            )?;
-        }
+        mask_of_size(&mut self.mask, w, h, "motion: mask")?;
         {
             let d = cv(self.diff.data_bytes(), "motion: difference")?;
             let m = cv(self.mask.data_bytes_mut(), "motion: mask")?;

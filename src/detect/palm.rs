@@ -416,17 +416,25 @@ mod tests {
         m
     }
 
+    /// The palm of blob `label` found with no motion given.
+    fn palm(m: &[i32], w: usize, h: usize, label: i32) -> Palm {
+        PalmFinder::default().find(m, w, h, label, None).unwrap()
+    }
+
+    /// Asserts that `p` is less than `dx`, `dy` away from `(x, y)`.
+    #[track_caller]
+    fn assert_near(p: &Palm, (x, y): (f64, f64), (dx, dy): (f64, f64)) {
+        assert!((p.x - x).abs() < dx && (p.y - y).abs() < dy, "{p:?}");
+    }
+
     #[test]
     fn palm_not_forearm_when_arm_enters_from_bottom() {
         let (w, h) = (160, 120);
         // The forearm is as wide as the palm: the plain distance maximum is ambiguous.
         let m = hand_mask(w, h, 70.0, 45.0, 12.0, 11.5);
-        let p = PalmFinder::default().find(&m, w, h, 1, None).unwrap();
+        let p = palm(&m, w, h, 1);
         assert!(p.has_entry);
-        assert!(
-            (p.x - 70.0).abs() < 2.0 && (p.y - 45.0).abs() < 3.0,
-            "{p:?}"
-        );
+        assert_near(&p, (70.0, 45.0), (2.0, 3.0));
     }
 
     #[test]
@@ -442,12 +450,9 @@ mod tests {
                 }
             }
         }
-        let p = PalmFinder::default().find(&m, w, h, 2, None).unwrap();
+        let p = palm(&m, w, h, 2);
         assert!(!p.has_entry);
-        assert!(
-            (p.x - 40.5).abs() < 2.0 && (p.y - 45.5).abs() < 2.0,
-            "{p:?}"
-        );
+        assert_near(&p, (40.5, 45.5), (2.0, 2.0));
     }
 
     #[test]
@@ -461,22 +466,19 @@ mod tests {
             }
         }
         let moved: Vec<u8> = (0..w * h).map(|i| u8::from(i % w < 71)).collect();
-        let free = PalmFinder::default().find(&m, w, h, 1, None).unwrap();
+        let free = palm(&m, w, h, 1);
         assert!(free.x > 80.0, "without motion the block wins: {free:?}");
         let p = PalmFinder::default()
             .find(&m, w, h, 1, Some(&moved))
             .unwrap();
-        assert!(
-            (p.x - 60.0).abs() < 4.0 && (p.y - 50.0).abs() < 4.0,
-            "{p:?}"
-        );
+        assert_near(&p, (60.0, 50.0), (4.0, 4.0));
     }
 
     #[test]
     fn bounding_box_search_equals_full_search() {
         let (w, h) = (160, 120);
         let m = hand_mask(w, h, 70.0, 45.0, 12.0, 8.0);
-        let full = PalmFinder::default().find(&m, w, h, 1, None).unwrap();
+        let full = palm(&m, w, h, 1);
         let (mut x0, mut y0, mut x1, mut y1) = (w, h, 0, 0);
         for (i, &l) in m.iter().enumerate() {
             if l == 1 {

@@ -27,7 +27,7 @@ use opencv::prelude::*;
 
 use super::face::{self, Face};
 use super::palm::{Palm, PalmFinder};
-use super::{cv, DetectError};
+use super::{cv, mask_of_size, DetectError};
 
 /// Frames between refreshes of the tabulated skin model.
 const LUT_REFRESH_FRAMES: u32 = 4;
@@ -191,21 +191,12 @@ pub fn flood_from_disc(
         return;
     }
     let height = mask.len() / width;
-    let (cx, cy, r) = disc;
     queue.clear();
-    let x0 = (cx - r).floor().max(0.0) as usize;
-    let x1 = ((cx + r).ceil().max(0.0) as usize).min(width);
-    let y0 = (cy - r).floor().max(0.0) as usize;
-    let y1 = ((cy + r).ceil().max(0.0) as usize).min(height);
-    for y in y0..y1 {
-        for x in x0..x1 {
-            let (dx, dy) = (x as f64 + 0.5 - cx, y as f64 + 0.5 - cy);
-            let i = y * width + x;
-            if dx * dx + dy * dy <= r * r && mask[i] != 0 {
-                // 1 = seed; a pixel k steps out holds k + 1 (saturating).
-                keep[i] = 1;
-                queue.push(i as u32);
-            }
+    for i in disc_pixels(width, height, disc) {
+        if mask[i] != 0 {
+            // 1 = seed; a pixel k steps out holds k + 1 (saturating).
+            keep[i] = 1;
+            queue.push(i as u32);
         }
     }
     let limit = limit.clamp(0.0, 254.0) as u8;
@@ -237,20 +228,30 @@ fn mark_disc(mask: Option<&[u8]>, width: usize, disc: (f64, f64, f64), out: &mut
         return;
     }
     let height = out.len() / width;
-    let (cx, cy, r) = disc;
+    for i in disc_pixels(width, height, disc) {
+        if mask.is_none_or(|m| m[i] != 0) {
+            out[i] = 255;
+        }
+    }
+}
+
+/// The indices, row by row, of the pixels of a `width` x `height` image
+/// whose centres lie in the disc `(x, y, r)`.
+fn disc_pixels(
+    width: usize,
+    height: usize,
+    (cx, cy, r): (f64, f64, f64),
+) -> impl Iterator<Item = usize> {
     let x0 = (cx - r).floor().max(0.0) as usize;
     let x1 = ((cx + r).ceil().max(0.0) as usize).min(width);
     let y0 = (cy - r).floor().max(0.0) as usize;
     let y1 = ((cy + r).ceil().max(0.0) as usize).min(height);
-    for y in y0..y1 {
-        for x in x0..x1 {
+    (y0..y1).flat_map(move |y| {
+        (x0..x1).filter_map(move |x| {
             let (dx, dy) = (x as f64 + 0.5 - cx, y as f64 + 0.5 - cy);
-            let i = y * width + x;
-            if dx * dx + dy * dy <= r * r && mask.is_none_or(|m| m[i] != 0) {
-                out[i] = 255;
-            }
-        }
-    }
+            (dx * dx + dy * dy <= r * r).then_some(y * width + x)
+        })
+    })
 }
 
 /// One skin blob with its palm candidate, in working-image pixels.
@@ -370,12 +371,7 @@ impl SkinDetector {
             "skin: colour conversion",
         )?;
         let (w, h) = (self.ycrcb.cols(), self.ycrcb.rows());
-        if self.mask.rows() != h || self.mask.cols() != w {
-            self.mask = cv(
-                Mat::new_rows_cols_with_default(h, w, core::CV_8UC1, core::Scalar::all(0.0)),
-                "skin: mask",
-            )?;
-        }
+        mask_of_size(&mut self.mask, w, h, "skin: mask")?;
         {
             let src = cv(self.ycrcb.data_bytes(), "skin: pixels")?;
             let dst = cv(self.mask.data_bytes_mut(), "skin: mask")?;

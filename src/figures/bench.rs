@@ -11,7 +11,7 @@
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use super::{c, csv_bytes, e, extent, legend, text, DrawResult, Figure, Key};
+use super::{c, csv_bytes, e, extent, legend, mesh, text, DrawResult, Figure, Key};
 use crate::bench::{BenchReport, RunResult};
 use crate::style::{self, Rgb};
 
@@ -158,17 +158,12 @@ impl Figure for BenchFig<'_> {
                 format!("{}%", (q * 100.0).round() / 100.0)
             }
         };
-        left.configure_mesh()
-            .light_line_style(c(style::GRID).mix(0.25))
-            .max_light_lines(1)
-            .bold_line_style(c(style::GRID).mix(0.6))
+        mesh(&mut left.configure_mesh())
             .x_labels(5)
             .x_label_formatter(&pct)
             .y_label_formatter(&|v| ms_label(*v))
             .x_desc("percentile")
             .y_desc("latency (ms, log)")
-            .label_style(text(13))
-            .axis_desc_style(text(14))
             .draw()
             .map_err(e)?;
         for (label, b, x0, x1) in budget_lines(0.0, 4.0) {
@@ -219,10 +214,7 @@ impl Figure for BenchFig<'_> {
             .y_label_area_size(60)
             .build_cartesian_2d(0.5..secs + 0.5, yr2.log_scale())
             .map_err(e)?;
-        mid.configure_mesh()
-            .light_line_style(c(style::GRID).mix(0.25))
-            .max_light_lines(1)
-            .bold_line_style(c(style::GRID).mix(0.6))
+        mesh(&mut mid.configure_mesh())
             .x_labels((secs as usize).min(12))
             .x_label_formatter(&|v| {
                 if (v - v.round()).abs() < 1e-6 {
@@ -234,8 +226,6 @@ impl Figure for BenchFig<'_> {
             .y_label_formatter(&|v| ms_label(*v))
             .x_desc("second of the run")
             .y_desc("p99 (ms, log)")
-            .label_style(text(13))
-            .axis_desc_style(text(14))
             .draw()
             .map_err(e)?;
         for (label, b, x0, x1) in budget_lines(0.5, secs + 0.5) {
@@ -293,18 +283,12 @@ impl Figure for BenchFig<'_> {
                 String::new()
             }
         };
-        right
-            .configure_mesh()
+        mesh(&mut right.configure_mesh())
             .disable_y_mesh()
-            .light_line_style(c(style::GRID).mix(0.25))
-            .max_light_lines(1)
-            .bold_line_style(c(style::GRID).mix(0.6))
             .y_labels(stages.len().max(1) * 4 + 1)
             .y_label_formatter(&stage_label)
             .x_label_formatter(&|v| ms_label(*v))
             .x_desc("ms per message (log)")
-            .label_style(text(13))
-            .axis_desc_style(text(14))
             .draw()
             .map_err(e)?;
         let band = 0.8 / mains.len().max(1) as f64;

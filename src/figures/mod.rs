@@ -20,6 +20,7 @@ pub mod replay;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
+use plotters::chart::MeshStyle;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
@@ -174,6 +175,19 @@ pub fn c(rgb: Rgb) -> RGBColor {
 /// Text of the figures at `size` px.
 pub fn text(size: u32) -> TextStyle<'static> {
     (FONT, size as f64).into_font().color(&c(style::INK))
+}
+
+/// The figures' mesh: faint minor grid lines, pale major ones, labels at
+/// 13 px and axis titles at 14 px. Axis titles, label formats and counts are
+/// each chart's own, set on what this returns.
+pub fn mesh<'m, 'a, 'b, X: Ranged, Y: Ranged, DB: DrawingBackend>(
+    m: &'m mut MeshStyle<'a, 'b, X, Y, DB>,
+) -> &'m mut MeshStyle<'a, 'b, X, Y, DB> {
+    m.light_line_style(c(style::GRID).mix(0.25))
+        .max_light_lines(1)
+        .bold_line_style(c(style::GRID).mix(0.6))
+        .label_style(text(13))
+        .axis_desc_style(text(14))
 }
 
 /// A plotters error as text.

@@ -14,7 +14,9 @@
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use super::{c, cell, csv_bytes, e, extent, legend, padded, text, tick, DrawResult, Figure, Key};
+use super::{
+    c, cell, csv_bytes, e, extent, legend, mesh, padded, text, tick, DrawResult, Figure, Key,
+};
 use crate::arm::Arm;
 use crate::kinematics::{Branch, Joints as JointAngles};
 use crate::replay::Plan;
@@ -205,15 +207,12 @@ impl Figure for Detections<'_> {
             .y_label_area_size(60)
             .build_cartesian_2d(xr.clone(), yr.clone())
             .map_err(e)?;
-        plane
-            .configure_mesh()
+        mesh(&mut plane.configure_mesh())
             .disable_mesh()
             .x_desc("x (px)")
             .y_desc("y (px, down)")
             .x_label_formatter(&across)
             .y_label_formatter(&down)
-            .label_style(text(13))
-            .axis_desc_style(text(14))
             .draw()
             .map_err(e)?;
         if let Some(bg) = self.background {
@@ -275,16 +274,10 @@ impl Figure for Detections<'_> {
                 .build_cartesian_2d(span.0..span.1, yr)
                 .map_err(e)?;
             let label = |v: &f64| tick(sign * v, 0);
-            chart
-                .configure_mesh()
-                .light_line_style(c(style::GRID).mix(0.25))
-                .max_light_lines(1)
-                .bold_line_style(c(style::GRID).mix(0.6))
+            mesh(&mut chart.configure_mesh())
                 .x_desc("t (s)")
                 .y_desc(if k == 0 { "x (px)" } else { "y (px, down)" })
                 .y_label_formatter(&label)
-                .label_style(text(13))
-                .axis_desc_style(text(14))
                 .draw()
                 .map_err(e)?;
             let _ = extent_px;
@@ -472,17 +465,11 @@ impl Figure for WorkspaceFig<'_> {
             .y_label_area_size(70)
             .build_cartesian_2d(xr, yr)
             .map_err(e)?;
-        chart
-            .configure_mesh()
-            .light_line_style(c(style::GRID).mix(0.25))
-            .max_light_lines(1)
-            .bold_line_style(c(style::GRID).mix(0.6))
+        mesh(&mut chart.configure_mesh())
             .x_desc("x (m)")
             .y_desc("y (m)")
             .x_label_formatter(&|v| tick(*v, 2))
             .y_label_formatter(&|v| tick(*v, 2))
-            .label_style(text(13))
-            .axis_desc_style(text(14))
             .draw()
             .map_err(e)?;
         let poly = |pts: &[[f64; 2]]| pts.iter().map(|p| (p[0], p[1])).collect::<Vec<_>>();
@@ -641,18 +628,12 @@ impl Figure for ArmPath<'_> {
                 .y_label_area_size(70)
                 .build_cartesian_2d(xr.clone(), yr.clone())
                 .map_err(e)?;
-            chart
-                .configure_mesh()
-                .light_line_style(c(style::GRID).mix(0.25))
-                .max_light_lines(1)
-                .bold_line_style(c(style::GRID).mix(0.6))
+            mesh(&mut chart.configure_mesh())
                 .x_desc("x (mm)")
                 .y_desc("y (mm)")
                 .x_labels(if fine { 4 } else { 8 })
                 .x_label_formatter(if fine { &mm_fine } else { &mm })
                 .y_label_formatter(if fine { &mm_fine } else { &mm })
-                .label_style(text(13))
-                .axis_desc_style(text(14))
                 .draw()
                 .map_err(e)?;
             // The planned path wide and pale, the executed one thin and dark
@@ -719,15 +700,10 @@ impl Figure for ArmPath<'_> {
             .y_label_area_size(70)
             .build_cartesian_2d(padded(t0, t1, 0.0), 0.0..(emax * 1.15).max(1e-3))
             .map_err(e)?;
-        ec.configure_mesh()
-            .light_line_style(c(style::GRID).mix(0.25))
-            .max_light_lines(1)
-            .bold_line_style(c(style::GRID).mix(0.6))
+        mesh(&mut ec.configure_mesh())
             .x_desc("t on the arm (s)")
             .y_desc("error (mm)")
             .y_label_formatter(&|v| format!("{v:.2}"))
-            .label_style(text(13))
-            .axis_desc_style(text(14))
             .draw()
             .map_err(e)?;
         ec.draw_series(LineSeries::new(
@@ -913,17 +889,11 @@ impl Figure for Joints<'_> {
                 .y_label_area_size(70)
                 .build_cartesian_2d(t0..t1, padded(lo, hi, 0.05))
                 .map_err(e)?;
-            chart
-                .configure_mesh()
-                .light_line_style(c(style::GRID).mix(0.25))
-                .max_light_lines(1)
-                .bold_line_style(c(style::GRID).mix(0.6))
+            mesh(&mut chart.configure_mesh())
                 .x_desc(if k == 3 { "t on the arm (s)" } else { "" })
                 .y_desc(desc[k])
                 .x_label_formatter(&|v| tick(*v, 1))
                 .y_label_formatter(&|v| tick(*v, 0))
-                .label_style(text(13))
-                .axis_desc_style(text(14))
                 .draw()
                 .map_err(e)?;
             let yr = chart.y_range();

@@ -110,21 +110,30 @@ pub struct NodeCensus {
 pub fn census(domain: &str) -> Result<NodeCensus, TransportError> {
     let config = iceoryx2_config(domain)?;
     let mut census = NodeCensus::default();
-    Node::<ipc_threadsafe::Service>::list(&config, |state| {
-        match state {
-            NodeState::Alive(_) => census.alive += 1,
-            NodeState::Dead(_) => census.dead += 1,
-            NodeState::Inaccessible(_) => census.inaccessible += 1,
-            NodeState::Undefined(_) => census.undefined += 1,
-        }
+    list_nodes(domain, &config, |state| match state {
+        NodeState::Alive(_) => census.alive += 1,
+        NodeState::Dead(_) => census.dead += 1,
+        NodeState::Inaccessible(_) => census.inaccessible += 1,
+        NodeState::Undefined(_) => census.undefined += 1,
+    })?;
+    Ok(census)
+}
+
+/// Calls `each` with every node of `domain`.
+fn list_nodes(
+    domain: &str,
+    config: &Config,
+    mut each: impl FnMut(NodeState<ipc_threadsafe::Service>),
+) -> Result<(), TransportError> {
+    Node::<ipc_threadsafe::Service>::list(config, |state| {
+        each(state);
         CallbackProgression::Continue
     })
     .map_err(|e| TransportError::Domain {
         domain: domain.to_owned(),
         op: "listing nodes",
         source: Box::new(e),
-    })?;
-    Ok(census)
+    })
 }
 
 /// What [`cleanup_stale`] did.
@@ -146,16 +155,10 @@ pub fn cleanup_stale(domain: &str) -> Result<CleanupReport, TransportError> {
     init_iceoryx2_logging();
     let config = iceoryx2_config(domain)?;
     let mut dead = Vec::new();
-    Node::<ipc_threadsafe::Service>::list(&config, |state| {
+    list_nodes(domain, &config, |state| {
         if let NodeState::Dead(view) = state {
             dead.push(view);
         }
-        CallbackProgression::Continue
-    })
-    .map_err(|e| TransportError::Domain {
-        domain: domain.to_owned(),
-        op: "listing nodes",
-        source: Box::new(e),
     })?;
 
     let mut report = CleanupReport {

@@ -276,6 +276,15 @@ impl Drop for Viewer<'_> {
     }
 }
 
+fn too_many_viewers(stream: &mut TcpStream) -> std::io::Result<()> {
+    respond(
+        stream,
+        "503 Service Unavailable",
+        "text/plain",
+        b"too many viewers\n",
+    )
+}
+
 fn serve(mut stream: TcpStream, board: &Board) -> std::io::Result<()> {
     stream.set_read_timeout(Some(READ_TIMEOUT))?;
     stream.set_write_timeout(Some(WRITE_TIMEOUT))?;
@@ -293,28 +302,16 @@ fn serve(mut stream: TcpStream, board: &Board) -> std::io::Result<()> {
     };
     match (req.path.as_str(), req.ws_key) {
         (_, _) if board.stopping() => Ok(()),
-        ("/ws", Some(key)) => {
-            let Some(_viewer) = Viewer::join(board) else {
-                return respond(
-                    &mut stream,
-                    "503 Service Unavailable",
-                    "text/plain",
-                    b"too many viewers\n",
-                );
-            };
-            websocket(stream, board, &key)
-        }
-        ("/stream.mjpeg", _) => {
-            let Some(_viewer) = Viewer::join(board) else {
-                return respond(
-                    &mut stream,
-                    "503 Service Unavailable",
-                    "text/plain",
-                    b"too many viewers\n",
-                );
-            };
-            mjpeg(stream, board)
-        }
+        // A live stream counts as a viewer while it lasts; past the limit,
+        // a 503.
+        ("/ws", Some(key)) => match Viewer::join(board) {
+            Some(_viewer) => websocket(stream, board, &key),
+            None => too_many_viewers(&mut stream),
+        },
+        ("/stream.mjpeg", _) => match Viewer::join(board) {
+            Some(_viewer) => mjpeg(stream, board),
+            None => too_many_viewers(&mut stream),
+        },
         ("/" | "/index.html", _) => respond(
             &mut stream,
             "200 OK",

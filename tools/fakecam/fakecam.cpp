@@ -164,18 +164,24 @@ std::atomic<int> g_fd{-1};
 
 bool is_ours(int fd) { return fd >= 0 && fd == g_fd.load(std::memory_order_acquire); }
 
-void say(const char* fmt, ...) __attribute__((format(printf, 1, 2)));
-void say(const char* fmt, ...) {
+// Formats one line (cut at 510 bytes) and writes it to `fd` in one write:
+// on an O_APPEND file, lines never interleave.
+void write_line(int fd, const char* fmt, va_list ap) {
   char line[512];
-  va_list ap;
-  va_start(ap, fmt);
   int n = vsnprintf(line, sizeof line - 1, fmt, ap);
-  va_end(ap);
   if (n < 0) return;
   if (n > int(sizeof line) - 2) n = int(sizeof line) - 2;
   line[n++] = '\n';
-  ssize_t w = real_write()(2, line, size_t(n));
+  ssize_t w = real_write()(fd, line, size_t(n));
   (void)w;
+}
+
+void say(const char* fmt, ...) __attribute__((format(printf, 1, 2)));
+void say(const char* fmt, ...) {
+  va_list ap;
+  va_start(ap, fmt);
+  write_line(2, fmt, ap);
+  va_end(ap);
 }
 
 // The event log (MIMIC_FAKECAM_LOG), opened at the first device open.
@@ -184,17 +190,10 @@ int g_log = -1;
 void logf(const char* fmt, ...) __attribute__((format(printf, 1, 2)));
 void logf(const char* fmt, ...) {
   if (g_log < 0) return;
-  char line[512];
   va_list ap;
   va_start(ap, fmt);
-  int n = vsnprintf(line, sizeof line - 1, fmt, ap);
+  write_line(g_log, fmt, ap);
   va_end(ap);
-  if (n < 0) return;
-  if (n > int(sizeof line) - 2) n = int(sizeof line) - 2;
-  line[n++] = '\n';
-  // One write per line on an O_APPEND file: lines never interleave.
-  ssize_t w = real_write()(g_log, line, size_t(n));
-  (void)w;
 }
 
 // How often each entry point was taken for the device, logged at close:
@@ -1166,6 +1165,17 @@ int flags_mode(int flags, va_list ap) {
   return (flags & O_CREAT) || (flags & O_TMPFILE) == O_TMPFILE ? va_arg(ap, int) : 0;
 }
 
+// Declares `mode`: the variadic open's mode argument after `flags`, 0 when
+// `flags` say there is none.
+#define READ_MODE(flags)          \
+  int mode;                       \
+  {                               \
+    va_list ap;                   \
+    va_start(ap, flags);          \
+    mode = flags_mode(flags, ap); \
+    va_end(ap);                   \
+  }
+
 void fake_stat(const char* path, struct stat* st) {
   memset(st, 0, sizeof *st);
   const char* digits = path + strcspn(path, "0123456789");
@@ -1181,38 +1191,26 @@ void fake_stat(const char* path, struct stat* st) {
 // ------------------------------------------------------------- interposers
 
 EXPORT int open(const char* path, int flags, ...) {
-  va_list ap;
-  va_start(ap, flags);
-  int mode = flags_mode(flags, ap);
-  va_end(ap);
+  READ_MODE(flags);
   if (is_device(path)) return count(kOpen), open_device(flags);
   return real_open()(path, flags, mode);
 }
 
 EXPORT int open64(const char* path, int flags, ...) {
-  va_list ap;
-  va_start(ap, flags);
-  int mode = flags_mode(flags, ap);
-  va_end(ap);
+  READ_MODE(flags);
   if (is_device(path)) return count(kOpen), open_device(flags);
   return real_open64()(path, flags, mode);
 }
 
 EXPORT int openat(int dirfd, const char* path, int flags, ...) {
-  va_list ap;
-  va_start(ap, flags);
-  int mode = flags_mode(flags, ap);
-  va_end(ap);
+  READ_MODE(flags);
   if (is_device(path) && (path[0] == '/' || dirfd == AT_FDCWD))
     return count(kOpen), open_device(flags);
   return real_openat()(dirfd, path, flags, mode);
 }
 
 EXPORT int openat64(int dirfd, const char* path, int flags, ...) {
-  va_list ap;
-  va_start(ap, flags);
-  int mode = flags_mode(flags, ap);
-  va_end(ap);
+  READ_MODE(flags);
   if (is_device(path) && (path[0] == '/' || dirfd == AT_FDCWD))
     return count(kOpen), open_device(flags);
   return real_openat64()(dirfd, path, flags, mode);
