@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::{mimic, stderr, stdout, Scratch};
+use common::{mimic, stderr, stdout, words, Scratch};
 
 fn ok(o: &std::process::Output) -> String {
     assert!(o.status.success(), "exit {:?}: {}", o.status, stderr(o));
@@ -17,30 +17,14 @@ fn every_subcommand_runs() {
     let s = Scratch::new("cli");
     let out = ok(&mimic(
         &s.0,
-        &[
-            "synth",
-            "--seconds",
-            "2",
-            "--size",
-            "320x240",
-            "--out",
-            "clip.mp4",
-        ],
+        &words("synth --seconds 2 --size 320x240 --out clip.mp4"),
     ));
     assert!(out.contains("wrote clip.mp4 (60 frames)"), "{out}");
     assert!(s.path("clip.truth.csv").is_file());
 
     let out = ok(&mimic(
         &s.0,
-        &[
-            "demo",
-            "--seconds",
-            "2",
-            "--out",
-            "demo",
-            "--detector",
-            "skin",
-        ],
+        &words("demo --seconds 2 --out demo --detector skin"),
     ));
     assert!(out.contains("accuracy") && out.contains("RMSE"), "{out}");
     // The summary names the clip where it ended up, not the scratch file it
@@ -58,15 +42,7 @@ fn every_subcommand_runs() {
 
     let out = ok(&mimic(
         &s.0,
-        &[
-            "replay",
-            "clip.mp4",
-            "--out",
-            "r",
-            "--detector",
-            "skin",
-            "--render",
-        ],
+        &words("replay clip.mp4 --out r --detector skin --render"),
     ));
     assert!(out.contains("frames           60"), "{out}");
     for f in ["trajectory.csv", "summary.json"] {
@@ -130,65 +106,26 @@ fn every_subcommand_runs() {
 
     let out = ok(&mimic(
         &s.0,
-        &[
-            "mirror",
-            "--source",
-            "clip.mp4",
-            "--out",
-            "m",
-            "--detector",
-            "skin",
-        ],
+        &words("mirror --source clip.mp4 --out m --detector skin"),
     ));
     assert!(out.contains("end to end"), "{out}");
     assert!(s.path("m/trajectory.csv").is_file());
 
     let out = ok(&mimic(
         &s.0,
-        &[
-            "run",
-            "builtin:replay",
-            "--detector",
-            "skin",
-            "--set",
-            "source.path=\"clip.mp4\"",
-            "--set",
-            "sink.out=\"run\"",
-        ],
+        &words("run builtin:replay --detector skin --set source.path=\"clip.mp4\" --set sink.out=\"run\""),
     ));
     assert!(out.contains("wall time"), "{out}");
 
     let out = ok(&mimic(
         &s.0,
-        &[
-            "record",
-            "--source",
-            "clip.mp4",
-            "--seconds",
-            "1",
-            "--countdown",
-            "0",
-            "--out",
-            "rec.mp4",
-        ],
+        &words("record --source clip.mp4 --seconds 1 --countdown 0 --out rec.mp4"),
     ));
     assert!(out.contains("recorded 30 frames"), "{out}");
 
     let out = ok(&mimic(
         &s.0,
-        &[
-            "bench",
-            "--seconds",
-            "1",
-            "--warmup",
-            "0.2",
-            "--probe",
-            "0",
-            "--detector",
-            "skin",
-            "--mode",
-            "threads",
-        ],
+        &words("bench --seconds 1 --warmup 0.2 --probe 0 --detector skin --mode threads"),
     ));
     assert!(out.contains("end to end"), "{out}");
 
@@ -221,19 +158,7 @@ fn every_subcommand_runs() {
 #[test]
 fn a_hung_command_fails_its_test_within_the_timeout() {
     let s = Scratch::new("hung");
-    let child = common::Child::spawn(common::mimic_cmd(
-        &s.0,
-        &[
-            "run",
-            "builtin:bench",
-            "--mode",
-            "processes",
-            "--detector",
-            "skin",
-            "--set",
-            "source.seconds=600",
-        ],
-    ));
+    let child = common::bench_processes(&s.0, "600", &[]);
     let leader = child.pid();
     let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
         child.wait(std::time::Duration::from_secs(3))

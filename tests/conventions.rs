@@ -13,7 +13,9 @@ use std::path::Path;
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{assert_clear_failure, mimic, mimic_cmd, stderr, stdout, Child, Scratch, TIMEOUT};
+use common::{
+    assert_clear_failure, mimic, mimic_cmd, stderr, stdout, words, Child, Scratch, TIMEOUT,
+};
 
 fn synth(s: &Scratch, name: &str, seconds: &str, size: &str) {
     let o = mimic(
@@ -109,18 +111,7 @@ fn with_stderr_piped_there_are_no_bars_and_no_colour() {
     assert!(!has_ansi(&o.stdout));
     assert!(!stderr(&o).contains("frames/s eta"), "a bar in a pipe");
     // -q: errors only.
-    let o = mimic(
-        &s.0,
-        &[
-            "-q",
-            "replay",
-            "clip.mp4",
-            "--detector",
-            "skin",
-            "--out",
-            "r",
-        ],
-    );
+    let o = mimic(&s.0, &words("-q replay clip.mp4 --detector skin --out r"));
     assert!(o.status.success());
     assert_eq!(stderr(&o), "");
 }
@@ -203,17 +194,7 @@ fn ctrl_c_of_record_keeps_a_playable_file_and_exits_130() {
     synth(&s, "long.mp4", "30", "320x240");
     let child = Child::spawn(mimic_cmd(
         &s.0,
-        &[
-            "record",
-            "--source",
-            "long.mp4",
-            "--seconds",
-            "30",
-            "--countdown",
-            "0",
-            "--out",
-            "takes/rec.mp4",
-        ],
+        &words("record --source long.mp4 --seconds 30 --countdown 0 --out takes/rec.mp4"),
     ));
     // Under way: the recording's temporary file holds some frames.
     let partial = s.path(&format!("takes/rec.partial-{}.mp4", child.pid()));
@@ -242,12 +223,7 @@ fn ctrl_c_of_record_keeps_a_playable_file_and_exits_130() {
 
 /// The hidden entries beside `dir` (staging directories of runs).
 fn staging_beside(dir: &Path) -> Vec<String> {
-    std::fs::read_dir(dir.parent().unwrap())
-        .unwrap()
-        .flatten()
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .filter(|n| n.starts_with('.'))
-        .collect()
+    common::hidden_entries(dir.parent().unwrap())
 }
 
 #[test]
@@ -257,28 +233,14 @@ fn ctrl_c_of_replay_keeps_the_previous_result_and_exits_130() {
     synth(&s, "long.mp4", "60", "640x480");
     let o = mimic(
         &s.0,
-        &[
-            "replay",
-            "short.mp4",
-            "--detector",
-            "skin",
-            "--out",
-            "runs/r",
-        ],
+        &words("replay short.mp4 --detector skin --out runs/r"),
     );
     assert!(o.status.success(), "{}", stderr(&o));
     let before = std::fs::read(s.path("runs/r/trajectory.csv")).unwrap();
 
     let child = Child::spawn(mimic_cmd(
         &s.0,
-        &[
-            "replay",
-            "long.mp4",
-            "--detector",
-            "skin",
-            "--out",
-            "runs/r",
-        ],
+        &words("replay long.mp4 --detector skin --out runs/r"),
     ));
     // Under way: its staging directory is there.
     let runs = s.path("runs");
@@ -307,15 +269,7 @@ fn ctrl_c_of_mirror_exits_130_after_its_report() {
     synth(&s, "long.mp4", "60", "320x240");
     let child = Child::spawn(mimic_cmd(
         &s.0,
-        &[
-            "mirror",
-            "--source",
-            "long.mp4",
-            "--detector",
-            "skin",
-            "--out",
-            "live",
-        ],
+        &words("mirror --source long.mp4 --detector skin --out live"),
     ));
     let rows = s.path("live/trajectory.csv");
     wait_for("commands written", || {
@@ -334,15 +288,7 @@ fn errors_say_what_to_do_in_the_users_terms() {
     // An output directory that does not exist yet is made.
     let o = mimic(
         &s.0,
-        &[
-            "synth",
-            "--seconds",
-            "1",
-            "--size",
-            "160x120",
-            "--out",
-            "new/dir/c.mp4",
-        ],
+        &words("synth --seconds 1 --size 160x120 --out new/dir/c.mp4"),
     );
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(s.path("new/dir/c.mp4").is_file());
@@ -368,16 +314,7 @@ fn errors_say_what_to_do_in_the_users_terms() {
     // A missing serial port is found before the replay, not after it.
     let o = mimic(
         &s.0,
-        &[
-            "replay",
-            "new/dir/c.mp4",
-            "--detector",
-            "skin",
-            "--out",
-            "o",
-            "--serial",
-            "/dev/ttyMIMICNONE",
-        ],
+        &words("replay new/dir/c.mp4 --detector skin --out o --serial /dev/ttyMIMICNONE"),
     );
     assert_clear_failure(&o, "serial port /dev/ttyMIMICNONE does not exist");
     assert!(
@@ -388,15 +325,7 @@ fn errors_say_what_to_do_in_the_users_terms() {
     // --seconds with --source plays that much of the file.
     let o = mimic(
         &s.0,
-        &[
-            "mirror",
-            "--source",
-            "new/dir/c.mp4",
-            "--seconds",
-            "0.5",
-            "--detector",
-            "skin",
-        ],
+        &words("mirror --source new/dir/c.mp4 --seconds 0.5 --detector skin"),
     );
     assert!(o.status.success(), "{}", stderr(&o));
     let source_line = stdout(&o)

@@ -7,7 +7,7 @@ mod common;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use common::{mimic, stderr, stdout, Scratch};
+use common::{mimic, stderr, stdout, words, Scratch};
 use mimic::synth::{write_demo, Motion, SynthConfig};
 
 /// The tests whose bounds count frames of a source paced in real time (a
@@ -224,18 +224,7 @@ fn a_slow_stage_drops_frames_instead_of_growing_latency() {
     let s = Scratch::new("slow");
     let o = mimic(
         &s.0,
-        &[
-            "run",
-            "builtin:bench",
-            "--mode",
-            "threads",
-            "--set",
-            "source.seconds=4.0",
-            "--set",
-            "detect.extra_delay_ms=70",
-            "--set",
-            "sink.out=\"out\"",
-        ],
+        &words("run builtin:bench --mode threads --set source.seconds=4.0 --set detect.extra_delay_ms=70 --set sink.out=\"out\""),
     );
     assert!(o.status.success(), "{}", stderr(&o));
     let text = stdout(&o);
@@ -301,21 +290,7 @@ fn node_pid(parent: i32, id: &str) -> Option<i32> {
 fn kill_and_check(id: &str) {
     let _one = paced();
     let s = Scratch::new(&format!("kill-{id}"));
-    let child = common::Child::spawn(common::mimic_cmd(
-        &s.0,
-        &[
-            "run",
-            "builtin:bench",
-            "--mode",
-            "processes",
-            "--detector",
-            "skin",
-            "--set",
-            "source.seconds=8.0",
-            "--set",
-            "sink.out=\"out\"",
-        ],
-    ));
+    let child = common::bench_processes(&s.0, "8.0", &["sink.out=\"out\""]);
     let me = child.pid();
     let rows = || {
         std::fs::read_to_string(s.path("out/trajectory.csv"))
@@ -430,19 +405,7 @@ fn the_single_thread_floor_computes_what_the_engine_computes() {
 #[test]
 fn a_node_that_keeps_dying_is_given_up_after_five_restarts() {
     let s = Scratch::new("giveup");
-    let child = common::Child::spawn(common::mimic_cmd(
-        &s.0,
-        &[
-            "run",
-            "builtin:bench",
-            "--mode",
-            "processes",
-            "--detector",
-            "skin",
-            "--set",
-            "source.seconds=120.0",
-        ],
-    ));
+    let child = common::bench_processes(&s.0, "120.0", &[]);
     let me = child.pid();
     let mut killed = Vec::new();
     let t0 = Instant::now();

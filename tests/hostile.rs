@@ -8,7 +8,7 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use common::{assert_clear_failure, mimic, mimic_cmd, stderr, write_video, Child, Scratch};
+use common::{assert_clear_failure, mimic, mimic_cmd, stderr, words, write_video, Child, Scratch};
 
 /// A short clip with a skin-coloured disc moving across a grey wall.
 fn clip(path: &Path) {
@@ -60,15 +60,7 @@ fn an_output_directory_with_other_files_is_refused_and_left_alone() {
     assert_clear_failure(&o, "was not written by mimic");
     let o = mimic(
         &s.0,
-        &[
-            "mirror",
-            "--source",
-            "fs.mp4",
-            "--out",
-            "d",
-            "--detector",
-            "skin",
-        ],
+        &words("mirror --source fs.mp4 --out d --detector skin"),
     );
     assert_clear_failure(&o, "was not written by mimic");
     assert_eq!(snapshot(&s.path("d")), before, "the photos were touched");
@@ -139,17 +131,7 @@ fn a_full_disk_is_an_error_that_keeps_the_previous_result() {
     assert!(!s.path("disk/s.mp4").exists());
     let o = mimic(
         &s.0,
-        &[
-            "record",
-            "--source",
-            "fs.mp4",
-            "--seconds",
-            "2",
-            "--countdown",
-            "0",
-            "--out",
-            "disk/rec.mp4",
-        ],
+        &words("record --source fs.mp4 --seconds 2 --countdown 0 --out disk/rec.mp4"),
     );
     // A 320x240 clip of 45 frames may fit in what is left; if it does not,
     // the failure is clean.
@@ -161,12 +143,7 @@ fn a_full_disk_is_an_error_that_keeps_the_previous_result() {
 }
 
 fn leftovers(dir: &Path) -> Vec<String> {
-    std::fs::read_dir(dir)
-        .unwrap()
-        .flatten()
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .filter(|n| n.starts_with('.'))
-        .collect()
+    common::hidden_entries(dir)
 }
 
 // 5, 9. Leftovers of crashed or interrupted runs never block a later one.
@@ -190,15 +167,7 @@ fn leftovers_of_dead_runs_are_removed_and_never_block() {
     // Ctrl-C in the middle of a run leaves nothing behind.
     let mut cmd = mimic_cmd(
         &s.0,
-        &[
-            "mirror",
-            "--source",
-            "fs.mp4",
-            "--out",
-            "live",
-            "--detector",
-            "skin",
-        ],
+        &words("mirror --source fs.mp4 --out live --detector skin"),
     );
     cmd.env("MIMIC_LOG", "error");
     let child = Child::spawn(cmd);
@@ -251,19 +220,7 @@ fn a_huge_pipeline_is_refused_by_its_size() {
 #[test]
 fn ctrl_c_while_processes_start_stops_the_run() {
     let s = Scratch::new("hostile-start");
-    let child = Child::spawn(mimic_cmd(
-        &s.0,
-        &[
-            "run",
-            "builtin:bench",
-            "--mode",
-            "processes",
-            "--detector",
-            "skin",
-            "--set",
-            "source.seconds=30",
-        ],
-    ));
+    let child = common::bench_processes(&s.0, "30", &[]);
     // As soon as the first node (the sink) has been started.
     let me = child.pid();
     wait_for(|| !children_of(me).is_empty(), "the first node");
@@ -313,21 +270,7 @@ fn alive(pid: i32) -> bool {
 #[test]
 fn killing_the_supervisor_takes_its_nodes_with_it() {
     let s = Scratch::new("hostile-orphans");
-    let child = Child::spawn(mimic_cmd(
-        &s.0,
-        &[
-            "run",
-            "builtin:bench",
-            "--mode",
-            "processes",
-            "--detector",
-            "skin",
-            "--set",
-            "source.seconds=30",
-            "--set",
-            "sink.out=\"out\"",
-        ],
-    ));
+    let child = common::bench_processes(&s.0, "30", &["sink.out=\"out\""]);
     let me = child.pid();
     // All seven nodes running, and commands recorded.
     wait_for(|| children_of(me).len() == 7, "all nodes");
@@ -389,15 +332,7 @@ fn settings_out_of_range_are_refused_with_node_key_and_range() {
     }
     let o = mimic(
         &s.0,
-        &[
-            "mirror",
-            "--source",
-            "fs.mp4",
-            "--serial",
-            "/dev/null",
-            "--baud",
-            "0",
-        ],
+        &words("mirror --source fs.mp4 --serial /dev/null --baud 0"),
     );
     assert_clear_failure(&o, "baud = 0");
 }
@@ -591,15 +526,7 @@ fn an_unwritable_output_is_an_error_before_any_work() {
     assert_clear_failure(&o, "cannot write output directory");
     let o = mimic(
         &s.0,
-        &[
-            "mirror",
-            "--source",
-            "fs.mp4",
-            "--detector",
-            "skin",
-            "--out",
-            "blocker/live",
-        ],
+        &words("mirror --source fs.mp4 --detector skin --out blocker/live"),
     );
     assert_clear_failure(&o, "cannot write output directory");
 }

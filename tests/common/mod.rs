@@ -133,11 +133,37 @@ impl Drop for Child {
     }
 }
 
+/// The arguments of a command line written as one string, split at white
+/// space (so none of them may contain any).
+pub fn words(line: &str) -> Vec<&str> {
+    line.split_whitespace().collect()
+}
+
 /// A `mimic` command with the tests' environment.
 pub fn mimic_cmd(cwd: &Path, args: &[&str]) -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_mimic"));
     c.args(args).current_dir(cwd).env("MIMIC_LOG", "error");
     c
+}
+
+/// Starts `mimic run builtin:bench` in `cwd` in processes mode with the skin
+/// detector, its source lasting `seconds`, with `sets` (`--set` items) added.
+pub fn bench_processes(cwd: &Path, seconds: &str, sets: &[&str]) -> Child {
+    let source = format!("source.seconds={seconds}");
+    let mut args = vec![
+        "run",
+        "builtin:bench",
+        "--mode",
+        "processes",
+        "--detector",
+        "skin",
+        "--set",
+        &source,
+    ];
+    for set in sets {
+        args.extend(["--set", set]);
+    }
+    Child::spawn(mimic_cmd(cwd, &args))
 }
 
 /// Runs the `mimic` binary with `args` in `cwd`, failing the test if it
@@ -152,6 +178,16 @@ pub fn stderr(o: &Output) -> String {
 
 pub fn stdout(o: &Output) -> String {
     String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+/// The names of the hidden entries (`.` first) of `dir`.
+pub fn hidden_entries(dir: &Path) -> Vec<String> {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with('.'))
+        .collect()
 }
 
 /// The dev clips directory beside the checkout, if present.

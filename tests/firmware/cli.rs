@@ -6,7 +6,7 @@ use std::path::Path;
 use std::process::Output;
 use std::time::Duration;
 
-use crate::common::{mimic_cmd, stderr, stdout, Child};
+use crate::common::{mimic_cmd, stderr, stdout, words, Child};
 
 use super::harness::*;
 use super::link::trajectory_csv;
@@ -542,15 +542,7 @@ fn mimic_jog_moves_to_the_requested_angles() {
         // Not a serial port: one clear line.
         let o = run(
             &dir,
-            &[
-                "jog",
-                "--serial",
-                "/dev/null",
-                "--theta1",
-                "10",
-                "--theta2",
-                "0",
-            ],
+            &words("jog --serial /dev/null --theta1 10 --theta2 0"),
         );
         let e = stderr(&o);
         assert_eq!(o.status.code(), Some(1), "{e}");
@@ -1045,33 +1037,14 @@ fn saved_movements_and_minimal_csvs_play_through_the_binary() {
         ok(
             &run(
                 dir,
-                &[
-                    "synth",
-                    "--seconds",
-                    "1",
-                    "--size",
-                    "320x240",
-                    "--out",
-                    "clip.mp4",
-                ],
+                &words("synth --seconds 1 --size 320x240 --out clip.mp4"),
             ),
             "synth",
         );
         let out = ok(
             &run(
                 dir,
-                &[
-                    "replay",
-                    "clip.mp4",
-                    "--out",
-                    "r",
-                    "--detector",
-                    "skin",
-                    "--name",
-                    "wave",
-                    "--library",
-                    "lib",
-                ],
+                &words("replay clip.mp4 --out r --detector skin --name wave --library lib"),
             ),
             "replay --name",
         );
@@ -1079,18 +1052,7 @@ fn saved_movements_and_minimal_csvs_play_through_the_binary() {
         // The name is taken now: refused, and the first is kept.
         let o = run(
             dir,
-            &[
-                "replay",
-                "clip.mp4",
-                "--out",
-                "r2",
-                "--detector",
-                "skin",
-                "--name",
-                "wave",
-                "--library",
-                "lib",
-            ],
+            &words("replay clip.mp4 --out r2 --detector skin --name wave --library lib"),
         );
         crate::common::assert_clear_failure(&o, "exists already");
         assert!(
