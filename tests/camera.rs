@@ -23,7 +23,7 @@ use std::process::{Command, Output, Stdio};
 use std::sync::{Mutex, MutexGuard, OnceLock};
 use std::time::Duration;
 
-use common::{assert_clear_failure, stderr, stdout, Scratch};
+use common::{assert_clear_failure, stderr, stdout, words, Scratch};
 use mimic::camera::{Camera, CameraError, CameraRequest, FrameInfo};
 use opencv::core::Mat;
 use opencv::prelude::*;
@@ -148,6 +148,30 @@ struct Fake {
 }
 
 impl Fake {
+    /// The synthetic hand with the faults `faults` injected.
+    fn faults(faults: &str) -> Fake {
+        Fake {
+            faults: faults.into(),
+            ..Fake::default()
+        }
+    }
+
+    /// Playing `clip` instead of the synthetic hand.
+    fn playing(self, clip: &Path) -> Fake {
+        Fake {
+            clip: Some(clip.to_owned()),
+            ..self
+        }
+    }
+
+    /// Logging to `log`.
+    fn logged(self, log: &Path) -> Fake {
+        Fake {
+            log: Some(log.to_owned()),
+            ..self
+        }
+    }
+
     fn env(&self, lib: &Path) -> Vec<(&'static str, OsString)> {
         let mut v = vec![
             ("LD_PRELOAD", lib.as_os_str().to_owned()),
@@ -182,9 +206,39 @@ fn mimic_with(
     run(&mut c, limit)
 }
 
-/// Runs `mimic args` in `cwd` under the fake camera.
-fn mimic(lib: &Path, cwd: &Path, fake: &Fake, args: &[&str], limit: Duration) -> Output {
-    mimic_with(Some(lib), cwd, fake, args, limit)
+/// The time a short run (a second or two of camera) may take.
+const SHORT: Duration = Duration::from_secs(30);
+
+/// What a test of `mimic` under the fake camera holds while it runs: the
+/// library, its turn (see [`exclusive`]) and a scratch directory.
+struct Rig {
+    lib: PathBuf,
+    s: Scratch,
+    _one: MutexGuard<'static, ()>,
+}
+
+impl Rig {
+    /// `None` (with the reason printed) when the fake camera cannot be built.
+    fn new(name: &str) -> Option<Rig> {
+        let lib = fakecam()?;
+        let _one = exclusive();
+        Some(Rig {
+            lib,
+            s: Scratch::new(name),
+            _one,
+        })
+    }
+
+    /// Runs the command line `line` (see [`words`]) as [`mimic`](Self::mimic)
+    /// does, for a [`SHORT`] run.
+    fn run(&self, fake: &Fake, line: &str) -> Output {
+        self.mimic(fake, &words(line), SHORT)
+    }
+
+    /// Runs `mimic args` in the scratch directory under the fake camera.
+    fn mimic(&self, fake: &Fake, args: &[&str], limit: Duration) -> Output {
+        mimic_with(Some(&self.lib), &self.s.0, fake, args, limit)
+    }
 }
 
 /// Asserts success and returns stdout.
@@ -328,20 +382,13 @@ fn assert_driver_timestamps(rows: &[Row], log: &BTreeMap<u64, Logged>) {
 
 /// `mirror --device` from the dev clip for 5 s in `format` at `w`x`h`, 30 fps.
 fn mirror_plays_the_clip(format: &str, w: u32, h: u32) {
-    let (Some(lib), Some(clip)) = (fakecam(), clip()) else {
+    let (Some(rig), Some(clip)) = (Rig::new(&format!("cam-mirror-{format}-{w}")), clip()) else {
         return;
     };
-    let _one = exclusive();
-    let s = Scratch::new(&format!("cam-mirror-{format}-{w}"));
+    let s = &rig.s;
     let log = s.path("fakecam.log");
-    let fake = Fake {
-        clip: Some(clip),
-        log: Some(log.clone()),
-        ..Fake::default()
-    };
-    let o = mimic(
-        &lib,
-        &s.0,
+    let fake = Fake::default().playing(&clip).logged(&log);
+    let o = rig.mimic(
         &fake,
         &[
             "mirror",
@@ -476,11 +523,10 @@ const SETTLED: u64 = 20;
 
 #[test]
 fn the_camera_path_matches_mirror_source_of_the_same_clip() {
-    let (Some(lib), Some(clip)) = (fakecam(), clip()) else {
+    let (Some(rig), Some(clip)) = (Rig::new("cam-agree"), clip()) else {
         return;
     };
-    let _one = exclusive();
-    let s = Scratch::new("cam-agree");
+    let s = &rig.s;
     let clip_s = clip.display().to_string();
     let o = mimic_with(
         None,
@@ -509,15 +555,9 @@ fn the_camera_path_matches_mirror_source_of_the_same_clip() {
     let diag = (v.info().width as f64).hypot(v.info().height as f64);
     for (format, w, h) in [("yuyv", 640, 480), ("mjpeg", 1280, 720)] {
         let log = s.path(&format!("{format}.log"));
-        let fake = Fake {
-            clip: Some(clip.clone()),
-            log: Some(log.clone()),
-            ..Fake::default()
-        };
+        let fake = Fake::default().playing(&clip).logged(&log);
         let dir = format!("cam-{format}");
-        let o = mimic(
-            &lib,
-            &s.0,
+        let o = rig.mimic(
             &fake,
             &[
                 "mirror",
@@ -566,32 +606,15 @@ fn the_camera_path_matches_mirror_source_of_the_same_clip() {
 
 #[test]
 fn negotiation_is_reported_as_the_device_granted_it() {
-    let Some(lib) = fakecam() else { return };
-    let _one = exclusive();
-    let s = Scratch::new("cam-negotiated");
+    let Some(rig) = Rig::new("cam-negotiated") else {
+        return;
+    };
+    let s = &rig.s;
     // No such size or rate: the driver grants the nearest, 800x600 at 30 fps.
-    let o = mimic(
-        &lib,
-        &s.0,
+    let o = rig.mimic(
         &Fake::default(),
-        &[
-            "mirror",
-            "--seconds",
-            "1",
-            "--detector",
-            "skin",
-            "--out",
-            "d",
-            "--set",
-            "source.format=mjpeg",
-            "--set",
-            "source.width=1000",
-            "--set",
-            "source.height=560",
-            "--set",
-            "source.fps=25",
-        ],
-        Duration::from_secs(30),
+        &words("mirror --seconds 1 --detector skin --out d --set source.format=mjpeg --set source.width=1000 --set source.height=560 --set source.fps=25"),
+        SHORT,
     );
     let out = ok(&o);
     assert!(
@@ -602,25 +625,8 @@ fn negotiation_is_reported_as_the_device_granted_it() {
     assert_eq!((info.width, info.height), (800, 600));
     // A driver that gives another size than it says it would (S_FMT): the
     // frames come in what it gave, and so does everything after.
-    let fake = Fake {
-        faults: "size=320x240".into(),
-        ..Fake::default()
-    };
-    let o = mimic(
-        &lib,
-        &s.0,
-        &fake,
-        &[
-            "record",
-            "--seconds",
-            "1",
-            "--countdown",
-            "0",
-            "--out",
-            "r.mp4",
-        ],
-        Duration::from_secs(30),
-    );
+    let fake = Fake::faults("size=320x240");
+    let o = rig.run(&fake, "record --seconds 1 --countdown 0 --out r.mp4");
     let out = ok(&o);
     assert!(
         out.contains("camera /dev/video0: YUYV 320x240 at 30 fps"),
@@ -634,32 +640,15 @@ fn negotiation_is_reported_as_the_device_granted_it() {
 
 #[test]
 fn latency_is_measured_from_the_drivers_timestamps() {
-    let Some(lib) = fakecam() else { return };
-    let _one = exclusive();
-    let s = Scratch::new("cam-latency");
+    let Some(rig) = Rig::new("cam-latency") else {
+        return;
+    };
+    let s = &rig.s;
     let log = s.path("fakecam.log");
     // Frame 40 is ready 300 ms after the driver stamped it: its command
     // cannot go out sooner after its capture than that.
-    let fake = Fake {
-        faults: "slow=40:300".into(),
-        log: Some(log.clone()),
-        ..Fake::default()
-    };
-    let o = mimic(
-        &lib,
-        &s.0,
-        &fake,
-        &[
-            "mirror",
-            "--seconds",
-            "2",
-            "--detector",
-            "skin",
-            "--out",
-            "d",
-        ],
-        Duration::from_secs(30),
-    );
+    let fake = Fake::faults("slow=40:300").logged(&log);
+    let o = rig.run(&fake, "mirror --seconds 2 --detector skin --out d");
     ok(&o);
     let rows = rows(&s.path("d"));
     let text = std::fs::read_to_string(&log).unwrap_or_default();
@@ -683,22 +672,15 @@ fn latency_is_measured_from_the_drivers_timestamps() {
 
 #[test]
 fn record_device_yuyv_and_mjpeg() {
-    let (Some(lib), Some(clip)) = (fakecam(), clip()) else {
+    let (Some(rig), Some(clip)) = (Rig::new("cam-record"), clip()) else {
         return;
     };
-    let _one = exclusive();
-    let s = Scratch::new("cam-record");
+    let s = &rig.s;
     for (format, w, h, fourcc) in [("yuyv", 640, 480, "YUYV"), ("mjpeg", 1280, 720, "MJPG")] {
-        let fake = Fake {
-            clip: Some(clip.clone()),
-            // A lost frame is filled with the one before: the video keeps time.
-            faults: "drop=10".into(),
-            ..Fake::default()
-        };
+        // A lost frame is filled with the one before: the video keeps time.
+        let fake = Fake::faults("drop=10").playing(&clip);
         let out = format!("{format}.mp4");
-        let o = mimic(
-            &lib,
-            &s.0,
+        let o = rig.mimic(
             &fake,
             &[
                 "record",
@@ -715,7 +697,7 @@ fn record_device_yuyv_and_mjpeg() {
                 "--out",
                 &out,
             ],
-            Duration::from_secs(30),
+            SHORT,
         );
         let text = ok(&o);
         assert!(
@@ -744,30 +726,13 @@ fn record_device_yuyv_and_mjpeg() {
 
 #[test]
 fn an_unplugged_camera_ends_mirror_with_one_line_and_keeps_the_commands() {
-    let Some(lib) = fakecam() else { return };
-    let _one = exclusive();
-    let s = Scratch::new("cam-unplug");
-    let log = s.path("fakecam.log");
-    let fake = Fake {
-        faults: "unplug=45".into(),
-        log: Some(log.clone()),
-        ..Fake::default()
+    let Some(rig) = Rig::new("cam-unplug") else {
+        return;
     };
-    let o = mimic(
-        &lib,
-        &s.0,
-        &fake,
-        &[
-            "mirror",
-            "--seconds",
-            "5",
-            "--detector",
-            "skin",
-            "--out",
-            "d",
-        ],
-        Duration::from_secs(30),
-    );
+    let s = &rig.s;
+    let log = s.path("fakecam.log");
+    let fake = Fake::faults("unplug=45").logged(&log);
+    let o = rig.run(&fake, "mirror --seconds 5 --detector skin --out d");
     assert_clear_failure(
         &o,
         "camera /dev/video0: disconnected after 45 frames (what came before is in d)",
@@ -781,28 +746,12 @@ fn an_unplugged_camera_ends_mirror_with_one_line_and_keeps_the_commands() {
 
 #[test]
 fn an_unplugged_camera_ends_record_and_keeps_the_video() {
-    let Some(lib) = fakecam() else { return };
-    let _one = exclusive();
-    let s = Scratch::new("cam-unplug-record");
-    let fake = Fake {
-        faults: "unplug=45".into(),
-        ..Fake::default()
+    let Some(rig) = Rig::new("cam-unplug-record") else {
+        return;
     };
-    let o = mimic(
-        &lib,
-        &s.0,
-        &fake,
-        &[
-            "record",
-            "--seconds",
-            "5",
-            "--countdown",
-            "0",
-            "--out",
-            "r.mp4",
-        ],
-        Duration::from_secs(30),
-    );
+    let s = &rig.s;
+    let fake = Fake::faults("unplug=45");
+    let o = rig.run(&fake, "record --seconds 5 --countdown 0 --out r.mp4");
     assert_clear_failure(
         &o,
         "camera /dev/video0: disconnected after 45 frames; the 45 frames before are in r.mp4",
@@ -814,29 +763,19 @@ fn an_unplugged_camera_ends_record_and_keeps_the_video() {
 
 #[test]
 fn a_busy_camera_is_a_clear_error() {
-    let Some(lib) = fakecam() else { return };
-    let _one = exclusive();
-    let s = Scratch::new("cam-busy");
+    let Some(rig) = Rig::new("cam-busy") else {
+        return;
+    };
+    let s = &rig.s;
     // Busy when opened, and busy when the format is set (how a UVC camera
     // streaming to another program answers).
     for faults in ["busy", "busy=fmt", "busy=reqbufs", "busy=streamon"] {
-        let fake = Fake {
-            faults: faults.into(),
-            ..Fake::default()
-        };
+        let fake = Fake::faults(faults);
         for args in [
             &["mirror", "--seconds", "2", "--detector", "skin"][..],
-            &[
-                "record",
-                "--seconds",
-                "2",
-                "--countdown",
-                "0",
-                "--out",
-                "r.mp4",
-            ][..],
+            &words("record --seconds 2 --countdown 0 --out r.mp4")[..],
         ] {
-            let o = mimic(&lib, &s.0, &fake, args, Duration::from_secs(30));
+            let o = rig.mimic(&fake, args, SHORT);
             assert_clear_failure(
                 &o,
                 "camera /dev/video0: device is busy (another program is using it)",
@@ -848,111 +787,49 @@ fn a_busy_camera_is_a_clear_error() {
 
 #[test]
 fn a_camera_without_yuyv_or_mjpeg_is_refused_with_what_it_offers() {
-    let Some(lib) = fakecam() else { return };
-    let _one = exclusive();
-    let s = Scratch::new("cam-formats");
-    let grey = Fake {
-        faults: "formats=GREY".into(),
-        ..Fake::default()
+    let Some(rig) = Rig::new("cam-formats") else {
+        return;
     };
-    let o = mimic(
-        &lib,
-        &s.0,
+    let grey = Fake::faults("formats=GREY");
+    let o = rig.mimic(
         &grey,
         &["mirror", "--seconds", "2", "--detector", "skin"],
-        Duration::from_secs(30),
+        SHORT,
     );
     assert_clear_failure(
         &o,
         "camera /dev/video0: offers neither YUYV nor MJPEG (it offers GREY)",
     );
-    let o = mimic(
-        &lib,
-        &s.0,
+    let o = rig.run(
         &grey,
-        &[
-            "mirror",
-            "--seconds",
-            "2",
-            "--detector",
-            "skin",
-            "--set",
-            "source.format=yuyv",
-        ],
-        Duration::from_secs(30),
+        "mirror --seconds 2 --detector skin --set source.format=yuyv",
     );
     assert_clear_failure(
         &o,
         "camera /dev/video0: does not offer YUYV (it offers GREY)",
     );
-    let mjpeg_only = Fake {
-        faults: "formats=MJPG".into(),
-        ..Fake::default()
-    };
-    let o = mimic(
-        &lib,
-        &s.0,
+    let mjpeg_only = Fake::faults("formats=MJPG");
+    let o = rig.run(
         &mjpeg_only,
-        &[
-            "record",
-            "--seconds",
-            "1",
-            "--countdown",
-            "0",
-            "--format",
-            "yuyv",
-            "--out",
-            "r.mp4",
-        ],
-        Duration::from_secs(30),
+        "record --seconds 1 --countdown 0 --format yuyv --out r.mp4",
     );
     assert_clear_failure(
         &o,
         "camera /dev/video0: does not offer YUYV (it offers MJPG)",
     );
     // Auto takes what there is.
-    let o = mimic(
-        &lib,
-        &s.0,
-        &mjpeg_only,
-        &[
-            "record",
-            "--seconds",
-            "1",
-            "--countdown",
-            "0",
-            "--out",
-            "r.mp4",
-        ],
-        Duration::from_secs(30),
-    );
+    let o = rig.run(&mjpeg_only, "record --seconds 1 --countdown 0 --out r.mp4");
     assert!(ok(&o).contains("camera /dev/video0: MJPG 640x480 at 30 fps"));
 }
 
 #[test]
 fn a_camera_that_stops_answering_is_a_clear_error() {
-    let Some(lib) = fakecam() else { return };
-    let _one = exclusive();
-    let s = Scratch::new("cam-mute");
-    let fake = Fake {
-        faults: "slow=10:4000".into(),
-        ..Fake::default()
+    let Some(rig) = Rig::new("cam-mute") else {
+        return;
     };
-    let o = mimic(
-        &lib,
-        &s.0,
-        &fake,
-        &[
-            "mirror",
-            "--seconds",
-            "10",
-            "--detector",
-            "skin",
-            "--out",
-            "d",
-        ],
-        Duration::from_secs(30),
-    );
+    let s = &rig.s;
+    let fake = Fake::faults("slow=10:4000");
+    let o = rig.run(&fake, "mirror --seconds 10 --detector skin --out d");
     assert_clear_failure(
         &o,
         "camera /dev/video0: no frame for 2 s (the device does not answer)",
@@ -962,28 +839,13 @@ fn a_camera_that_stops_answering_is_a_clear_error() {
 
 #[test]
 fn bench_runs_against_the_camera() {
-    let Some(lib) = fakecam() else { return };
-    let _one = exclusive();
-    let s = Scratch::new("cam-bench");
-    let o = mimic(
-        &lib,
-        &s.0,
+    let Some(rig) = Rig::new("cam-bench") else {
+        return;
+    };
+    let s = &rig.s;
+    let o = rig.mimic(
         &Fake::default(),
-        &[
-            "bench",
-            "--source",
-            "/dev/video0",
-            "--seconds",
-            "2",
-            "--warmup",
-            "0.5",
-            "--probe",
-            "0",
-            "--detector",
-            "skin",
-            "--json",
-            "b.json",
-        ],
+        &words("bench --source /dev/video0 --seconds 2 --warmup 0.5 --probe 0 --detector skin --json b.json"),
         Duration::from_secs(120),
     );
     let out = ok(&o);
@@ -1000,27 +862,10 @@ fn bench_runs_against_the_camera() {
         assert!(r["e2e_us"]["p50"].as_u64().unwrap_or(0) > 0, "{r}");
     }
     // A camera unplugged mid-run fails the benchmark instead of measuring less.
-    let fake = Fake {
-        faults: "unplug=40".into(),
-        ..Fake::default()
-    };
-    let o = mimic(
-        &lib,
-        &s.0,
+    let fake = Fake::faults("unplug=40");
+    let o = rig.mimic(
         &fake,
-        &[
-            "bench",
-            "--source",
-            "/dev/video0",
-            "--seconds",
-            "2",
-            "--warmup",
-            "0.5",
-            "--probe",
-            "0",
-            "--detector",
-            "skin",
-        ],
+        &words("bench --source /dev/video0 --seconds 2 --warmup 0.5 --probe 0 --detector skin"),
         Duration::from_secs(120),
     );
     let err = stderr(&o);
@@ -1033,19 +878,14 @@ fn bench_runs_against_the_camera() {
 
 #[test]
 fn a_bad_fault_list_names_the_item() {
-    let Some(lib) = fakecam() else { return };
-    let _one = exclusive();
-    let s = Scratch::new("cam-badfault");
-    let fake = Fake {
-        faults: "unplug=soon".into(),
-        ..Fake::default()
+    let Some(rig) = Rig::new("cam-badfault") else {
+        return;
     };
-    let o = mimic(
-        &lib,
-        &s.0,
+    let fake = Fake::faults("unplug=soon");
+    let o = rig.mimic(
         &fake,
         &["mirror", "--seconds", "1", "--detector", "skin"],
-        Duration::from_secs(30),
+        SHORT,
     );
     let err = stderr(&o);
     assert_eq!(o.status.code(), Some(1), "{err}");
