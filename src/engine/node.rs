@@ -117,7 +117,12 @@ enum Inlet {
 }
 
 impl Inlet {
-    fn open(ctx: &Context, p: &Pipeline, run_id: &str, input: &Input) -> Result<Self, TransportError> {
+    fn open(
+        ctx: &Context,
+        p: &Pipeline,
+        run_id: &str,
+        input: &Input,
+    ) -> Result<Self, TransportError> {
         let o = p.outlet_of(input);
         let (s, opts) = (
             service(p, run_id, &input.node, &o),
@@ -213,10 +218,18 @@ impl Outlets {
             source,
         };
         Ok(match ty {
-            MessageType::Detection => Outlets::Detection(Fanout::open(ctx, p, run_id, node).map_err(tr)?),
-            MessageType::PathPoint => Outlets::PathPoint(Fanout::open(ctx, p, run_id, node).map_err(tr)?),
-            MessageType::ArmPoint => Outlets::ArmPoint(Fanout::open(ctx, p, run_id, node).map_err(tr)?),
-            MessageType::Command => Outlets::Command(Fanout::open(ctx, p, run_id, node).map_err(tr)?),
+            MessageType::Detection => {
+                Outlets::Detection(Fanout::open(ctx, p, run_id, node).map_err(tr)?)
+            }
+            MessageType::PathPoint => {
+                Outlets::PathPoint(Fanout::open(ctx, p, run_id, node).map_err(tr)?)
+            }
+            MessageType::ArmPoint => {
+                Outlets::ArmPoint(Fanout::open(ctx, p, run_id, node).map_err(tr)?)
+            }
+            MessageType::Command => {
+                Outlets::Command(Fanout::open(ctx, p, run_id, node).map_err(tr)?)
+            }
             MessageType::Frame => {
                 return Err(RunError::Other {
                     node: node.to_string(),
@@ -351,7 +364,8 @@ pub fn run_node(
     };
     // Built first: a sink that cannot start (a view's port in use, an
     // unwritable output) fails before any frame flows.
-    let built = crate::stages::registry::build(p, node, opts).map_err(|e| stage_err(&node.id, e))?;
+    let built =
+        crate::stages::registry::build(p, node, opts).map_err(|e| stage_err(&node.id, e))?;
     let io = Context::in_domain(transport, &node.id, transport::DEFAULT_DOMAIN).map_err(tr)?;
     let signal_ready = || {
         if let Some(r) = ready {
@@ -451,10 +465,12 @@ fn run_stage(
         node: node.id.clone(),
         source,
     };
-    let input = node.input_of(stage.input()).ok_or_else(|| RunError::Other {
-        node: node.id.clone(),
-        reason: format!("no {} input", stage.input()),
-    })?;
+    let input = node
+        .input_of(stage.input())
+        .ok_or_else(|| RunError::Other {
+            node: node.id.clone(),
+            reason: format!("no {} input", stage.input()),
+        })?;
     let mut inlet = Inlet::open(io, p, &opts.run_id, input).map_err(tr)?;
     let mut out = Outlets::open(io, p, &opts.run_id, &node.id, stage.output())?;
     signal_ready();
@@ -535,7 +551,9 @@ fn run_sink(
         // The message woken for is held until what waits on the other
         // inputs is taken (a view gets a command's frame before the command).
         let mut woke = inlets[w].recv(Some(poll)).map_err(tr)?;
-        let order = (0..inlets.len()).filter(|&i| i != w).chain(std::iter::once(w));
+        let order = (0..inlets.len())
+            .filter(|&i| i != w)
+            .chain(std::iter::once(w));
         for i in order {
             let mut next = if i == w { woke.take() } else { None };
             loop {

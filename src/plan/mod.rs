@@ -8,8 +8,8 @@
 //! them — tested without any video — and [`write_outputs`] writes the files.
 
 pub mod branch;
-pub mod timing;
 pub mod sink;
+pub mod timing;
 
 use std::path::{Path, PathBuf};
 

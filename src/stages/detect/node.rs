@@ -131,7 +131,11 @@ impl DetectNode {
 impl Stage for DetectNode {
     type In = Frames;
     type Out = DetectionMsg;
-    fn process(&mut self, f: &dyn FrameView, ctx: &RunCtx) -> Result<Option<DetectionMsg>, StageError> {
+    fn process(
+        &mut self,
+        f: &dyn FrameView,
+        ctx: &RunCtx,
+    ) -> Result<Option<DetectionMsg>, StageError> {
         let d = DetectNode::process(self, f.header(), f.pixels())?;
         if let Some(st) = ctx.status {
             use std::sync::atomic::Ordering::Relaxed;

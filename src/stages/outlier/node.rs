@@ -34,7 +34,11 @@ impl OutlierNode {
 impl Stage for OutlierNode {
     type In = DetectionMsg;
     type Out = DetectionMsg;
-    fn process(&mut self, m: &DetectionMsg, _: &RunCtx) -> Result<Option<DetectionMsg>, StageError> {
+    fn process(
+        &mut self,
+        m: &DetectionMsg,
+        _: &RunCtx,
+    ) -> Result<Option<DetectionMsg>, StageError> {
         Ok(Some(OutlierNode::process(self, *m)))
     }
 }

@@ -354,5 +354,4 @@ mod tests {
         })
         .is_err());
     }
-
 }

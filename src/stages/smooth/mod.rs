@@ -1,5 +1,5 @@
 //! Stage 4: smoothing x(t), y(t) with splines.
 
 pub mod fixed_lag;
-pub mod spline;
 pub mod node;
+pub mod spline;

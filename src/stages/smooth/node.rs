@@ -82,7 +82,11 @@ impl SplineNode {
 impl Stage for SplineNode {
     type In = DetectionMsg;
     type Out = PathPointMsg;
-    fn process(&mut self, m: &DetectionMsg, _: &RunCtx) -> Result<Option<PathPointMsg>, StageError> {
+    fn process(
+        &mut self,
+        m: &DetectionMsg,
+        _: &RunCtx,
+    ) -> Result<Option<PathPointMsg>, StageError> {
         Ok(SplineNode::process(self, *m)?)
     }
 }

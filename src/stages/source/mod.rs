@@ -3,6 +3,6 @@
 
 pub mod camera;
 pub mod file;
+pub mod node;
 pub mod paced;
 pub mod record;
-pub mod node;

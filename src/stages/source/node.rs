@@ -14,13 +14,15 @@ use crate::stages::source::paced::{self, FrameSource, SourceInfo, SourceSpec};
 /// The live source a source node's config describes.
 pub fn source_spec(cfg: &StageConfig) -> Result<SourceSpec, String> {
     Ok(match cfg {
-        StageConfig::Camera(c) => SourceSpec::Camera(crate::stages::source::camera::CameraRequest {
-            device: c.device.clone().into(),
-            width: c.width,
-            height: c.height,
-            fps: c.fps,
-            format: c.format.clone(),
-        }),
+        StageConfig::Camera(c) => {
+            SourceSpec::Camera(crate::stages::source::camera::CameraRequest {
+                device: c.device.clone().into(),
+                width: c.width,
+                height: c.height,
+                fps: c.fps,
+                format: c.format.clone(),
+            })
+        }
         StageConfig::File(f) => {
             if f.path.is_empty() {
                 return Err("file source: `path` is not set; use --set source.path=VIDEO".into());
@@ -95,7 +97,13 @@ impl Source for SourceNode {
     fn next(&mut self, seq: u64, pixels: &mut [u8]) -> Result<Option<Produced>, StageError> {
         let info = self.info;
         if pixels.len() < self.frame_len() {
-            return Err(format!("a frame buffer of {} bytes for {}x{}", pixels.len(), info.width, info.height).into());
+            return Err(format!(
+                "a frame buffer of {} bytes for {}x{}",
+                pixels.len(),
+                info.width,
+                info.height
+            )
+            .into());
         }
         // SAFETY: `pixels` is a live, exclusively borrowed buffer of at least
         // `width * height * 3` bytes (checked above) for the duration of this
@@ -117,7 +125,9 @@ impl Source for SourceNode {
             return Ok(None);
         };
         if m.data() != ptr || m.cols() != info.width || m.rows() != info.height {
-            return Err(format!("the source changed frame size to {}x{}", m.cols(), m.rows()).into());
+            return Err(
+                format!("the source changed frame size to {}x{}", m.cols(), m.rows()).into(),
+            );
         }
         Ok(Some(Produced {
             header: c.header(seq, &info),
