@@ -5,7 +5,7 @@
 #   gcc-avr avr-libc                  - the Arduino firmware (firmware/)
 #   simavr libsimavr-dev              - the simulated ATmega328P the firmware runs on in tests
 #   g++ (with make, pkg-config)       - the fake camera the camera tests play (tools/fakecam)
-#   fonts-dejavu-core                 - DejaVu Sans, the figures' font (read at run time, src/figures/mod.rs)
+#   fonts-dejavu-core                 - DejaVu Sans, the figures' font (read at run time, src/output/figures/mod.rs)
 #   chromium chromium-driver          - the live view's browser tests (tests/view.rs, over WebDriver)
 # then builds the fake camera into target/release, then the learned hand models (tools/models/install.sh: PyPI wheels, checked and
 # converted to ONNX, cached per user; MIMIC_SKIP_MODELS=1 skips that step).
