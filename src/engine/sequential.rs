@@ -119,6 +119,8 @@ pub fn run_sequential(
             pixels: &pixels,
         };
         let mut msg: Option<Made> = None;
+        // Whether every stage passed something on (or there is none).
+        let mut through = true;
         let mut i = 1;
         for stage in stages.iter_mut() {
             let input = match &msg {
@@ -138,14 +140,23 @@ pub fn run_sequential(
                     report.sent += 1;
                     msg = Some(m);
                 }
-                None => break,
+                None => {
+                    through = false;
+                    break;
+                }
             }
         }
-        if let (Some(s), Some(m), true) = (sink.as_mut(), &msg, i == nodes.len() - 1) {
+        // Every stage passed something on: the sink takes it (the frame
+        // itself, for a sink right after the source).
+        if let (Some(s), true) = (sink.as_mut(), through) {
+            let input = match &msg {
+                None => Received::Frame(&frame),
+                Some(m) => m.as_received(),
+            };
             let report = &mut reports[i];
             report.received += 1;
             let t0 = Instant::now();
-            s.take(m.as_received(), &ctxs[i])
+            s.take(input, &ctxs[i])
                 .map_err(|e| stage_err(&nodes[i].id, e))?;
             report.sent += 1;
             report.served(opts.warmup, header.seq, t0.elapsed().as_micros() as u64);
