@@ -252,6 +252,22 @@ pub struct CommandMsg {
     pub track: Track,
 }
 
+/// Calls macro `$m` with every message type but frames, as `Variant: Type`
+/// pairs (the variant named as in [`MessageType`]): the one list the
+/// engine's enums over message types are generated from, so a new message
+/// type is added here and in [`MessageType`] only.
+macro_rules! with_message_types {
+    ($m:ident) => {
+        $m! {
+            Detection: DetectionMsg,
+            PathPoint: PathPointMsg,
+            ArmPoint: ArmPointMsg,
+            Command: CommandMsg
+        }
+    };
+}
+pub(crate) use with_message_types;
+
 /// The kinds of data a pipeline connection can carry. The pipeline validator
 /// checks that both ends of a connection name the same one.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]

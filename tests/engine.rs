@@ -395,9 +395,9 @@ fn the_single_thread_floor_computes_what_the_engine_computes() {
             .collect::<Vec<_>>()
     };
     assert_eq!(counts(&floor_nodes), counts(&engine_nodes));
-    assert!(floor_sink
-        .as_ref()
-        .is_some_and(|o| o.as_any().is::<mimic::stages::command::node::LiveOutcome>()));
+    assert!(floor_sink.as_ref().is_some_and(|o| o
+        .downcast_ref::<mimic::stages::command::node::LiveOutcome>()
+        .is_some()));
 }
 
 /// A node that keeps dying is restarted with a growing back-off, up to the

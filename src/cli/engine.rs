@@ -333,7 +333,7 @@ pub fn cmd_node(a: NodeArgs) -> Result<()> {
     if let Some(b) = outcome
         .sink
         .as_ref()
-        .and_then(|o| o.as_any().downcast_ref::<mimic::plan::sink::BatchOutcome>())
+        .and_then(|o| o.downcast_ref::<mimic::plan::sink::BatchOutcome>())
     {
         tracing::info!(frames = b.0.frames, "batch plan written");
     }

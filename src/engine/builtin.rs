@@ -178,11 +178,7 @@ pub fn replay(job: &ReplayJob, progress: Option<ProgressFn>) -> Result<Summary, 
     let mut opts = RunOptions::new(&format!("mimicreplay{}x{run}", std::process::id()));
     opts.progress = progress;
     let (_, sink) = run_threads(&p, &opts)?;
-    match sink.and_then(|o| {
-        o.into_any()
-            .downcast::<crate::plan::sink::BatchOutcome>()
-            .ok()
-    }) {
+    match sink.and_then(|o| o.downcast::<crate::plan::sink::BatchOutcome>()) {
         Some(b) => Ok(b.0),
         None => Err(JobError::Run(RunError::Other {
             node: "sink".into(),

@@ -78,95 +78,6 @@ fn outlet_options(o: &Outlet, ty: MessageType) -> PortOptions {
     base.with_max_subscribers(o.readers.max(base.max_subscribers))
 }
 
-/// A message taken from an input, of any type.
-enum Got {
-    Frame(FrameSample),
-    Detection(DetectionMsg),
-    PathPoint(PathPointMsg),
-    ArmPoint(ArmPointMsg),
-    Command(CommandMsg),
-}
-
-impl Got {
-    fn received(&self) -> Received<'_> {
-        match self {
-            Got::Frame(f) => Received::Frame(f),
-            Got::Detection(m) => Received::Detection(m),
-            Got::PathPoint(m) => Received::PathPoint(m),
-            Got::ArmPoint(m) => Received::ArmPoint(m),
-            Got::Command(m) => Received::Command(m),
-        }
-    }
-
-    fn seq(&self) -> u64 {
-        self.received().seq()
-    }
-
-    fn is_end(&self) -> bool {
-        self.seq() == END_SEQ
-    }
-}
-
-/// One input connection of a node, of any type.
-enum Inlet {
-    Frame(FrameSubscriber),
-    Detection(Subscriber<DetectionMsg>),
-    PathPoint(Subscriber<PathPointMsg>),
-    ArmPoint(Subscriber<ArmPointMsg>),
-    Command(Subscriber<CommandMsg>),
-}
-
-impl Inlet {
-    fn open(
-        ctx: &Context,
-        p: &Pipeline,
-        run_id: &str,
-        input: &Input,
-    ) -> Result<Self, TransportError> {
-        let o = p.outlet_of(input);
-        let (s, opts) = (
-            service(p, run_id, &input.node, &o),
-            outlet_options(&o, input.ty),
-        );
-        Ok(match input.ty {
-            MessageType::Frame => Inlet::Frame(ctx.frame_subscriber(&s, &opts)?),
-            MessageType::Detection => Inlet::Detection(ctx.subscriber(&s, &opts)?),
-            MessageType::PathPoint => Inlet::PathPoint(ctx.subscriber(&s, &opts)?),
-            MessageType::ArmPoint => Inlet::ArmPoint(ctx.subscriber(&s, &opts)?),
-            MessageType::Command => Inlet::Command(ctx.subscriber(&s, &opts)?),
-        })
-    }
-
-    /// The next message, waiting up to `timeout` (`None`: not waiting).
-    fn recv(&mut self, timeout: Option<Duration>) -> Result<Option<Got>, TransportError> {
-        macro_rules! get {
-            ($s:expr, $v:ident) => {
-                match timeout {
-                    Some(t) => $s.recv_timeout(t)?.map(Got::$v),
-                    None => $s.try_recv()?.map(Got::$v),
-                }
-            };
-        }
-        Ok(match self {
-            Inlet::Frame(s) => get!(s, Frame),
-            Inlet::Detection(s) => get!(s, Detection),
-            Inlet::PathPoint(s) => get!(s, PathPoint),
-            Inlet::ArmPoint(s) => get!(s, ArmPoint),
-            Inlet::Command(s) => get!(s, Command),
-        })
-    }
-
-    fn dropped(&self) -> u64 {
-        match self {
-            Inlet::Frame(s) => s.dropped(),
-            Inlet::Detection(s) => s.dropped(),
-            Inlet::PathPoint(s) => s.dropped(),
-            Inlet::ArmPoint(s) => s.dropped(),
-            Inlet::Command(s) => s.dropped(),
-        }
-    }
-}
-
 /// A node's message output: one publisher per outlet, the control path's
 /// first (outlets are in the order of their readers, and a view comes last).
 struct Fanout<T: Message> {
@@ -197,66 +108,103 @@ impl<T: Message> Fanout<T> {
     }
 }
 
-/// A stage's output, of any message type.
-enum Outlets {
-    Detection(Fanout<DetectionMsg>),
-    PathPoint(Fanout<PathPointMsg>),
-    ArmPoint(Fanout<ArmPointMsg>),
-    Command(Fanout<CommandMsg>),
-}
+macro_rules! transport_enums {
+    ($($v:ident: $t:ty),*) => {
+        /// A message taken from an input, of any type.
+        enum Got {
+            Frame(FrameSample),
+            $($v($t)),*
+        }
 
-impl Outlets {
-    fn open(
-        ctx: &Context,
-        p: &Pipeline,
-        run_id: &str,
-        node: &str,
-        ty: MessageType,
-    ) -> Result<Self, RunError> {
-        let tr = |source| RunError::Transport {
-            node: node.to_string(),
-            source,
-        };
-        Ok(match ty {
-            MessageType::Detection => {
-                Outlets::Detection(Fanout::open(ctx, p, run_id, node).map_err(tr)?)
+        impl Got {
+            fn received(&self) -> Received<'_> {
+                match self {
+                    Got::Frame(f) => Received::Frame(f),
+                    $(Got::$v(m) => Received::$v(m)),*
+                }
             }
-            MessageType::PathPoint => {
-                Outlets::PathPoint(Fanout::open(ctx, p, run_id, node).map_err(tr)?)
-            }
-            MessageType::ArmPoint => {
-                Outlets::ArmPoint(Fanout::open(ctx, p, run_id, node).map_err(tr)?)
-            }
-            MessageType::Command => {
-                Outlets::Command(Fanout::open(ctx, p, run_id, node).map_err(tr)?)
-            }
-            MessageType::Frame => {
-                return Err(RunError::Other {
-                    node: node.to_string(),
-                    reason: "only a source writes frames".into(),
+        }
+
+        /// One input connection of a node, of any type.
+        enum Inlet {
+            Frame(FrameSubscriber),
+            $($v(Subscriber<$t>)),*
+        }
+
+        impl Inlet {
+            fn open(ctx: &Context, p: &Pipeline, run_id: &str, input: &Input) -> Result<Self, TransportError> {
+                let o = p.outlet_of(input);
+                let (s, opts) = (service(p, run_id, &input.node, &o), outlet_options(&o, input.ty));
+                Ok(match input.ty {
+                    MessageType::Frame => Inlet::Frame(ctx.frame_subscriber(&s, &opts)?),
+                    $(MessageType::$v => Inlet::$v(ctx.subscriber(&s, &opts)?)),*
                 })
             }
-        })
+
+            /// The next message, waiting up to `timeout` (`None`: not waiting).
+            fn recv(&mut self, timeout: Option<Duration>) -> Result<Option<Got>, TransportError> {
+                Ok(match (self, timeout) {
+                    (Inlet::Frame(s), Some(t)) => s.recv_timeout(t)?.map(Got::Frame),
+                    (Inlet::Frame(s), None) => s.try_recv()?.map(Got::Frame),
+                    $(
+                        (Inlet::$v(s), Some(t)) => s.recv_timeout(t)?.map(Got::$v),
+                        (Inlet::$v(s), None) => s.try_recv()?.map(Got::$v),
+                    )*
+                })
+            }
+
+            fn dropped(&self) -> u64 {
+                match self {
+                    Inlet::Frame(s) => s.dropped(),
+                    $(Inlet::$v(s) => s.dropped()),*
+                }
+            }
+        }
+
+        /// A stage's output, of any message type.
+        enum Outlets {
+            $($v(Fanout<$t>)),*
+        }
+
+        impl Outlets {
+            fn open(ctx: &Context, p: &Pipeline, run_id: &str, node: &str, ty: MessageType) -> Result<Self, RunError> {
+                let tr = |source| RunError::Transport { node: node.to_string(), source };
+                Ok(match ty {
+                    $(MessageType::$v => Outlets::$v(Fanout::open(ctx, p, run_id, node).map_err(tr)?),)*
+                    MessageType::Frame => {
+                        return Err(RunError::Other {
+                            node: node.to_string(),
+                            reason: "only a source writes frames".into(),
+                        })
+                    }
+                })
+            }
+
+            fn send(&mut self, m: Made) -> Result<(), TransportError> {
+                match (self, m) {
+                    $((Outlets::$v(f), Made::$v(m)) => f.send(m),)*
+                    // `AnyStage` makes only its output type.
+                    _ => unreachable!("a stage made a message of another type than its output"),
+                }
+            }
+
+            fn send_end(&mut self) -> Result<(), TransportError> {
+                match self {
+                    $(Outlets::$v(f) => f.send_end()),*
+                }
+            }
+        }
+    };
+}
+crate::msg::with_message_types!(transport_enums);
+
+impl Got {
+    fn seq(&self) -> u64 {
+        self.received().seq()
     }
 
-    fn send(&mut self, m: Made) -> Result<(), TransportError> {
-        match (self, m) {
-            (Outlets::Detection(f), Made::Detection(m)) => f.send(m),
-            (Outlets::PathPoint(f), Made::PathPoint(m)) => f.send(m),
-            (Outlets::ArmPoint(f), Made::ArmPoint(m)) => f.send(m),
-            (Outlets::Command(f), Made::Command(m)) => f.send(m),
-            // `AnyStage` makes only its output type.
-            _ => unreachable!("a stage made a message of another type than its output"),
-        }
-    }
-
-    fn send_end(&mut self) -> Result<(), TransportError> {
-        match self {
-            Outlets::Detection(f) => f.send_end(),
-            Outlets::PathPoint(f) => f.send_end(),
-            Outlets::ArmPoint(f) => f.send_end(),
-            Outlets::Command(f) => f.send_end(),
-        }
+    fn is_end(&self) -> bool {
+        self.seq() == END_SEQ
     }
 }
 

@@ -85,59 +85,6 @@ impl FrameView for FrameRef<'_> {
     }
 }
 
-/// A message as it reaches a stage or a sink, of any type.
-#[derive(Clone, Copy)]
-pub enum Received<'a> {
-    Frame(&'a dyn FrameView),
-    Detection(&'a DetectionMsg),
-    PathPoint(&'a PathPointMsg),
-    ArmPoint(&'a ArmPointMsg),
-    Command(&'a CommandMsg),
-}
-
-impl Received<'_> {
-    pub fn ty(&self) -> MessageType {
-        match self {
-            Received::Frame(_) => MessageType::Frame,
-            Received::Detection(_) => MessageType::Detection,
-            Received::PathPoint(_) => MessageType::PathPoint,
-            Received::ArmPoint(_) => MessageType::ArmPoint,
-            Received::Command(_) => MessageType::Command,
-        }
-    }
-
-    /// The `seq` of the source frame it comes from.
-    pub fn seq(&self) -> u64 {
-        match self {
-            Received::Frame(f) => f.header().seq,
-            Received::Detection(m) => m.seq,
-            Received::PathPoint(m) => m.seq,
-            Received::ArmPoint(m) => m.seq,
-            Received::Command(m) => m.seq,
-        }
-    }
-}
-
-/// A message a stage made, of any type but a frame (only sources make frames).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum Made {
-    Detection(DetectionMsg),
-    PathPoint(PathPointMsg),
-    ArmPoint(ArmPointMsg),
-    Command(CommandMsg),
-}
-
-impl Made {
-    pub fn as_received(&self) -> Received<'_> {
-        match self {
-            Made::Detection(m) => Received::Detection(m),
-            Made::PathPoint(m) => Received::PathPoint(m),
-            Made::ArmPoint(m) => Received::ArmPoint(m),
-            Made::Command(m) => Received::Command(m),
-        }
-    }
-}
-
 /// What a stage can take in: a message type, or [`Frames`].
 pub trait Inbound: 'static {
     const TYPE: MessageType;
@@ -166,26 +113,66 @@ impl Inbound for Frames {
     }
 }
 
-macro_rules! message_io {
-    ($($t:ty => $v:ident),*) => {$(
-        impl Inbound for $t {
-            const TYPE: MessageType = <$t as Message>::TYPE;
-            type Ref<'a> = &'a $t;
-            fn pick(r: Received<'_>) -> Option<&$t> {
-                match r {
-                    Received::$v(m) => Some(m),
-                    _ => None,
+macro_rules! message_enums {
+    ($($v:ident: $t:ty),*) => {
+        /// A message as it reaches a stage or a sink, of any type.
+        #[derive(Clone, Copy)]
+        pub enum Received<'a> {
+            Frame(&'a dyn FrameView),
+            $($v(&'a $t)),*
+        }
+
+        impl Received<'_> {
+            pub fn ty(&self) -> MessageType {
+                match self {
+                    Received::Frame(_) => MessageType::Frame,
+                    $(Received::$v(_) => MessageType::$v),*
+                }
+            }
+
+            /// The `seq` of the source frame it comes from.
+            pub fn seq(&self) -> u64 {
+                match self {
+                    Received::Frame(f) => f.header().seq,
+                    $(Received::$v(m) => m.seq),*
                 }
             }
         }
-        impl Outbound for $t {
-            fn made(self) -> Made {
-                Made::$v(self)
+
+        /// A message a stage made, of any type but a frame (only sources make frames).
+        #[derive(Clone, Copy, Debug, PartialEq)]
+        pub enum Made {
+            $($v($t)),*
+        }
+
+        impl Made {
+            pub fn as_received(&self) -> Received<'_> {
+                match self {
+                    $(Made::$v(m) => Received::$v(m)),*
+                }
             }
         }
-    )*};
+
+        $(
+            impl Inbound for $t {
+                const TYPE: MessageType = <$t as Message>::TYPE;
+                type Ref<'a> = &'a $t;
+                fn pick(r: Received<'_>) -> Option<&$t> {
+                    match r {
+                        Received::$v(m) => Some(m),
+                        _ => None,
+                    }
+                }
+            }
+            impl Outbound for $t {
+                fn made(self) -> Made {
+                    Made::$v(self)
+                }
+            }
+        )*
+    };
 }
-message_io!(DetectionMsg => Detection, PathPointMsg => PathPoint, ArmPointMsg => ArmPoint, CommandMsg => Command);
+crate::msg::with_message_types!(message_enums);
 
 /// One frame a source made: its header (the engine sets `seq`) and how
 /// long making it took, without waiting for it to be due.
@@ -225,13 +212,21 @@ pub trait Stage {
     ) -> Result<Option<Self::Out>, StageError>;
 }
 
-/// What a sink leaves at the end of a run, for its caller (downcast with
-/// [`Outcome::as_any`]) and for the node's report.
+/// What a sink leaves at the end of a run, for its caller (who knows the
+/// type: [`Outcome::downcast_ref`]) and for the node's report.
 pub trait Outcome: Any + Send + fmt::Debug {
     /// Adds what the report of a node should say of it (latency, trajectory).
     fn summarize(&self, summary: &mut NodeSummary);
-    fn as_any(&self) -> &dyn Any;
-    fn into_any(self: Box<Self>) -> Box<dyn Any>;
+}
+
+impl dyn Outcome {
+    pub fn downcast_ref<T: Outcome>(&self) -> Option<&T> {
+        (self as &dyn Any).downcast_ref()
+    }
+
+    pub fn downcast<T: Outcome>(self: Box<Self>) -> Option<Box<T>> {
+        (self as Box<dyn Any>).downcast().ok()
+    }
 }
 
 /// A sink: takes the messages of its ports; at the end of the stream,

@@ -235,12 +235,6 @@ impl Outcome for BatchOutcome {
     fn summarize(&self, s: &mut NodeSummary) {
         s.summary = Some(plan::summary_text(&self.0));
     }
-    fn as_any(&self) -> &dyn std::any::Any {
-        self
-    }
-    fn into_any(self: Box<Self>) -> Box<dyn std::any::Any> {
-        self
-    }
 }
 
 impl Sink for BatchPlanSink {

@@ -369,12 +369,6 @@ impl Outcome for LiveOutcome {
         s.lag_frames = Some(self.lag_frames);
         s.trajectory = self.trajectory.as_ref().map(|p| p.display().to_string());
     }
-    fn as_any(&self) -> &dyn std::any::Any {
-        self
-    }
-    fn into_any(self: Box<Self>) -> Box<dyn std::any::Any> {
-        self
-    }
 }
 
 impl Sink for CommandSink {
