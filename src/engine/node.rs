@@ -277,6 +277,19 @@ pub(crate) fn stage_err(node: &str, e: StageError) -> RunError {
     }
 }
 
+/// What every role's loop works with: the pipeline, the node, its
+/// transport context, the run's options and what the stage is told.
+#[derive(Clone, Copy)]
+struct Env<'a> {
+    p: &'a Pipeline,
+    node: &'a Node,
+    io: &'a Context,
+    opts: &'a RunOptions,
+    ctx: &'a RunCtx<'a>,
+    /// Says the node's ports exist.
+    signal_ready: &'a dyn Fn(),
+}
+
 /// Runs one node until its input ends or `opts.stop` is set. `ready` is set
 /// once its ports exist.
 pub fn run_node(
@@ -320,29 +333,31 @@ pub fn run_node(
             r.store(true, Ordering::Release);
         }
     };
+    let env = Env {
+        p,
+        node,
+        io: &io,
+        opts,
+        ctx: &ctx,
+        signal_ready: &signal_ready,
+    };
     let sink = match built {
-        Built::Source(src) => {
-            run_source(p, node, &io, opts, src, &mut report, &signal_ready)?;
-            None
-        }
-        Built::Stage(stage) => {
-            run_stage(p, node, &io, opts, &ctx, stage, &mut report, &signal_ready)?;
-            None
-        }
-        Built::Sink(sink) => run_sink(p, node, &io, opts, &ctx, sink, &mut report, &signal_ready)?,
+        Built::Source(src) => run_source(env, src, &mut report).map(|()| None)?,
+        Built::Stage(stage) => run_stage(env, stage, &mut report).map(|()| None)?,
+        Built::Sink(sink) => run_sink(env, sink, &mut report)?,
     };
     Ok(NodeOutcome { report, sink })
 }
 
-fn run_source(
-    p: &Pipeline,
-    node: &Node,
-    io: &Context,
-    opts: &RunOptions,
-    mut src: Box<dyn Source>,
-    report: &mut NodeReport,
-    signal_ready: &dyn Fn(),
-) -> Result<(), RunError> {
+fn run_source(env: Env, mut src: Box<dyn Source>, report: &mut NodeReport) -> Result<(), RunError> {
+    let Env {
+        p,
+        node,
+        io,
+        opts,
+        signal_ready,
+        ..
+    } = env;
     let tr = |source| RunError::Transport {
         node: node.id.clone(),
         source,
@@ -398,17 +413,19 @@ fn run_source(
     publisher.send_end().map_err(tr)
 }
 
-#[allow(clippy::too_many_arguments)]
 fn run_stage(
-    p: &Pipeline,
-    node: &Node,
-    io: &Context,
-    opts: &RunOptions,
-    ctx: &RunCtx,
+    env: Env,
     mut stage: Box<dyn AnyStage>,
     report: &mut NodeReport,
-    signal_ready: &dyn Fn(),
 ) -> Result<(), RunError> {
+    let Env {
+        p,
+        node,
+        io,
+        opts,
+        ctx,
+        signal_ready,
+    } = env;
     let tr = |source| RunError::Transport {
         node: node.id.clone(),
         source,
@@ -458,17 +475,19 @@ fn run_stage(
 
 /// A sink's loop: it waits on the input [`Sink::wake_on`] names and takes
 /// whatever else is waiting when it wakes; it ends when every input has.
-#[allow(clippy::too_many_arguments)]
 fn run_sink(
-    p: &Pipeline,
-    node: &Node,
-    io: &Context,
-    opts: &RunOptions,
-    ctx: &RunCtx,
+    env: Env,
     mut sink: Box<dyn Sink>,
     report: &mut NodeReport,
-    signal_ready: &dyn Fn(),
 ) -> Result<Option<Box<dyn Outcome>>, RunError> {
+    let Env {
+        p,
+        node,
+        io,
+        opts,
+        ctx,
+        signal_ready,
+    } = env;
     let tr = |source| RunError::Transport {
         node: node.id.clone(),
         source,

@@ -123,10 +123,7 @@ pub fn run_sequential(
         let mut through = true;
         let mut i = 1;
         for stage in stages.iter_mut() {
-            let input = match &msg {
-                None => Received::Frame(&frame),
-                Some(m) => m.as_received(),
-            };
+            let input = input_of(&msg, &frame);
             let report = &mut reports[i];
             report.received += 1;
             let t0 = Instant::now();
@@ -149,10 +146,7 @@ pub fn run_sequential(
         // Every stage passed something on: the sink takes it (the frame
         // itself, for a sink right after the source).
         if let (Some(s), true) = (sink.as_mut(), through) {
-            let input = match &msg {
-                None => Received::Frame(&frame),
-                Some(m) => m.as_received(),
-            };
+            let input = input_of(&msg, &frame);
             let report = &mut reports[i];
             report.received += 1;
             let t0 = Instant::now();
@@ -171,4 +165,13 @@ pub fn run_sequential(
         None => None,
     };
     Ok((reports, outcome))
+}
+
+/// What the next node takes: the last stage's message, or the frame when
+/// no stage came before it.
+fn input_of<'a>(msg: &'a Option<Made>, frame: &'a FrameRef) -> Received<'a> {
+    match msg {
+        None => Received::Frame(frame),
+        Some(m) => m.as_received(),
+    }
 }
