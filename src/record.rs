@@ -64,6 +64,159 @@ pub struct Progress {
     pub fps: f64,
 }
 
+/// A video being written: under a temporary name until [`Recorder::finish`]
+/// renames it; dropped unfinished, the temporary file is removed. Frames
+/// the source lost (a gap in its frame numbers) are written again as the
+/// frame before, up to the limit. Shared by [`record`] and the `record`
+/// pipeline stage (`record --view`).
+pub struct Recorder {
+    writer: VideoWriter,
+    tmp: PathBuf,
+    out: PathBuf,
+    prev: Mat,
+    spare: Mat,
+    last: Option<u64>,
+    written: u64,
+    repeated: u64,
+    limit: u64,
+    finished: bool,
+}
+
+impl Recorder {
+    /// Opens a writer for `seconds` of `width`×`height` frames at `fps` into
+    /// `out` (its directory is made).
+    pub fn create(
+        out: &Path,
+        seconds: f64,
+        fps: f64,
+        width: i32,
+        height: i32,
+    ) -> Result<Self, RecordError> {
+        if !(seconds.is_finite() && seconds > 0.0) {
+            return Err(RecordError::Seconds(seconds));
+        }
+        let write_err = |reason: String| RecordError::Write {
+            path: out.to_path_buf(),
+            reason,
+        };
+        if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
+            std::fs::create_dir_all(parent).map_err(|e| write_err(e.to_string()))?;
+        }
+        let ext = out.extension().and_then(|e| e.to_str()).unwrap_or("mp4");
+        let tmp = out.with_extension(format!("partial-{}.{ext}", std::process::id()));
+        let cv_err = |e: opencv::Error| write_err(e.message);
+        let fourcc = VideoWriter::fourcc('m', 'p', '4', 'v').map_err(cv_err)?;
+        let writer = VideoWriter::new(tmp.as_os_str(), fourcc, fps, Size::new(width, height), true)
+            .map_err(cv_err)?;
+        if !writer.is_opened().unwrap_or(false) {
+            let _ = std::fs::remove_file(&tmp);
+            return Err(write_err("no video writer for this file name".into()));
+        }
+        Ok(Self {
+            writer,
+            tmp,
+            out: out.to_path_buf(),
+            prev: Mat::default(),
+            spare: Mat::default(),
+            last: None,
+            written: 0,
+            repeated: 0,
+            limit: (seconds * fps).round().max(1.0) as u64,
+            finished: false,
+        })
+    }
+
+    fn write_err(&self, reason: String) -> RecordError {
+        RecordError::Write {
+            path: self.out.clone(),
+            reason,
+        }
+    }
+
+    /// Frames the recording will have at most.
+    pub fn limit(&self) -> u64 {
+        self.limit
+    }
+
+    /// Frames written so far, and of those the repeated ones.
+    pub fn written(&self) -> (u64, u64) {
+        (self.written, self.repeated)
+    }
+
+    /// Whether the limit is reached.
+    pub fn full(&self) -> bool {
+        self.written >= self.limit
+    }
+
+    /// Writes source frame number `index` (after the frame before it again
+    /// for each frame lost in between); `on_write` sees the count after
+    /// every frame written and may ask to stop (the rest of this call still
+    /// writes the frame itself). Returns whether a stop was asked.
+    pub fn push(
+        &mut self,
+        frame: Mat,
+        index: u64,
+        on_write: &mut dyn FnMut(u64, u64) -> bool,
+    ) -> Result<bool, RecordError> {
+        if self.full() {
+            return Ok(false);
+        }
+        let lost = self.last.map_or(0, |l| index.saturating_sub(l + 1));
+        let mut stop = false;
+        for _ in 0..lost.min(self.limit - self.written - 1) {
+            self.writer
+                .write(&self.prev)
+                .map_err(|e| self.write_err(e.message))?;
+            self.written += 1;
+            self.repeated += 1;
+            stop |= on_write(self.written, self.repeated);
+        }
+        self.writer
+            .write(&frame)
+            .map_err(|e| self.write_err(e.message))?;
+        self.written += 1;
+        stop |= on_write(self.written, self.repeated);
+        self.last = Some(index);
+        self.spare = std::mem::replace(&mut self.prev, frame);
+        Ok(stop)
+    }
+
+    /// A frame buffer no longer needed (the one before the last written),
+    /// to read the next frame into.
+    pub fn spare(&mut self) -> Mat {
+        std::mem::take(&mut self.spare)
+    }
+
+    /// Closes the video, checks it can be read back with every frame, and
+    /// renames it to its real name.
+    pub fn finish(mut self) -> Result<(u64, u64), RecordError> {
+        self.finished = true;
+        let r = (|| {
+            self.writer
+                .release()
+                .map_err(|e| self.write_err(e.message))?;
+            if self.written == 0 {
+                return Err(RecordError::NoFrames);
+            }
+            crate::source::check_written(&self.tmp, self.written).map_err(|e| self.write_err(e))?;
+            std::fs::rename(&self.tmp, &self.out).map_err(|e| self.write_err(e.to_string()))
+        })();
+        if r.is_err() {
+            let _ = std::fs::remove_file(&self.tmp);
+        }
+        r.map(|()| (self.written, self.repeated))
+    }
+}
+
+impl Drop for Recorder {
+    fn drop(&mut self) {
+        if !self.finished {
+            let _ = self.writer.release();
+            let _ = std::fs::remove_file(&self.tmp);
+        }
+    }
+}
+
 /// Records up to `seconds` of `spec` into `out`. `on_frame` sees every
 /// frame written; when it says [`ControlFlow::Break`] (Ctrl-C) the
 /// recording ends there and the file is finished as if the time were up.
@@ -76,81 +229,45 @@ pub fn record(
     if !(seconds.is_finite() && seconds > 0.0) {
         return Err(RecordError::Seconds(seconds));
     }
-    let write_err = |reason: String| RecordError::Write {
-        path: out.to_path_buf(),
-        reason,
-    };
     if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(parent).map_err(|e| write_err(e.to_string()))?;
+        std::fs::create_dir_all(parent).map_err(|e| RecordError::Write {
+            path: out.to_path_buf(),
+            reason: e.to_string(),
+        })?;
     }
     let mut src = live::open(spec)?;
     let info = src.info();
-    let ext = out.extension().and_then(|e| e.to_str()).unwrap_or("mp4");
-    let tmp = out.with_extension(format!("partial-{}.{ext}", std::process::id()));
-    let cv_err = |e: opencv::Error| write_err(e.message);
-    let fourcc = VideoWriter::fourcc('m', 'p', '4', 'v').map_err(cv_err)?;
-    let mut writer = VideoWriter::new(
-        tmp.as_os_str(),
-        fourcc,
-        info.fps,
-        Size::new(info.width, info.height),
-        true,
-    )
-    .map_err(cv_err)?;
-    if !writer.is_opened().unwrap_or(false) {
-        return Err(write_err("no video writer for this file name".into()));
-    }
-    let limit = (seconds * info.fps).round().max(1.0) as u64;
-    let progress = |frames, repeated| Progress {
-        frames,
-        repeated,
-        limit,
-        fps: info.fps,
+    let mut rec = Recorder::create(out, seconds, info.fps, info.width, info.height)?;
+    let limit = rec.limit();
+    let mut on_write = |frames, repeated| {
+        on_frame(&Progress {
+            frames,
+            repeated,
+            limit,
+            fps: info.fps,
+        })
+        .is_break()
     };
-    let (mut frame, mut prev) = (Mat::default(), Mat::default());
-    let mut last: Option<u64> = None;
-    let (mut n, mut repeated) = (0u64, 0u64);
+    let mut frame = Mat::default();
     let mut broke_off = None;
-    let result = (|| {
-        while n < limit {
-            let c = match src.next(&mut frame) {
-                Ok(Some(c)) => c,
-                Ok(None) => break,
-                // An unplugged camera: keep what it gave.
-                Err(e) if n > 0 => {
-                    broke_off = Some(e);
-                    break;
-                }
-                Err(e) => return Err(e.into()),
-            };
-            let lost = last.map_or(0, |l| c.frame.saturating_sub(l + 1));
-            let mut stop = false;
-            for _ in 0..lost.min(limit - n - 1) {
-                writer.write(&prev).map_err(cv_err)?;
-                n += 1;
-                repeated += 1;
-                stop |= on_frame(&progress(n, repeated)).is_break();
-            }
-            writer.write(&frame).map_err(cv_err)?;
-            n += 1;
-            stop |= on_frame(&progress(n, repeated)).is_break();
-            last = Some(c.frame);
-            std::mem::swap(&mut frame, &mut prev);
-            if stop {
+    while !rec.full() {
+        let c = match src.next(&mut frame) {
+            Ok(Some(c)) => c,
+            Ok(None) => break,
+            // An unplugged camera: keep what it gave.
+            Err(e) if rec.written().0 > 0 => {
+                broke_off = Some(e);
                 break;
             }
+            Err(e) => return Err(e.into()),
+        };
+        let stop = rec.push(std::mem::take(&mut frame), c.frame, &mut on_write)?;
+        frame = rec.spare();
+        if stop {
+            break;
         }
-        writer.release().map_err(cv_err)?;
-        if n == 0 {
-            return Err(RecordError::NoFrames);
-        }
-        crate::source::check_written(&tmp, n).map_err(write_err)?;
-        std::fs::rename(&tmp, out).map_err(|e| write_err(e.to_string()))
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
     }
-    result?;
+    let (n, repeated) = rec.finish()?;
     if let Some(source) = broke_off {
         return Err(RecordError::Interrupted {
             source,
