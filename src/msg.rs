@@ -252,6 +252,36 @@ pub struct CommandMsg {
     pub track: Track,
 }
 
+/// What a `record` sink is doing, one per frame it takes (for a view's
+/// countdown and recording indicator).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+pub struct RecordStatusMsg {
+    pub seq: u64,
+    pub capture_ns: u64,
+    pub frame: u64,
+    /// Frames written so far (repeats included).
+    pub written: u64,
+    /// Of those, written again for frames the source lost.
+    pub repeated: u64,
+    /// Frames the recording will have at most.
+    pub limit: u64,
+    /// Countdown left, ms (0 once recording).
+    pub countdown_ms: u64,
+    /// The rate the video is written at.
+    pub fps: f64,
+    /// One of the `STATE_*` constants.
+    pub state: u8,
+}
+
+impl RecordStatusMsg {
+    /// Counting down: frames are shown, not written.
+    pub const STATE_COUNTDOWN: u8 = 0;
+    pub const STATE_RECORDING: u8 = 1;
+    /// The limit is reached (or the source ended): the file is being finished.
+    pub const STATE_DONE: u8 = 2;
+}
+
 /// The kinds of data a pipeline connection can carry. The pipeline validator
 /// checks that both ends of a connection name the same one.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -261,18 +291,27 @@ pub enum MessageType {
     PathPoint,
     ArmPoint,
     Command,
+    RecordStatus,
 }
 
 /// The names of [`MessageType`]s, as written in pipeline files.
-pub const MESSAGE_TYPES: &[&str] = &["frame", "detection", "path_point", "arm_point", "command"];
+pub const MESSAGE_TYPES: &[&str] = &[
+    "frame",
+    "detection",
+    "path_point",
+    "arm_point",
+    "command",
+    "record_status",
+];
 
 impl MessageType {
-    pub const ALL: [MessageType; 5] = [
+    pub const ALL: [MessageType; 6] = [
         MessageType::Frame,
         MessageType::Detection,
         MessageType::PathPoint,
         MessageType::ArmPoint,
         MessageType::Command,
+        MessageType::RecordStatus,
     ];
 
     /// The name used in pipeline files (an element of [`MESSAGE_TYPES`]).
@@ -283,6 +322,7 @@ impl MessageType {
             MessageType::PathPoint => "path_point",
             MessageType::ArmPoint => "arm_point",
             MessageType::Command => "command",
+            MessageType::RecordStatus => "record_status",
         }
     }
 
@@ -300,7 +340,7 @@ impl fmt::Display for MessageType {
 
 /// A [`MessageType`] name that is not one of [`MESSAGE_TYPES`].
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown message type {name:?} (known: frame, detection, path_point, arm_point, command)")]
+#[error("unknown message type {name:?} (known: frame, detection, path_point, arm_point, command, record_status)")]
 pub struct UnknownMessageType {
     pub name: String,
 }
@@ -346,6 +386,7 @@ impl_message! {
     PathPointMsg => MessageType::PathPoint,
     ArmPointMsg => MessageType::ArmPoint,
     CommandMsg => MessageType::Command,
+    RecordStatusMsg => MessageType::RecordStatus,
 }
 
 // The wire layout is part of the contract between processes: a change here
@@ -358,6 +399,7 @@ const _: () = {
     assert!(size_of::<PathPointMsg>() == 408);
     assert!(size_of::<ArmPointMsg>() == 384);
     assert!(size_of::<CommandMsg>() == 392);
+    assert!(size_of::<RecordStatusMsg>() == 72);
 };
 
 #[cfg(test)]

@@ -574,7 +574,7 @@ pub struct RecordArgs {
     /// Seconds to record (Ctrl-C ends it earlier and keeps what was recorded)
     #[arg(long, default_value_t = 10.0, value_parser = super::values::positive, allow_negative_numbers = true)]
     pub seconds: f64,
-    /// Seconds of countdown on the terminal before recording starts
+    /// Seconds of countdown before recording starts (on the terminal; with --view, on the page too)
     #[arg(long, default_value_t = 3)]
     pub countdown: u32,
     /// Frame size WIDTHxHEIGHT asked of the camera
@@ -589,9 +589,118 @@ pub struct RecordArgs {
     /// The video file to write (its directory is made)
     #[arg(long)]
     pub out: PathBuf,
+    /// Serve a live view on ADDR (default 127.0.0.1:8080): the camera, the countdown
+    /// (shown, not recorded) and a recording indicator
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = DEFAULT_VIEW)]
+    pub view: Option<String>,
+}
+
+/// `record --view`: the recording as a pipeline (`pipelines/record.toml`),
+/// source → record sink, with the view node on the same frames and the
+/// recorder's status. The countdown runs on the live frames: they are
+/// shown, not written.
+fn record_with_view(a: &RecordArgs, view: &str) -> Result<()> {
+    use mimic::pipeline::builtin::path_text;
+    let mut sets = Vec::new();
+    match &a.source {
+        Some(src) => {
+            if !src.exists() {
+                bail!("video file not found: {}", src.display());
+            }
+            sets.push("source.stage=file".to_string());
+            sets.push(format!("source.path={}", path_text(src, "video")?));
+            sets.push("source.realtime=true".to_string());
+        }
+        None => {
+            sets.push(format!("source.device={}", toml_str(&a.device)));
+            sets.push(format!("source.width={}", a.size.width));
+            sets.push(format!("source.height={}", a.size.height));
+            sets.push(format!("source.fps={}", a.fps));
+            let format = match a.format {
+                PixelFormat::Auto => "auto",
+                PixelFormat::Yuyv => "yuyv",
+                PixelFormat::Mjpeg => "mjpeg",
+            };
+            sets.push(format!("source.format={}", toml_str(format)));
+        }
+    }
+    sets.push(format!("record.out={}", path_text(&a.out, "video")?));
+    sets.push(format!("record.seconds={:?}", a.seconds));
+    sets.push(format!("record.countdown_s={:?}", f64::from(a.countdown)));
+    sets.extend(view_set(Some(view))?);
+    let p = load_pipeline("builtin:record", &parse_sets(&sets)?)?;
+    static RUNS: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+    let run_id = format!(
+        "rec{}-{}",
+        std::process::id(),
+        RUNS.fetch_add(1, Ordering::Relaxed)
+    );
+    let status = Arc::new(LiveStatus::default());
+    let mut opts = RunOptions::new(&run_id);
+    opts.status = Some(status.clone());
+    runtime::cleanup_stale(mimic::transport::DEFAULT_DOMAIN);
+    let result = {
+        let _line = live_status_line("record", status);
+        runtime::run_threads(&p, &opts)
+    };
+    let source = a.source.as_ref().map(|f| f.display().to_string());
+    let out = a.out.display().to_string();
+    let (reports, sink) = result.map_err(|e| {
+        super::errors::run(e, &|node| match node {
+            "source" => source.clone(),
+            "record" => Some(out.clone()),
+            _ => None,
+        })
+    })?;
+    let Some(SinkOutcome::Record(r)) = sink else {
+        bail!("the recording ended without a video");
+    };
+    if let Some(note) = reports.iter().find_map(|n| n.note.as_ref()) {
+        println!("{note}");
+    }
+    print_recorded(&r);
+    if let Some(f) = reports.iter().find_map(|n| n.failure.as_ref()) {
+        bail!(
+            "{f}; the {} frames before are in {}",
+            r.frames,
+            r.path.display()
+        );
+    }
+    if mimic::signals::requested() {
+        return Err(super::exit::Interrupted(format!(
+            "the {} frames before are in {}",
+            r.frames,
+            r.path.display()
+        ))
+        .into());
+    }
+    Ok(())
+}
+
+fn print_recorded(r: &mimic::record::Recorded) {
+    let repeated = if r.repeated > 0 {
+        format!(
+            ", {} of them repeated for frames the camera lost",
+            r.repeated
+        )
+    } else {
+        String::new()
+    };
+    println!(
+        "recorded {} frames ({}x{}, {:.2} fps{repeated}) to {}",
+        r.frames,
+        r.width,
+        r.height,
+        r.fps,
+        r.path.display()
+    );
+    println!("next: mimic replay {} --from S --to S", r.path.display());
 }
 
 pub fn cmd_record(a: RecordArgs) -> Result<()> {
+    if let Some(view) = &a.view {
+        return record_with_view(&a, view);
+    }
     let spec = match &a.source {
         Some(p) => SourceSpec::File {
             path: p.clone(),
@@ -656,23 +765,7 @@ pub fn cmd_record(a: RecordArgs) -> Result<()> {
     if let Some(s) = &r.source {
         println!("{s}");
     }
-    let repeated = if r.repeated > 0 {
-        format!(
-            ", {} of them repeated for frames the camera lost",
-            r.repeated
-        )
-    } else {
-        String::new()
-    };
-    println!(
-        "recorded {} frames ({}x{}, {:.2} fps{repeated}) to {}",
-        r.frames,
-        r.width,
-        r.height,
-        r.fps,
-        r.path.display()
-    );
-    println!("next: mimic replay {} --from S --to S", r.path.display());
+    print_recorded(&r);
     if mimic::signals::requested() {
         return Err(super::exit::Interrupted(format!(
             "the {} frames before are in {}",

@@ -10,16 +10,17 @@ use crate::replay::Summary;
 use crate::source::Trim;
 
 /// `(name, text)` of every built-in pipeline.
-pub const BUILTIN: [(&str, &str); 3] = [
+pub const BUILTIN: [(&str, &str); 4] = [
     ("mirror", include_str!("../../pipelines/mirror.toml")),
     ("replay", include_str!("../../pipelines/replay.toml")),
     ("bench", include_str!("../../pipelines/bench.toml")),
+    ("record", include_str!("../../pipelines/record.toml")),
 ];
 
 /// Why a pipeline could not be loaded.
 #[derive(Debug, thiserror::Error)]
 pub enum LoadError {
-    #[error("no built-in pipeline {0:?} (mirror, replay, bench)")]
+    #[error("no built-in pipeline {0:?} (mirror, replay, bench, record)")]
     NoBuiltin(String),
     #[error(transparent)]
     Config(#[from] ConfigError),

@@ -428,7 +428,11 @@ impl Pipeline {
                     node_err(VIEW_NODE, "the pipeline has no frame source to view".into())
                 })?;
             let inputs = std::iter::once(Some(frames))
-                .chain([last(MessageType::Detection), last(MessageType::Command)])
+                .chain([
+                    last(MessageType::Detection),
+                    last(MessageType::Command),
+                    last(MessageType::RecordStatus),
+                ])
                 .flatten()
                 .map(|from| (from, Queue::Latest))
                 .collect();

@@ -25,6 +25,7 @@ use crate::affinity::{self, CoreList};
 use crate::live::{self, LiveError, SourceSpec};
 use crate::msg::{
     ArmPointMsg, CommandMsg, DetectionMsg, FrameHeader, Message, MessageType, PathPointMsg,
+    RecordStatusMsg,
 };
 use crate::replay::Summary;
 use crate::source::Trim;
@@ -136,6 +137,8 @@ pub enum SinkOutcome {
         lag_frames: u32,
         trajectory: Option<std::path::PathBuf>,
     },
+    /// The recording sink: the video written.
+    Record(Box<crate::record::Recorded>),
 }
 
 /// How a batch run gets on, as its sink reports it.
@@ -741,6 +744,13 @@ pub fn run_node(
             run_view(p, node, &ctx, cfg, opts, ready, &mut report)?;
             Ok(NodeOutcome { report, sink: None })
         }
+        StageConfig::Record(cfg) => {
+            let r = run_record(p, node, &ctx, cfg, opts, ready, &mut report)?;
+            Ok(NodeOutcome {
+                report,
+                sink: Some(SinkOutcome::Record(Box::new(r))),
+            })
+        }
         StageConfig::BatchPlan(cfg) => {
             let se = |source| RunError::Sink {
                 node: node.id.clone(),
@@ -815,7 +825,13 @@ macro_rules! seq_mut {
         }
     )*};
 }
-seq_mut!(DetectionMsg, PathPointMsg, ArmPointMsg, CommandMsg);
+seq_mut!(
+    DetectionMsg,
+    PathPointMsg,
+    ArmPointMsg,
+    CommandMsg,
+    RecordStatusMsg
+);
 
 /// The loop of a message → message stage.
 fn transform<I, O, F>(
@@ -969,13 +985,30 @@ fn run_view(
         Some((s, o)) => Some(ctx.subscriber::<CommandMsg>(&s, &o).map_err(tr)?),
         None => None,
     };
+    let mut recs = match port(MessageType::RecordStatus) {
+        Some((s, o)) => Some(ctx.subscriber::<RecordStatusMsg>(&s, &o).map_err(tr)?),
+        None => None,
+    };
+    // Nothing to wait for: each frame is shown as it comes.
+    view.set_paired(cmds.is_some());
     if let Some(r) = ready {
         r.store(true, Ordering::Release);
     }
     // Per input: ended (an input the node does not have has "ended").
     let (mut f_end, mut d_end, mut c_end) = (false, dets.is_none(), cmds.is_none());
+    let mut r_end = recs.is_none();
     let stopped = || opts.stop.load(Ordering::Acquire);
-    while !(stopped() || f_end && d_end && c_end) {
+    while !(stopped() || f_end && d_end && c_end && r_end) {
+        // The recording's state first: the frame shown next says it.
+        if let Some(r) = recs.as_mut().filter(|_| !r_end) {
+            while let Some(m) = r.try_recv().map_err(tr)? {
+                if m.is_end() {
+                    r_end = true;
+                    break;
+                }
+                view.record_status(&m);
+            }
+        }
         // The message woken for, held until the others are taken.
         let mut woke_cmd = None;
         let mut woke_frame = None;
@@ -1030,6 +1063,226 @@ fn run_view(
     report.sent = view.frames_shown();
     view.finish();
     Ok(())
+}
+
+/// The rate a source node's frames come at: a camera's asked rate, a
+/// file's own (or the rate it is released at), a synthetic clip's.
+fn source_fps(p: &Pipeline, id: &str) -> Result<f64, String> {
+    match p.node(id).map(|n| &n.config) {
+        Some(StageConfig::Camera(c)) => Ok(c.fps as f64),
+        Some(StageConfig::Synthetic(s)) => Ok(s.fps),
+        Some(StageConfig::File(f)) => match f.fps {
+            Some(r) => Ok(r),
+            None => crate::source::VideoSource::open(
+                std::path::Path::new(&f.path),
+                Trim {
+                    from_s: f.from_s,
+                    to_s: f.to_s,
+                },
+            )
+            .map(|v| v.info().fps)
+            .map_err(|e| e.to_string()),
+        },
+        _ => Err(format!(
+            "reads frames from {id:?}, which is not a source: set fps = F"
+        )),
+    }
+}
+
+/// The loop of a recording: frames on a lossless connection, the first
+/// `countdown_s` (by capture time) passed over, then written until
+/// `seconds` of them are ([`crate::record::Recorder`]: lost frames
+/// repeated, temporary name until complete). Each frame taken is answered
+/// on the `status` output (countdown, frames written), and the status line
+/// says the same. At the limit it asks the run to stop (a camera would go
+/// on) and takes what is still queued without writing it.
+fn run_record(
+    p: &Pipeline,
+    node: &Node,
+    ctx: &Context,
+    cfg: &super::stages::RecordConfig,
+    opts: &RunOptions,
+    ready: Option<&AtomicBool>,
+    report: &mut NodeReport,
+) -> Result<crate::record::Recorded, RunError> {
+    use crate::record::Recorder;
+    let tr = |source| RunError::Transport {
+        node: node.id.clone(),
+        source,
+    };
+    let other = |reason: String| RunError::Other {
+        node: node.id.clone(),
+        reason,
+    };
+    let re = |e: crate::record::RecordError| other(e.to_string());
+    if cfg.out.is_empty() {
+        return Err(other("`out` is not set; use --set record.out=VIDEO".into()));
+    }
+    let out = std::path::PathBuf::from(&cfg.out);
+    let input = node
+        .input_of(MessageType::Frame)
+        .ok_or_else(|| other("no frame input".into()))?;
+    let fps = if cfg.fps > 0.0 {
+        cfg.fps
+    } else {
+        source_fps(p, &input.node).map_err(other)?
+    };
+    if !(fps.is_finite() && fps > 0.0) {
+        return Err(other(format!(
+            "the source's frame rate {fps} is not positive"
+        )));
+    }
+    let (service, in_opts) = input_port(p, &opts.run_id, input);
+    let mut sub = ctx.frame_subscriber(&service, &in_opts).map_err(tr)?;
+    let mut status = Fanout::<RecordStatusMsg>::open(ctx, p, &opts.run_id, &node.id).map_err(tr)?;
+    if let Some(r) = ready {
+        r.store(true, Ordering::Release);
+    }
+    let limit = (cfg.seconds * fps).round().max(1.0) as u64;
+    let countdown_ns = (cfg.countdown_s * 1e9) as u64;
+    let mut rec: Option<Recorder> = None;
+    let mut size = (0i32, 0i32);
+    let mut first_ns = None;
+    let mut done = false;
+    let mut phase = String::new();
+    loop {
+        let Some(frame) = sub.recv_timeout(POLL).map_err(tr)? else {
+            if opts.stopped() {
+                break;
+            }
+            continue;
+        };
+        let h = *frame.header();
+        if h.seq == END_SEQ {
+            break;
+        }
+        report.received += 1;
+        report.note_warmup_drops(opts.warmup, h.seq, sub.dropped());
+        if done {
+            continue;
+        }
+        let t0 = Instant::now();
+        let since = h
+            .capture_ns
+            .saturating_sub(*first_ns.get_or_insert(h.capture_ns));
+        let mut msg = RecordStatusMsg {
+            seq: h.seq,
+            capture_ns: h.capture_ns,
+            frame: h.frame,
+            limit,
+            fps,
+            ..RecordStatusMsg::default()
+        };
+        if since < countdown_ns {
+            msg.state = RecordStatusMsg::STATE_COUNTDOWN;
+            msg.countdown_ms = (countdown_ns - since).div_ceil(1_000_000);
+        } else {
+            let bad = |reason: String| other(format!("frame {}: {reason}", h.frame));
+            let (w, hgt) = (h.width as i32, h.height as i32);
+            let row = 3 * h.width as usize;
+            let stride = h.stride as usize;
+            let pixels = frame.pixels();
+            if h.format != crate::msg::PixelFormat::BGR8
+                || w <= 0
+                || hgt <= 0
+                || stride < row
+                || pixels.len() < stride * (h.height as usize - 1) + row
+            {
+                return Err(bad(format!(
+                    "{}x{} {:?} in {} bytes is not a BGR8 image",
+                    h.width,
+                    h.height,
+                    h.format,
+                    pixels.len()
+                )));
+            }
+            if rec.is_none() {
+                rec = Some(Recorder::create(&out, cfg.seconds, fps, w, hgt).map_err(re)?);
+                size = (w, hgt);
+            }
+            if size != (w, hgt) {
+                return Err(bad(format!(
+                    "the frame size changed from {}x{} to {w}x{hgt}",
+                    size.0, size.1
+                )));
+            }
+            let r = rec.as_mut().ok_or_else(|| other("no recorder".into()))?;
+            let mut m = match r.spare() {
+                m if m.cols() == w && m.rows() == hgt => m,
+                _ => Mat::new_rows_cols_with_default(
+                    hgt,
+                    w,
+                    opencv::core::CV_8UC3,
+                    opencv::core::Scalar::all(0.0),
+                )
+                .map_err(|e| other(e.message))?,
+            };
+            {
+                let dst = m.data_bytes_mut().map_err(|e| other(e.message))?;
+                for y in 0..h.height as usize {
+                    dst[y * row..(y + 1) * row]
+                        .copy_from_slice(&pixels[y * stride..y * stride + row]);
+                }
+            }
+            let stop = r.push(m, h.frame, &mut |_, _| opts.stopped()).map_err(re)?;
+            (msg.written, msg.repeated) = r.written();
+            done = stop || r.full();
+            msg.state = if done {
+                RecordStatusMsg::STATE_DONE
+            } else {
+                RecordStatusMsg::STATE_RECORDING
+            };
+        }
+        drop(frame);
+        if let Some(st) = &opts.status {
+            let text = match msg.state {
+                RecordStatusMsg::STATE_COUNTDOWN => {
+                    format!("recording in {}…", msg.countdown_ms.div_ceil(1000))
+                }
+                _ => format!(
+                    "● REC {:.1} of {:.1} s ({} frames{})",
+                    msg.written as f64 / fps,
+                    limit as f64 / fps,
+                    msg.written,
+                    if msg.repeated > 0 {
+                        format!(", {} repeated", msg.repeated)
+                    } else {
+                        String::new()
+                    }
+                ),
+            };
+            if text != phase {
+                st.set_phase(Some(text.clone()));
+                phase = text;
+            }
+            st.frames_in.fetch_add(1, Ordering::Relaxed);
+        }
+        status.send(msg).map_err(tr)?;
+        report.sent += 1;
+        report.served(opts.warmup, h.seq, t0.elapsed().as_micros() as u64);
+        if done {
+            // The rest of the run stops; what is still queued is taken, not written.
+            opts.stop.store(true, Ordering::Release);
+        }
+    }
+    report.dropped = sub.dropped();
+    let Some(rec) = rec else {
+        return Err(re(crate::record::RecordError::NoFrames));
+    };
+    let (frames, repeated) = rec.finish().map_err(re)?;
+    let _ = status.send(end_of::<RecordStatusMsg>());
+    if let Some(st) = &opts.status {
+        st.set_phase(None);
+    }
+    Ok(crate::record::Recorded {
+        path: out,
+        frames,
+        width: size.0,
+        height: size.1,
+        fps,
+        repeated,
+        source: None,
+    })
 }
 
 /// The live source a source node's config describes.

@@ -36,6 +36,9 @@ pub enum StageKind {
     BatchPlan,
     /// Sink: the live web page (camera with overlay, arm, readouts).
     View,
+    /// Sink: writes the frames to a video (`mimic record`), after a
+    /// countdown; says how it gets on on its `status` output.
+    Record,
 }
 
 /// One input port of a stage kind.
@@ -61,7 +64,7 @@ const DETECTIONS: [Port; 1] = [port("detections", MessageType::Detection)];
 const POINTS: [Port; 1] = [port("points", MessageType::PathPoint)];
 const TARGETS: [Port; 1] = [port("targets", MessageType::ArmPoint)];
 const COMMANDS: [Port; 1] = [port("commands", MessageType::Command)];
-const VIEW_PORTS: [Port; 3] = [
+const VIEW_PORTS: [Port; 4] = [
     port("frames", MessageType::Frame),
     Port {
         required: false,
@@ -71,9 +74,13 @@ const VIEW_PORTS: [Port; 3] = [
         required: false,
         ..port("commands", MessageType::Command)
     },
+    Port {
+        required: false,
+        ..port("record", MessageType::RecordStatus)
+    },
 ];
 
-const ALL: [StageKind; 11] = [
+const ALL: [StageKind; 12] = [
     StageKind::Camera,
     StageKind::File,
     StageKind::Synthetic,
@@ -85,6 +92,7 @@ const ALL: [StageKind; 11] = [
     StageKind::Commands,
     StageKind::BatchPlan,
     StageKind::View,
+    StageKind::Record,
 ];
 
 impl std::str::FromStr for StageKind {
@@ -111,6 +119,7 @@ impl StageKind {
             StageKind::Commands => "commands",
             StageKind::BatchPlan => "batch_plan",
             StageKind::View => "view",
+            StageKind::Record => "record",
         }
     }
 
@@ -118,7 +127,7 @@ impl StageKind {
     pub fn inputs(self) -> &'static [Port] {
         match self {
             StageKind::Camera | StageKind::File | StageKind::Synthetic => &[],
-            StageKind::Detect => &FRAMES,
+            StageKind::Detect | StageKind::Record => &FRAMES,
             StageKind::OutlierOnline | StageKind::SplineOnline | StageKind::BatchPlan => {
                 &DETECTIONS
             }
@@ -137,6 +146,7 @@ impl StageKind {
             StageKind::SplineOnline => Some(MessageType::PathPoint),
             StageKind::WorkspaceMap => Some(MessageType::ArmPoint),
             StageKind::Ik => Some(MessageType::Command),
+            StageKind::Record => Some(MessageType::RecordStatus),
             StageKind::Commands | StageKind::BatchPlan | StageKind::View => None,
         }
     }
@@ -149,6 +159,7 @@ impl StageKind {
             Some(MessageType::PathPoint) => "points",
             Some(MessageType::ArmPoint) => "targets",
             Some(MessageType::Command) => "commands",
+            Some(MessageType::RecordStatus) => "status",
             None => "",
         }
     }
@@ -161,7 +172,10 @@ impl StageKind {
     /// latency and trajectory, the batch plan): the run is over when it is.
     /// A view is a sink that only watches.
     pub fn ends_run(self) -> bool {
-        matches!(self, StageKind::Commands | StageKind::BatchPlan)
+        matches!(
+            self,
+            StageKind::Commands | StageKind::BatchPlan | StageKind::Record
+        )
     }
 
     /// Whether this stage's settings name an arm file (`arm = …`): the map,
@@ -199,6 +213,7 @@ impl StageKind {
             StageKind::Commands => StageConfig::Commands(v.try_into().map_err(e)?),
             StageKind::BatchPlan => StageConfig::BatchPlan(v.try_into().map_err(e)?),
             StageKind::View => StageConfig::View(v.try_into().map_err(e)?),
+            StageKind::Record => StageConfig::Record(v.try_into().map_err(e)?),
         })
     }
 }
@@ -217,6 +232,7 @@ pub enum StageConfig {
     Commands(CommandsConfig),
     BatchPlan(BatchPlanConfig),
     View(ViewConfig),
+    Record(RecordConfig),
 }
 
 impl StageConfig {
@@ -337,6 +353,14 @@ impl StageConfig {
                 within("max_fps", c.max_fps, 1.0, 120.0)?;
                 within("max_width", c.max_width, 64, 7680)?;
                 within("window_s", c.window_s, 1.0, 600.0)
+            }
+            StageConfig::Record(c) => {
+                within("seconds", c.seconds, 0.01, MAX_SECONDS)?;
+                within("countdown_s", c.countdown_s, 0.0, 3600.0)?;
+                if c.fps != 0.0 {
+                    within("fps", c.fps, 0.01, 1000.0)?;
+                }
+                Ok(())
             }
         }
     }
@@ -597,6 +621,31 @@ impl Default for ViewConfig {
             arm: None,
             window_s: 5.0,
             stamp: false,
+        }
+    }
+}
+
+/// A recording (`mimic record`, as a pipeline: `record --view`).
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct RecordConfig {
+    /// The video file to write (written under a temporary name, renamed when complete).
+    pub out: String,
+    /// Seconds to record, at the source's rate.
+    pub seconds: f64,
+    /// Seconds of frames passed on (to a view) but not written before recording starts.
+    pub countdown_s: f64,
+    /// The rate to write at; 0: the frame source's (a camera: the rate asked of it).
+    pub fps: f64,
+}
+
+impl Default for RecordConfig {
+    fn default() -> Self {
+        Self {
+            out: String::new(),
+            seconds: 10.0,
+            countdown_s: 0.0,
+            fps: 0.0,
         }
     }
 }

@@ -135,6 +135,17 @@ impl NodeSummary {
             Some(SinkOutcome::Batch(summary)) => {
                 s.summary = Some(crate::replay::summary_text(summary))
             }
+            Some(SinkOutcome::Record(r)) => {
+                s.summary = Some(format!(
+                    "recorded         {} frames ({}x{}, {:.2} fps, {} repeated) to {}\n",
+                    r.frames,
+                    r.width,
+                    r.height,
+                    r.fps,
+                    r.repeated,
+                    r.path.display()
+                ))
+            }
             None => {}
         }
         s

@@ -29,7 +29,9 @@ use opencv::core::{Mat, Rect, Scalar, Size};
 use opencv::imgproc;
 use opencv::prelude::*;
 
-use crate::msg::{monotonic_ns, CommandMsg, DetectionMsg, FrameHeader, PixelFormat};
+use crate::msg::{
+    monotonic_ns, CommandMsg, DetectionMsg, FrameHeader, PixelFormat, RecordStatusMsg,
+};
 use crate::pipeline::stages::ViewConfig;
 pub use server::{Board, Post, ServeError, Server};
 
@@ -155,6 +157,10 @@ pub struct ViewNode {
     cmd_gaps: u64,
     view_skipped: [u64; 2],
     frames_shown: u64,
+    /// Frames wait for their commands (there is a command input).
+    paired: bool,
+    /// The newest state of a recording sink (`record --view`).
+    record: Option<RecordStatusMsg>,
 }
 
 impl ViewNode {
@@ -226,6 +232,8 @@ impl ViewNode {
             cmd_gaps: 0,
             view_skipped: [0; 2],
             frames_shown: 0,
+            paired: true,
+            record: None,
         })
     }
 
@@ -242,6 +250,17 @@ impl ViewNode {
     /// Frames handed to the encoder so far.
     pub fn frames_shown(&self) -> u64 {
         self.frames_shown
+    }
+
+    /// Whether frames wait for their commands (`false`: a pipeline without
+    /// commands, such as a recording: each frame is shown as it comes).
+    pub fn set_paired(&mut self, paired: bool) {
+        self.paired = paired;
+    }
+
+    /// The recording's state, shown with the next frame.
+    pub fn record_status(&mut self, r: &RecordStatusMsg) {
+        self.record = Some(*r);
     }
 
     /// What the view's own latest-only connections skipped (frames, commands).
@@ -270,7 +289,7 @@ impl ViewNode {
         self.frames_seen.push_back((h.capture_ns, h.seq));
         trim_front(&mut self.frames_seen, now, 2.0, |f| f.0);
         self.expire(now)?;
-        if self.viewers() == 0 && !self.due(now) {
+        if (self.viewers() == 0 || !self.paired) && !self.due(now) {
             return Ok(());
         }
         let bad = |reason: String| ViewError::BadFrame {
@@ -314,6 +333,9 @@ impl ViewNode {
             for y in 0..h.height as usize {
                 dst[y * row..(y + 1) * row].copy_from_slice(&pixels[y * stride..y * stride + row]);
             }
+        }
+        if !self.paired {
+            return self.show(now, m, *h, false);
         }
         self.pending.push_back((m, *h, now));
         // Its command may have come first (a frame the view took late).
@@ -524,6 +546,20 @@ impl ViewNode {
             },
             "elapsed_s": elapsed_s,
             "viewers": self.viewers(),
+            "record": self.record.map(|r| serde_json::json!({
+                "state": match r.state {
+                    RecordStatusMsg::STATE_COUNTDOWN => "countdown",
+                    RecordStatusMsg::STATE_RECORDING => "recording",
+                    _ => "done",
+                },
+                "countdown_s": r.countdown_ms as f64 / 1000.0,
+                "recorded_s": r.written as f64 / r.fps.max(1e-9),
+                "seconds": r.limit as f64 / r.fps.max(1e-9),
+                "frames": r.written,
+                "repeated": r.repeated,
+                "limit": r.limit,
+                "frame": r.frame,
+            })),
         })
         .to_string()
     }
