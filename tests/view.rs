@@ -771,3 +771,224 @@ fn latency_websocket_against_mjpeg() {
     }
     drop(child);
 }
+
+// ------------------------------------------------------------ record --view
+
+/// Every frame of a video, decoded.
+fn frames_of(video: &Path) -> Vec<opencv::core::Mat> {
+    use opencv::prelude::*;
+    let mut cap = opencv::videoio::VideoCapture::from_file(
+        video.to_str().unwrap(),
+        opencv::videoio::CAP_FFMPEG,
+    )
+    .unwrap();
+    assert!(
+        cap.is_opened().unwrap(),
+        "{} does not open",
+        video.display()
+    );
+    let mut out = Vec::new();
+    loop {
+        let mut m = opencv::core::Mat::default();
+        if !cap.read(&mut m).unwrap_or(false) || m.empty() {
+            break;
+        }
+        out.push(m);
+    }
+    out
+}
+
+/// Mean absolute difference of two images of one size, per channel value.
+fn mean_diff(a: &opencv::core::Mat, b: &opencv::core::Mat) -> f64 {
+    use opencv::prelude::*;
+    let (pa, pb) = (a.data_bytes().unwrap(), b.data_bytes().unwrap());
+    assert_eq!(pa.len(), pb.len());
+    pa.iter()
+        .zip(pb)
+        .map(|(x, y)| x.abs_diff(*y) as f64)
+        .sum::<f64>()
+        / pa.len() as f64
+}
+
+/// No temporary recording left in `dir` (nothing half-written).
+fn no_partials(dir: &Path) {
+    let left: Vec<_> = std::fs::read_dir(dir)
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.contains("partial"))
+        .collect();
+    assert!(left.is_empty(), "left behind: {left:?}");
+}
+
+#[test]
+fn record_with_a_view_writes_what_record_without_one_does() {
+    let _one = serial();
+    let s = Scratch::new("view-record-same");
+    let clip = clip(&s.0, 4);
+    let c = clip.to_str().unwrap();
+    let record = |out: &str, view: Option<u16>| {
+        let mut args = vec!["record", "--source", c, "--countdown", "0", "--out", out];
+        let addr = view.map(|p| format!("127.0.0.1:{p}"));
+        if let Some(a) = &addr {
+            args.extend(["--view", a.as_str()]);
+        }
+        let child = Child::spawn(mimic_cmd(&s.0, &args));
+        let viewer = view.map(|p| ws_viewer(p, None));
+        let o = child.wait(TIMEOUT);
+        assert!(o.status.success(), "{}", common::stderr(&o));
+        if let Some(v) = viewer {
+            let n = v.join().expect("viewer");
+            println!("the viewer got {n} frames");
+            assert!(n > 0, "the viewer saw nothing");
+        }
+        common::stdout(&o)
+    };
+    let plain = record("plain.mp4", None);
+    let viewed = record("viewed.mp4", Some(free_port()));
+    println!("without: {plain}with: {viewed}");
+    assert!(plain.contains("recorded 120 frames"), "{plain}");
+    assert!(viewed.contains("recorded 120 frames"), "{viewed}");
+    let (a, b) = (
+        frames_of(&s.path("plain.mp4")),
+        frames_of(&s.path("viewed.mp4")),
+    );
+    assert_eq!((a.len(), b.len()), (120, 120), "frames in the files");
+    let worst = a
+        .iter()
+        .zip(&b)
+        .map(|(x, y)| mean_diff(x, y))
+        .fold(0.0f64, f64::max);
+    println!("largest mean difference of a frame with and without --view: {worst}");
+    assert!(worst < 0.5, "the view changed what was recorded ({worst})");
+    no_partials(&s.0);
+}
+
+#[test]
+fn record_view_on_a_port_in_use_or_a_bad_address_is_one_line_and_no_file() {
+    let _one = serial();
+    let s = Scratch::new("view-record-bad");
+    let clip = clip(&s.0, 2);
+    let c = clip.to_str().unwrap();
+    let taken = TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = taken.local_addr().unwrap().port();
+    let busy = format!("127.0.0.1:{port}");
+    for (addr, needle) in [
+        (busy.as_str(), "cannot listen"),
+        (
+            "localhost",
+            "--view \"localhost\" is not an address and port",
+        ),
+        ("10.254.254.254:8080", "cannot listen"),
+    ] {
+        let o = mimic(
+            &s.0,
+            &[
+                "record",
+                "--source",
+                c,
+                "--countdown",
+                "0",
+                "--out",
+                "x.mp4",
+                "--view",
+                addr,
+            ],
+        );
+        common::assert_clear_failure(&o, needle);
+        assert!(common::stdout(&o).is_empty(), "{}", common::stdout(&o));
+        assert!(!s.path("x.mp4").exists(), "{addr}: a file was written");
+        no_partials(&s.0);
+    }
+    drop(taken);
+}
+
+#[test]
+fn the_record_page_in_chromium_counts_down_then_records() {
+    let _one = serial();
+    let Some(browser) = Browser::start() else {
+        return;
+    };
+    let s = Scratch::new("view-record-browser");
+    let clip = clip(&s.0, 12);
+    let port = free_port();
+    let out = s.path("me.mp4");
+    let child = Child::spawn(mimic_cmd(
+        &s.0,
+        &[
+            "record",
+            "--source",
+            clip.to_str().unwrap(),
+            "--countdown",
+            "3",
+            "--seconds",
+            "4",
+            "--out",
+            out.to_str().unwrap(),
+            "--view",
+            &format!("127.0.0.1:{port}"),
+        ],
+    ));
+    assert!(
+        wait_listening(port, Duration::from_secs(60)),
+        "the view never listened"
+    );
+    browser.goto(&format!("http://127.0.0.1:{port}/"));
+    let dir = shots_dir();
+    // The countdown: over the image, in the header, the recording's card.
+    let cd = browser.wait_for(
+        "const s = window.mimicView && mimicView.state; return s && s.record && s.record.state === 'countdown' && mimicView.frames > 2 && getComputedStyle(document.getElementById('countdown')).display === 'flex' && [document.getElementById('cdn').textContent, document.getElementById('rec').textContent]",
+        Duration::from_secs(60),
+    );
+    println!("countdown shown: {cd}");
+    let n: u32 = cd[0].as_str().unwrap().parse().unwrap();
+    assert!((1..=3).contains(&n), "{cd}");
+    assert!(cd[1].as_str().unwrap().starts_with("recording in "), "{cd}");
+    std::fs::write(dir.join("record-countdown.png"), browser.screenshot()).unwrap();
+    // Then the recording indicator, while the image goes on updating.
+    let rec = browser.wait_for(
+        "const s = mimicView.state; return s.record.state === 'recording' && s.record.frames > 10 && getComputedStyle(document.getElementById('countdown')).display === 'none' && document.getElementById('rec').textContent",
+        Duration::from_secs(30),
+    );
+    println!("recording shown: {rec}");
+    let text = rec.as_str().unwrap();
+    assert!(
+        text.starts_with("REC 00:0") && text.len() == "REC 00:00".len(),
+        "{rec}"
+    );
+    let a = browser.element_screenshot("#cam");
+    let fa = browser.js("return mimicView.state.record.frames");
+    std::thread::sleep(Duration::from_millis(700));
+    let b = browser.element_screenshot("#cam");
+    let fb = browser.js("return mimicView.state.record.frames");
+    let share = changed_share(&a, &b);
+    println!(
+        "camera image while recording: {:.2} % of pixels changed in 0.7 s; frames written {fa} -> {fb}",
+        share * 100.0
+    );
+    assert!(share > 0.002, "the image did not update ({share})");
+    assert!(fb.as_u64() > fa.as_u64(), "frames written {fa} -> {fb}");
+    std::fs::write(dir.join("record-rec.png"), browser.screenshot()).unwrap();
+    println!("screenshots in {}", dir.display());
+
+    let o = child.wait(TIMEOUT);
+    assert!(o.status.success(), "{}", common::stderr(&o));
+    assert!(
+        common::stdout(&o).contains("recorded 120 frames"),
+        "{}",
+        common::stdout(&o)
+    );
+    // The file plays: 4 s at 30 fps, and the countdown's frames are not in
+    // it: its first frame is the clip's frame 90 (3 s at 30 fps), give or
+    // take the pacing of one frame.
+    let rec = frames_of(&out);
+    assert_eq!(rec.len(), 120, "frames in {}", out.display());
+    let src = frames_of(&clip);
+    let (best, d) = (0..src.len().min(140))
+        .map(|k| (k, mean_diff(&rec[0], &src[k])))
+        .min_by(|x, y| x.1.total_cmp(&y.1))
+        .unwrap();
+    println!("the recording starts at the clip's frame {best} (mean difference {d:.2})");
+    assert!((89..=91).contains(&best), "starts at frame {best}");
+    no_partials(&s.0);
+}
