@@ -1089,6 +1089,9 @@ fn source_fps(p: &Pipeline, id: &str) -> Result<f64, String> {
     }
 }
 
+/// How long a finished recording goes on taking frames it does not write.
+const DRAIN: Duration = Duration::from_secs(1);
+
 /// The loop of a recording: frames on a lossless connection, the first
 /// `countdown_s` (by capture time) passed over, then written until
 /// `seconds` of them are ([`crate::record::Recorder`]: lost frames
@@ -1144,8 +1147,15 @@ fn run_record(
     let mut size = (0i32, 0i32);
     let mut first_ns = None;
     let mut done = false;
+    // When the limit was reached: the frames still coming are taken for a
+    // while (a source in this process stops at once; one in another
+    // process is stopped by the supervisor once this node has ended).
+    let mut done_at: Option<Instant> = None;
     let mut phase = String::new();
     loop {
+        if done_at.is_some_and(|t| t.elapsed() > DRAIN) {
+            break;
+        }
         let Some(frame) = sub.recv_timeout(POLL).map_err(tr)? else {
             if opts.stopped() {
                 break;
@@ -1263,6 +1273,7 @@ fn run_record(
         if done {
             // The rest of the run stops; what is still queued is taken, not written.
             opts.stop.store(true, Ordering::Release);
+            done_at = Some(Instant::now());
         }
     }
     report.dropped = sub.dropped();
