@@ -252,6 +252,22 @@ pub struct CommandMsg {
     pub track: Track,
 }
 
+/// What a serial arm acknowledged: the pulses its firmware outputs, as its
+/// newest STATUS answer says (the command sink's `acks` output, for a view).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+pub struct AckMsg {
+    /// The command after which the answer was read.
+    pub seq: u64,
+    pub capture_ns: u64,
+    pub frame: u64,
+    /// Pulse width per joint the device outputs, µs (0: joint not active yet).
+    pub pulse_us: [u16; 2],
+    /// Targets acknowledged and refused so far.
+    pub acked: u64,
+    pub refused: u64,
+}
+
 /// What a `record` sink is doing, one per frame it takes (for a view's
 /// countdown and recording indicator).
 #[repr(C)]
@@ -292,6 +308,7 @@ pub enum MessageType {
     ArmPoint,
     Command,
     RecordStatus,
+    Ack,
 }
 
 /// The names of [`MessageType`]s, as written in pipeline files.
@@ -302,16 +319,18 @@ pub const MESSAGE_TYPES: &[&str] = &[
     "arm_point",
     "command",
     "record_status",
+    "ack",
 ];
 
 impl MessageType {
-    pub const ALL: [MessageType; 6] = [
+    pub const ALL: [MessageType; 7] = [
         MessageType::Frame,
         MessageType::Detection,
         MessageType::PathPoint,
         MessageType::ArmPoint,
         MessageType::Command,
         MessageType::RecordStatus,
+        MessageType::Ack,
     ];
 
     /// The name used in pipeline files (an element of [`MESSAGE_TYPES`]).
@@ -323,6 +342,7 @@ impl MessageType {
             MessageType::ArmPoint => "arm_point",
             MessageType::Command => "command",
             MessageType::RecordStatus => "record_status",
+            MessageType::Ack => "ack",
         }
     }
 
@@ -340,7 +360,7 @@ impl fmt::Display for MessageType {
 
 /// A [`MessageType`] name that is not one of [`MESSAGE_TYPES`].
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown message type {name:?} (known: frame, detection, path_point, arm_point, command, record_status)")]
+#[error("unknown message type {name:?} (known: frame, detection, path_point, arm_point, command, record_status, ack)")]
 pub struct UnknownMessageType {
     pub name: String,
 }
@@ -387,6 +407,7 @@ impl_message! {
     ArmPointMsg => MessageType::ArmPoint,
     CommandMsg => MessageType::Command,
     RecordStatusMsg => MessageType::RecordStatus,
+    AckMsg => MessageType::Ack,
 }
 
 // The wire layout is part of the contract between processes: a change here
@@ -400,6 +421,7 @@ const _: () = {
     assert!(size_of::<ArmPointMsg>() == 384);
     assert!(size_of::<CommandMsg>() == 392);
     assert!(size_of::<RecordStatusMsg>() == 72);
+    assert!(size_of::<AckMsg>() == 48);
 };
 
 #[cfg(test)]

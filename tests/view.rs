@@ -18,6 +18,15 @@
 
 mod common;
 
+// The simulated arm (simavr running the real firmware), for the
+// acknowledged pulses.
+#[allow(dead_code)]
+#[path = "firmware/build.rs"]
+mod build;
+#[allow(dead_code)]
+#[path = "firmware/harness.rs"]
+mod harness;
+
 use std::io::{Read, Write};
 use std::net::{TcpListener, TcpStream};
 use std::path::{Path, PathBuf};
@@ -991,4 +1000,84 @@ fn the_record_page_in_chromium_counts_down_then_records() {
     println!("the recording starts at the clip's frame {best} (mean difference {d:.2})");
     assert!((89..=91).contains(&best), "starts at frame {best}");
     no_partials(&s.0);
+}
+
+#[test]
+fn the_page_draws_the_pulses_a_serial_arm_acknowledges() {
+    let _one = serial();
+    if harness::skip_without_firmware("the_page_draws_the_pulses_a_serial_arm_acknowledges") {
+        return;
+    }
+    let Some(browser) = Browser::start() else {
+        return;
+    };
+    let sim = harness::Sim::start();
+    let s = Scratch::new("view-ack");
+    let clip = clip(&s.0, 20);
+    let port = free_port();
+    let child = Child::spawn(mimic_cmd(
+        &s.0,
+        &[
+            "mirror",
+            "--source",
+            clip.to_str().unwrap(),
+            "--serial",
+            &sim.pty,
+            "--view",
+            &format!("127.0.0.1:{port}"),
+        ],
+    ));
+    assert!(
+        wait_listening(port, Duration::from_secs(60)),
+        "the view never listened"
+    );
+    browser.goto(&format!("http://127.0.0.1:{port}/"));
+    // The arm answers: its output pulses reach the page, and the green arm
+    // is drawn where the angles of those pulses put it.
+    let got = browser.wait_for(
+        "const s = window.mimicView && mimicView.state; return s && s.ack && s.ack.theta_deg && s.ack.acked > 10 && mimicView.ackTip && getComputedStyle(document.getElementById('acklegend')).display !== 'none' && [s.ack, s.pulse_us, mimicView.ackTip, document.getElementById('pulsess').textContent]",
+        Duration::from_secs(90),
+    );
+    println!("acknowledged: {got}");
+    let ack = &got[0];
+    let out = [
+        ack["pulse_us"][0].as_u64().unwrap(),
+        ack["pulse_us"][1].as_u64().unwrap(),
+    ];
+    assert!(
+        out.iter().all(|p| (500..=2500).contains(p)),
+        "pulses the arm outputs: {out:?}"
+    );
+    assert_eq!(ack["refused"], 0, "{ack}");
+    assert!(
+        got[3]
+            .as_str()
+            .unwrap()
+            .contains(&format!("arm outputs {} / {}", out[0], out[1])),
+        "{got}"
+    );
+    // The green tip sits at the forward kinematics of the acknowledged angles.
+    let geo = browser
+        .js("return [mimicView.hello.links_m, mimicView.state.ack.theta_deg, mimicView.ackTip.m]");
+    let (l1, l2) = (geo[0][0].as_f64().unwrap(), geo[0][1].as_f64().unwrap());
+    let (t1, t2) = (geo[1][0].as_f64().unwrap(), geo[1][1].as_f64().unwrap());
+    let (a1, a2) = (t1.to_radians(), (t1 + t2).to_radians());
+    let fk = [l1 * a1.cos() + l2 * a2.cos(), l1 * a1.sin() + l2 * a2.sin()];
+    let m = [geo[2][0].as_f64().unwrap(), geo[2][1].as_f64().unwrap()];
+    let off = ((m[0] - fk[0]).powi(2) + (m[1] - fk[1]).powi(2)).sqrt();
+    assert!(off < 1e-6, "the acknowledged tip is {off} m off");
+    std::thread::sleep(Duration::from_millis(500));
+    std::fs::write(
+        shots_dir().join("page-acknowledged.png"),
+        browser.screenshot(),
+    )
+    .unwrap();
+    std::fs::write(
+        shots_dir().join("arm-acknowledged.png"),
+        browser.element_screenshot("#armcard"),
+    )
+    .unwrap();
+    let o = child.wait(TIMEOUT);
+    assert!(o.status.success(), "{}", common::stderr(&o));
+    drop(sim);
 }

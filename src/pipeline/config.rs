@@ -432,6 +432,7 @@ impl Pipeline {
                     last(MessageType::Detection),
                     last(MessageType::Command),
                     last(MessageType::RecordStatus),
+                    last(MessageType::Ack),
                 ])
                 .flatten()
                 .map(|from| (from, Queue::Latest))

@@ -24,7 +24,7 @@ use super::stages::{StageConfig, StageKind};
 use crate::affinity::{self, CoreList};
 use crate::live::{self, LiveError, SourceSpec};
 use crate::msg::{
-    ArmPointMsg, CommandMsg, DetectionMsg, FrameHeader, Message, MessageType, PathPointMsg,
+    AckMsg, ArmPointMsg, CommandMsg, DetectionMsg, FrameHeader, Message, MessageType, PathPointMsg,
     RecordStatusMsg,
 };
 use crate::replay::Summary;
@@ -716,6 +716,9 @@ pub fn run_node(
                 sink = sink.with_serial(super::serial_link::LiveLink::open(cfg).map_err(se)?);
             }
             let mut lag = 0u32;
+            // What the arm acknowledged, for a view (no reader: nothing sent).
+            let mut acks = Fanout::<AckMsg>::open(&ctx, p, &opts.run_id, &node.id).map_err(tr)?;
+            let mut last_ack = None;
             consume(p, node, &ctx, opts, ready, &mut report, |c: CommandMsg| {
                 lag = (c.frame - c.track.point_frame) as u32;
                 if let Some(st) = &opts.status {
@@ -726,8 +729,25 @@ pub fn run_node(
                     let age = crate::clock::monotonic_ns().saturating_sub(c.capture_ns);
                     st.latency_us.store(age / 1000, Ordering::Relaxed);
                 }
-                sink.push(&c).map_err(se)
+                sink.push(&c).map_err(se)?;
+                if let Some(a) = sink.acknowledged().filter(|a| Some(*a) != last_ack) {
+                    last_ack = Some(a);
+                    acks.send(AckMsg {
+                        seq: c.seq,
+                        capture_ns: c.capture_ns,
+                        frame: c.frame,
+                        pulse_us: a.0,
+                        acked: a.1,
+                        refused: a.2,
+                    })
+                    .map_err(|source| RunError::Transport {
+                        node: node.id.clone(),
+                        source,
+                    })?;
+                }
+                Ok(())
             })?;
+            acks.send(end_of::<AckMsg>()).map_err(tr)?;
             let mut stats = sink.stats.clone();
             stats.finish();
             let trajectory = sink.finish().map_err(se)?;
@@ -830,7 +850,8 @@ seq_mut!(
     PathPointMsg,
     ArmPointMsg,
     CommandMsg,
-    RecordStatusMsg
+    RecordStatusMsg,
+    AckMsg
 );
 
 /// The loop of a message → message stage.
@@ -985,6 +1006,10 @@ fn run_view(
         Some((s, o)) => Some(ctx.subscriber::<CommandMsg>(&s, &o).map_err(tr)?),
         None => None,
     };
+    let mut acks = match port(MessageType::Ack) {
+        Some((s, o)) => Some(ctx.subscriber::<AckMsg>(&s, &o).map_err(tr)?),
+        None => None,
+    };
     let mut recs = match port(MessageType::RecordStatus) {
         Some((s, o)) => Some(ctx.subscriber::<RecordStatusMsg>(&s, &o).map_err(tr)?),
         None => None,
@@ -997,8 +1022,18 @@ fn run_view(
     // Per input: ended (an input the node does not have has "ended").
     let (mut f_end, mut d_end, mut c_end) = (false, dets.is_none(), cmds.is_none());
     let mut r_end = recs.is_none();
+    let mut a_end = acks.is_none();
     let stopped = || opts.stop.load(Ordering::Acquire);
-    while !(stopped() || f_end && d_end && c_end && r_end) {
+    while !(stopped() || f_end && d_end && c_end && r_end && a_end) {
+        if let Some(a) = acks.as_mut().filter(|_| !a_end) {
+            while let Some(m) = a.try_recv().map_err(tr)? {
+                if m.is_end() {
+                    a_end = true;
+                    break;
+                }
+                view.ack(&m);
+            }
+        }
         // The recording's state first: the frame shown next says it.
         if let Some(r) = recs.as_mut().filter(|_| !r_end) {
             while let Some(m) = r.try_recv().map_err(tr)? {

@@ -75,6 +75,16 @@ impl LiveLink {
             .map_err(|e| e.to_string())
     }
 
+    /// The device's newest answer: the pulses it outputs, and the targets
+    /// acknowledged and refused so far.
+    pub fn acknowledged(&self) -> Option<([u16; 2], u64, u64)> {
+        let r = self.link.report();
+        let out = r.device?.out;
+        let out = out.as_slice();
+        let pulse = |j: usize| out.get(j).copied().unwrap_or(0);
+        Some(([pulse(0), pulse(1)], r.acked, r.refused))
+    }
+
     /// Waits for the last acknowledgements; what the arm did with the
     /// commands. An arm that refused or never acknowledged them is an error.
     pub fn finish(mut self) -> Result<LinkReport, SinkError> {

@@ -544,6 +544,12 @@ impl CommandSink {
         self
     }
 
+    /// What the serial arm acknowledged so far (`None`: a dry run, or no
+    /// answer yet): the pulses it outputs, targets acknowledged and refused.
+    pub fn acknowledged(&self) -> Option<([u16; 2], u64, u64)> {
+        self.serial.as_ref().and_then(|l| l.acknowledged())
+    }
+
     pub fn push(&mut self, c: &CommandMsg) -> Result<(), SinkError> {
         if let Some(link) = self.serial.as_mut() {
             link.send(c).map_err(SinkError::Other)?;

@@ -64,7 +64,7 @@ const DETECTIONS: [Port; 1] = [port("detections", MessageType::Detection)];
 const POINTS: [Port; 1] = [port("points", MessageType::PathPoint)];
 const TARGETS: [Port; 1] = [port("targets", MessageType::ArmPoint)];
 const COMMANDS: [Port; 1] = [port("commands", MessageType::Command)];
-const VIEW_PORTS: [Port; 4] = [
+const VIEW_PORTS: [Port; 5] = [
     port("frames", MessageType::Frame),
     Port {
         required: false,
@@ -77,6 +77,10 @@ const VIEW_PORTS: [Port; 4] = [
     Port {
         required: false,
         ..port("record", MessageType::RecordStatus)
+    },
+    Port {
+        required: false,
+        ..port("acks", MessageType::Ack)
     },
 ];
 
@@ -147,7 +151,8 @@ impl StageKind {
             StageKind::WorkspaceMap => Some(MessageType::ArmPoint),
             StageKind::Ik => Some(MessageType::Command),
             StageKind::Record => Some(MessageType::RecordStatus),
-            StageKind::Commands | StageKind::BatchPlan | StageKind::View => None,
+            StageKind::Commands => Some(MessageType::Ack),
+            StageKind::BatchPlan | StageKind::View => None,
         }
     }
 
@@ -160,6 +165,7 @@ impl StageKind {
             Some(MessageType::ArmPoint) => "targets",
             Some(MessageType::Command) => "commands",
             Some(MessageType::RecordStatus) => "status",
+            Some(MessageType::Ack) => "acks",
             None => "",
         }
     }

@@ -30,7 +30,7 @@ use opencv::imgproc;
 use opencv::prelude::*;
 
 use crate::msg::{
-    monotonic_ns, CommandMsg, DetectionMsg, FrameHeader, PixelFormat, RecordStatusMsg,
+    monotonic_ns, AckMsg, CommandMsg, DetectionMsg, FrameHeader, PixelFormat, RecordStatusMsg,
 };
 use crate::pipeline::stages::ViewConfig;
 pub use server::{Board, Post, ServeError, Server};
@@ -161,6 +161,9 @@ pub struct ViewNode {
     paired: bool,
     /// The newest state of a recording sink (`record --view`).
     record: Option<RecordStatusMsg>,
+    /// The serial arm's newest acknowledgement.
+    ack: Option<AckMsg>,
+    arm: crate::arm::Arm,
 }
 
 impl ViewNode {
@@ -234,6 +237,8 @@ impl ViewNode {
             frames_shown: 0,
             paired: true,
             record: None,
+            ack: None,
+            arm,
         })
     }
 
@@ -256,6 +261,11 @@ impl ViewNode {
     /// commands, such as a recording: each frame is shown as it comes).
     pub fn set_paired(&mut self, paired: bool) {
         self.paired = paired;
+    }
+
+    /// What the serial arm acknowledged, drawn with the next frame.
+    pub fn ack(&mut self, a: &AckMsg) {
+        self.ack = Some(*a);
     }
 
     /// The recording's state, shown with the next frame.
@@ -546,6 +556,15 @@ impl ViewNode {
             },
             "elapsed_s": elapsed_s,
             "viewers": self.viewers(),
+            // The arm as its firmware outputs it (a joint not active yet: none).
+            "ack": self.ack.map(|a| serde_json::json!({
+                "pulse_us": a.pulse_us,
+                "theta_deg": (a.pulse_us[0] > 0 && a.pulse_us[1] > 0)
+                    .then(|| self.arm.joints_from_pulses(a.pulse_us).to_deg()),
+                "acked": a.acked,
+                "refused": a.refused,
+                "command_seq": a.seq,
+            })),
             "record": self.record.map(|r| serde_json::json!({
                 "state": match r.state {
                     RecordStatusMsg::STATE_COUNTDOWN => "countdown",
