@@ -20,10 +20,8 @@ mod common;
 
 // The simulated arm (simavr running the real firmware), for the
 // acknowledged pulses.
-#[allow(dead_code)]
 #[path = "firmware/build.rs"]
 mod build;
-#[allow(dead_code)]
 #[path = "firmware/harness.rs"]
 mod harness;
 

@@ -863,7 +863,8 @@ queue = "latest"
             [
                 "source.frames Latest",
                 "outliers.detections Latest",
-                "ik.commands Latest"
+                "ik.commands Latest",
+                "sink.acks Latest"
             ]
         );
         match &view.config {
