@@ -115,7 +115,8 @@ fn ends(p: &Pipeline) -> Result<(String, String)> {
     let sinks: Vec<_> = p
         .nodes
         .iter()
-        .filter(|n| n.kind.output().is_none())
+        // The command sink has an output too (a serial arm's acks, for a view).
+        .filter(|n| n.kind.output().is_none() || n.kind.ends_run())
         .collect();
     let latency = sinks.iter().find_map(|n| match &n.config {
         StageConfig::Commands(c) => Some((n, c.latency)),
