@@ -259,14 +259,62 @@ pub struct CommandMsg {
 macro_rules! with_message_types {
     ($m:ident) => {
         $m! {
-            Detection: DetectionMsg,
-            PathPoint: PathPointMsg,
-            ArmPoint: ArmPointMsg,
-            Command: CommandMsg
+            Detection: $crate::msg::DetectionMsg,
+            PathPoint: $crate::msg::PathPointMsg,
+            ArmPoint: $crate::msg::ArmPointMsg,
+            Command: $crate::msg::CommandMsg,
+            RecordStatus: $crate::msg::RecordStatusMsg,
+            Ack: $crate::msg::AckMsg
         }
     };
 }
 pub(crate) use with_message_types;
+
+/// What a serial arm acknowledged: the pulses its firmware outputs, as its
+/// newest STATUS answer says (the command sink's `acks` output, for a view).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+pub struct AckMsg {
+    /// The command after which the answer was read.
+    pub seq: u64,
+    pub capture_ns: u64,
+    pub frame: u64,
+    /// Pulse width per joint the device outputs, µs (0: joint not active yet).
+    pub pulse_us: [u16; 2],
+    /// Targets acknowledged and refused so far.
+    pub acked: u64,
+    pub refused: u64,
+}
+
+/// What a `record` sink is doing, one per frame it takes (for a view's
+/// countdown and recording indicator).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+pub struct RecordStatusMsg {
+    pub seq: u64,
+    pub capture_ns: u64,
+    pub frame: u64,
+    /// Frames written so far (repeats included).
+    pub written: u64,
+    /// Of those, written again for frames the source lost.
+    pub repeated: u64,
+    /// Frames the recording will have at most.
+    pub limit: u64,
+    /// Countdown left, ms (0 once recording).
+    pub countdown_ms: u64,
+    /// The rate the video is written at.
+    pub fps: f64,
+    /// One of the `STATE_*` constants.
+    pub state: u8,
+}
+
+impl RecordStatusMsg {
+    /// Counting down: frames are shown, not written.
+    pub const STATE_COUNTDOWN: u8 = 0;
+    pub const STATE_RECORDING: u8 = 1;
+    /// The limit is reached (or the source ended): the file is being finished.
+    pub const STATE_DONE: u8 = 2;
+}
 
 /// The kinds of data a pipeline connection can carry. The pipeline validator
 /// checks that both ends of a connection name the same one.
@@ -277,18 +325,30 @@ pub enum MessageType {
     PathPoint,
     ArmPoint,
     Command,
+    RecordStatus,
+    Ack,
 }
 
 /// The names of [`MessageType`]s, as written in pipeline files.
-pub const MESSAGE_TYPES: &[&str] = &["frame", "detection", "path_point", "arm_point", "command"];
+pub const MESSAGE_TYPES: &[&str] = &[
+    "frame",
+    "detection",
+    "path_point",
+    "arm_point",
+    "command",
+    "record_status",
+    "ack",
+];
 
 impl MessageType {
-    pub const ALL: [MessageType; 5] = [
+    pub const ALL: [MessageType; 7] = [
         MessageType::Frame,
         MessageType::Detection,
         MessageType::PathPoint,
         MessageType::ArmPoint,
         MessageType::Command,
+        MessageType::RecordStatus,
+        MessageType::Ack,
     ];
 
     /// The name used in pipeline files (an element of [`MESSAGE_TYPES`]).
@@ -299,6 +359,8 @@ impl MessageType {
             MessageType::PathPoint => "path_point",
             MessageType::ArmPoint => "arm_point",
             MessageType::Command => "command",
+            MessageType::RecordStatus => "record_status",
+            MessageType::Ack => "ack",
         }
     }
 
@@ -316,7 +378,7 @@ impl fmt::Display for MessageType {
 
 /// A [`MessageType`] name that is not one of [`MESSAGE_TYPES`].
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown message type {name:?} (known: frame, detection, path_point, arm_point, command)")]
+#[error("unknown message type {name:?} (known: frame, detection, path_point, arm_point, command, record_status, ack)")]
 pub struct UnknownMessageType {
     pub name: String,
 }
@@ -367,6 +429,8 @@ impl_message! {
     PathPointMsg => MessageType::PathPoint,
     ArmPointMsg => MessageType::ArmPoint,
     CommandMsg => MessageType::Command,
+    RecordStatusMsg => MessageType::RecordStatus,
+    AckMsg => MessageType::Ack,
 }
 
 // The wire layout is part of the contract between processes: a change here
@@ -379,6 +443,8 @@ const _: () = {
     assert!(size_of::<PathPointMsg>() == 408);
     assert!(size_of::<ArmPointMsg>() == 384);
     assert!(size_of::<CommandMsg>() == 392);
+    assert!(size_of::<RecordStatusMsg>() == 72);
+    assert!(size_of::<AckMsg>() == 48);
 };
 
 #[cfg(test)]

@@ -428,7 +428,12 @@ impl Pipeline {
                     node_err(VIEW_NODE, "the pipeline has no frame source to view".into())
                 })?;
             let inputs = std::iter::once(Some(frames))
-                .chain([last(MessageType::Detection), last(MessageType::Command)])
+                .chain([
+                    last(MessageType::Detection),
+                    last(MessageType::Command),
+                    last(MessageType::RecordStatus),
+                    last(MessageType::Ack),
+                ])
                 .flatten()
                 .map(|from| (from, Queue::Latest))
                 .collect();
@@ -858,7 +863,8 @@ queue = "latest"
             [
                 "source.frames Latest",
                 "outliers.detections Latest",
-                "ik.commands Latest"
+                "ik.commands Latest",
+                "sink.acks Latest"
             ]
         );
         match &view.config {

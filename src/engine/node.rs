@@ -21,9 +21,7 @@ use crate::engine::transport::{
     self, Context, FramePublisher, FrameSample, FrameSubscriber, PortOptions, Publisher,
     Subscriber, Transport, TransportError,
 };
-use crate::msg::{
-    ArmPointMsg, CommandMsg, DetectionMsg, FrameHeader, Message, MessageType, PathPointMsg,
-};
+use crate::msg::{FrameHeader, Message, MessageType};
 
 /// `seq` of the message that ends a stream.
 pub const END_SEQ: u64 = u64::MAX;
@@ -34,6 +32,9 @@ pub(crate) const POLL: Duration = Duration::from_millis(50);
 /// How long a sink with several inputs waits before looking after the
 /// others (a view's frame left without its command) and at the stop flag.
 const SINK_POLL: Duration = Duration::from_millis(20);
+
+/// How long a stage that ended the run goes on taking what is still coming.
+const DRAIN: Duration = Duration::from_secs(1);
 
 /// The result of running one node.
 pub struct NodeOutcome {
@@ -322,6 +323,8 @@ pub fn run_node(
         status: opts.status.as_deref(),
         progress: opts.progress.as_ref(),
         stop: &stop,
+        stop_flag: &opts.stop,
+        ended: std::cell::Cell::new(false),
     };
     // Built first: a sink that cannot start (a view's port in use, an
     // unwritable output) fails before any frame flows.
@@ -343,7 +346,7 @@ pub fn run_node(
     };
     let sink = match built {
         Built::Source(src) => run_source(env, src, &mut report).map(|()| None)?,
-        Built::Stage(stage) => run_stage(env, stage, &mut report).map(|()| None)?,
+        Built::Stage(stage) => run_stage(env, stage, &mut report)?,
         Built::Sink(sink) => run_sink(env, sink, &mut report)?,
     };
     Ok(NodeOutcome { report, sink })
@@ -417,7 +420,7 @@ fn run_stage(
     env: Env,
     mut stage: Box<dyn AnyStage>,
     report: &mut NodeReport,
-) -> Result<(), RunError> {
+) -> Result<Option<Box<dyn Outcome>>, RunError> {
     let Env {
         p,
         node,
@@ -439,7 +442,23 @@ fn run_stage(
     let mut inlet = Inlet::open(io, p, &opts.run_id, input).map_err(tr)?;
     let mut out = Outlets::open(io, p, &opts.run_id, &node.id, stage.output())?;
     signal_ready();
+    let mut complete = false;
     loop {
+        if ctx.ended_run() {
+            // The stage ended the run: what is still on its way is taken,
+            // not processed, for a moment (a source in this process stops
+            // at once; one in another process once this node has ended).
+            let until = Instant::now() + DRAIN;
+            while Instant::now() < until {
+                match inlet.recv(Some(POLL)).map_err(tr)? {
+                    Some(m) if m.is_end() => break,
+                    _ => {}
+                }
+            }
+            out.send_end().map_err(tr)?;
+            complete = true;
+            break;
+        }
         let Some(m) = inlet.recv(Some(POLL)).map_err(tr)? else {
             if opts.stopped() {
                 break;
@@ -448,6 +467,7 @@ fn run_stage(
         };
         if m.is_end() {
             out.send_end().map_err(tr)?;
+            complete = true;
             break;
         }
         report.received += 1;
@@ -470,7 +490,12 @@ fn run_stage(
         report.served(opts.warmup, seq, us);
     }
     report.dropped = inlet.dropped();
-    Ok(())
+    if let Some(n) = stage.sent() {
+        report.sent = n;
+    }
+    stage
+        .finish(complete && !(opts.stopped() && !ctx.ended_run()), ctx)
+        .map_err(|e| stage_err(&node.id, e))
 }
 
 /// A sink's loop: it waits on the input [`Sink::wake_on`] names and takes
@@ -500,7 +525,7 @@ fn run_sink(
         .collect::<Result<Vec<_>, _>>()
         .map_err(tr)?;
     let types: Vec<MessageType> = node.inputs.iter().map(|i| i.ty).collect();
-    let wake = sink.wake_on(&types).min(inlets.len().saturating_sub(1));
+    let wake = sink.connect(&types).min(inlets.len().saturating_sub(1));
     let poll = if inlets.len() > 1 { SINK_POLL } else { POLL };
     signal_ready();
     let mut ended = vec![false; inlets.len()];

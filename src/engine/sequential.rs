@@ -96,13 +96,18 @@ pub fn run_sequential(
             status: opts.status.as_deref(),
             progress: opts.progress.as_ref(),
             stop: &stop,
+            stop_flag: &opts.stop,
+            ended: std::cell::Cell::new(false),
         })
         .collect();
     let mut pixels = vec![0u8; src.frame_len()];
     let limit = src.limit();
     let started = Instant::now();
     let mut seq = 0u64;
-    while !opts.stopped() && limit.is_none_or(|l| started.elapsed() < l) {
+    while !opts.stopped()
+        && limit.is_none_or(|l| started.elapsed() < l)
+        && !ctxs.iter().any(RunCtx::ended_run)
+    {
         let Some(made) = src
             .next(seq, &mut pixels)
             .map_err(|e| stage_err(&nodes[0].id, e))?
@@ -158,12 +163,22 @@ pub fn run_sequential(
     }
     let complete = !opts.stopped();
     let last = nodes.len() - 1;
-    let outcome = match sink {
-        Some(s) => s
+    let mut outcome = None;
+    for (i, stage) in stages.iter_mut().enumerate() {
+        if let Some(n) = stage.sent() {
+            reports[i + 1].sent = n;
+        }
+        let o = stage
+            .finish(complete, &ctxs[i + 1])
+            .map_err(|e| stage_err(&nodes[i + 1].id, e))?;
+        outcome = outcome.or(o);
+    }
+    if let Some(s) = sink {
+        let o = s
             .finish(complete, &ctxs[last])
-            .map_err(|e| stage_err(&nodes[last].id, e))?,
-        None => None,
-    };
+            .map_err(|e| stage_err(&nodes[last].id, e))?;
+        outcome = outcome.or(o);
+    }
     Ok((reports, outcome))
 }
 

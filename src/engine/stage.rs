@@ -21,9 +21,7 @@ use std::time::Duration;
 use crate::engine::runtime::{LiveStatus, ProgressFn};
 use crate::engine::supervisor::NodeSummary;
 use crate::engine::transport::FrameSample;
-use crate::msg::{
-    ArmPointMsg, CommandMsg, DetectionMsg, FrameHeader, Message, MessageType, PathPointMsg,
-};
+use crate::msg::{FrameHeader, Message, MessageType};
 
 /// A stage's error, reported by the engine with the node's id.
 pub type StageError = Box<dyn std::error::Error + Send + Sync>;
@@ -45,12 +43,29 @@ pub struct RunCtx<'a> {
     /// Told how a batch sink gets on.
     pub progress: Option<&'a ProgressFn>,
     pub(crate) stop: &'a (dyn Fn() -> bool + Sync),
+    /// Asks the whole run to stop ([`RunCtx::end_run`]).
+    pub(crate) stop_flag: &'a std::sync::atomic::AtomicBool,
+    pub(crate) ended: std::cell::Cell<bool>,
 }
 
 impl RunCtx<'_> {
     /// Whether the run was asked to stop (Ctrl-C, another node failed).
     pub fn stopped(&self) -> bool {
         (self.stop)()
+    }
+
+    /// Ends the run from this stage (a recording that has its frames): the
+    /// rest of the pipeline stops, and this node takes what is still on
+    /// its way for a moment without processing it, then ends.
+    pub fn end_run(&self) {
+        self.ended.set(true);
+        self.stop_flag
+            .store(true, std::sync::atomic::Ordering::Release);
+    }
+
+    /// Whether this stage ended the run.
+    pub fn ended_run(&self) -> bool {
+        self.ended.get()
     }
 }
 
@@ -210,6 +225,21 @@ pub trait Stage {
         input: <Self::In as Inbound>::Ref<'_>,
         ctx: &RunCtx,
     ) -> Result<Option<Self::Out>, StageError>;
+    /// How many messages it handled, if that is what its report should say
+    /// it sent (a command node: commands handed to the arm, whatever it
+    /// puts out); `None`: the messages it put out.
+    fn sent(&self) -> Option<u64> {
+        None
+    }
+    /// The stream ended (`complete`) or the run was stopped: what the run
+    /// produced, if this stage is where its result comes from.
+    fn finish(
+        &mut self,
+        _complete: bool,
+        _ctx: &RunCtx,
+    ) -> Result<Option<Box<dyn Outcome>>, StageError> {
+        Ok(None)
+    }
 }
 
 /// What a sink leaves at the end of a run, for its caller (who knows the
@@ -234,9 +264,10 @@ impl dyn Outcome {
 pub trait Sink {
     /// One message from one of its ports.
     fn take(&mut self, m: Received<'_>, ctx: &RunCtx) -> Result<(), StageError>;
-    /// Which connected input (an index into `connected`) the engine waits
-    /// on; the others are taken as they come when it wakes. Default: the last.
-    fn wake_on(&self, connected: &[MessageType]) -> usize {
+    /// Told the types of its connected inputs before the first message;
+    /// says which one (an index into `connected`) the engine waits on — the
+    /// others are taken as they come when it wakes. Default: the last.
+    fn connect(&mut self, connected: &[MessageType]) -> usize {
         connected.len().saturating_sub(1)
     }
     /// Called after every wake-up, with each connected input's type and
@@ -262,6 +293,14 @@ pub trait AnyStage {
     fn output(&self) -> MessageType;
     /// Processes `m` (of [`AnyStage::input`]'s type).
     fn step(&mut self, m: Received<'_>, ctx: &RunCtx) -> Result<Option<Made>, StageError>;
+    /// See [`Stage::sent`].
+    fn sent(&self) -> Option<u64>;
+    /// See [`Stage::finish`].
+    fn finish(
+        &mut self,
+        complete: bool,
+        ctx: &RunCtx,
+    ) -> Result<Option<Box<dyn Outcome>>, StageError>;
 }
 
 struct Typed<S>(S);
@@ -279,6 +318,16 @@ impl<S: Stage> AnyStage for Typed<S> {
             return Err(format!("a {ty} message on a {} input", <S::In as Inbound>::TYPE).into());
         };
         Ok(self.0.process(item, ctx)?.map(Outbound::made))
+    }
+    fn sent(&self) -> Option<u64> {
+        self.0.sent()
+    }
+    fn finish(
+        &mut self,
+        complete: bool,
+        ctx: &RunCtx,
+    ) -> Result<Option<Box<dyn Outcome>>, StageError> {
+        self.0.finish(complete, ctx)
     }
 }
 

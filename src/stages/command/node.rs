@@ -7,9 +7,9 @@ use std::path::{Path, PathBuf};
 use hdrhistogram::Histogram;
 
 use crate::engine::clock::monotonic_ns;
-use crate::engine::stage::{Outcome, Received, RunCtx, Sink, StageError};
+use crate::engine::stage::{Outcome, RunCtx, Stage, StageError};
 use crate::engine::supervisor::{spectrum, NodeSummary, Quantiles};
-use crate::msg::{CommandMsg, DetectionMsg};
+use crate::msg::{AckMsg, CommandMsg, DetectionMsg};
 use crate::output::trajectory::{self, Row};
 use crate::stages::registry::CommandsConfig;
 use crate::stages::{load_arm, SinkError};
@@ -103,6 +103,8 @@ pub struct CommandSink {
     writer: Option<RowWriter>,
     /// The latest command's lag (its frame − the point's frame).
     lag: u32,
+    /// The arm's last answer put out (pulses, acked, refused).
+    last_ack: Option<([u16; 2], u64, u64)>,
 }
 
 /// Which run a row belongs to, written in its last two columns.
@@ -304,6 +306,7 @@ impl CommandSink {
             serial: None,
             writer,
             lag: 0,
+            last_ack: None,
         })
     }
 
@@ -311,6 +314,12 @@ impl CommandSink {
     pub fn with_serial(mut self, link: crate::stages::command::serial::LiveLink) -> Self {
         self.serial = Some(link);
         self
+    }
+
+    /// What the serial arm acknowledged so far (`None`: a dry run, or no
+    /// answer yet): the pulses it outputs, targets acknowledged and refused.
+    pub fn acknowledged(&self) -> Option<([u16; 2], u64, u64)> {
+        self.serial.as_ref().and_then(|l| l.acknowledged())
     }
 
     pub fn push(&mut self, c: &CommandMsg) -> Result<(), SinkError> {
@@ -332,7 +341,7 @@ impl CommandSink {
     /// Writes out what is still buffered and checks what the arm did; the
     /// output directory, if any. The trajectory is written out first, so an
     /// arm that refused commands does not cost the record.
-    pub fn finish(mut self) -> Result<Option<PathBuf>, SinkError> {
+    pub fn finish(&mut self) -> Result<Option<PathBuf>, SinkError> {
         let out = match self.writer.as_mut() {
             Some(w) => w.finish().map(Some),
             None => Ok(None),
@@ -371,11 +380,13 @@ impl Outcome for LiveOutcome {
     }
 }
 
-impl Sink for CommandSink {
-    fn take(&mut self, m: Received<'_>, ctx: &RunCtx) -> Result<(), StageError> {
-        let Received::Command(c) = m else {
-            return Err(format!("commands takes commands, not {}", m.ty()).into());
-        };
+/// The command node puts out what the serial arm acknowledged (for a
+/// view), one message whenever that changes; a dry run puts out nothing.
+impl Stage for CommandSink {
+    type In = CommandMsg;
+    type Out = AckMsg;
+
+    fn process(&mut self, c: &CommandMsg, ctx: &RunCtx) -> Result<Option<AckMsg>, StageError> {
         self.lag = (c.frame - c.track.point_frame) as u32;
         if let Some(st) = ctx.status {
             use std::sync::atomic::Ordering::Relaxed;
@@ -386,21 +397,37 @@ impl Sink for CommandSink {
             let age = monotonic_ns().saturating_sub(c.capture_ns);
             st.latency_us.store(age / 1000, Relaxed);
         }
-        Ok(self.push(c)?)
+        self.push(c)?;
+        let Some(a) = self.acknowledged().filter(|a| Some(*a) != self.last_ack) else {
+            return Ok(None);
+        };
+        self.last_ack = Some(a);
+        Ok(Some(AckMsg {
+            seq: c.seq,
+            capture_ns: c.capture_ns,
+            frame: c.frame,
+            pulse_us: a.0,
+            acked: a.1,
+            refused: a.2,
+        }))
+    }
+
+    /// Its report counts the commands handed on, not the acknowledgements.
+    fn sent(&self) -> Option<u64> {
+        Some(self.stats.commands)
     }
 
     fn finish(
-        self: Box<Self>,
+        &mut self,
         _complete: bool,
         _ctx: &RunCtx,
     ) -> Result<Option<Box<dyn Outcome>>, StageError> {
         let mut stats = self.stats.clone();
         stats.finish();
-        let lag_frames = self.lag;
-        let trajectory = CommandSink::finish(*self)?;
+        let trajectory = CommandSink::finish(self)?;
         Ok(Some(Box::new(LiveOutcome {
             stats,
-            lag_frames,
+            lag_frames: self.lag,
             trajectory,
         })))
     }

@@ -6,3 +6,4 @@ pub mod file;
 pub mod node;
 pub mod paced;
 pub mod record;
+pub mod record_node;

@@ -12,12 +12,16 @@ impl Sink for ViewNode {
             Received::Frame(f) => self.frame(f.header(), f.pixels())?,
             Received::Detection(d) => self.detection(d),
             Received::Command(c) => self.command(c)?,
+            Received::RecordStatus(r) => self.record_status(r),
+            Received::Ack(a) => self.ack(a),
             other => return Err(format!("the view does not take {}", other.ty()).into()),
         }
         Ok(())
     }
 
-    fn wake_on(&self, connected: &[MessageType]) -> usize {
+    fn connect(&mut self, connected: &[MessageType]) -> usize {
+        // Without commands (a recording) each frame is shown as it comes.
+        self.set_paired(connected.contains(&MessageType::Command));
         connected
             .iter()
             .position(|t| *t == MessageType::Command)
