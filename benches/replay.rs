@@ -6,7 +6,7 @@
 use std::time::Instant;
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use mimic::engine::builtin::{replay, ReplayJob};
+use mimic::app::replay::{replay, ReplayJob};
 use mimic::synth::{write_demo, Motion, SynthConfig};
 
 fn replay_720p(c: &mut Criterion) {

@@ -1,5 +1,6 @@
 //! Reading the small text files a user hands mimic (arm and pipeline files,
-//! trajectories, references) with a size limit.
+//! trajectories, references) with a size limit, and writing one whole
+//! ([`write_atomic`]).
 //!
 //! ```text
 //! let text = files::read_text(path, files::SMALL)?;
@@ -112,6 +113,16 @@ pub fn read_bytes(path: &Path, limit: u64) -> Result<Vec<u8>, FileError> {
         });
     }
     Ok(buf)
+}
+
+/// Writes `bytes` to `path` via a temporary sibling and a rename, so a
+/// reader sees the old file or the new one, never half of it.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let tmp = path.with_extension(format!("tmp-{}", std::process::id()));
+    std::fs::write(&tmp, bytes)?;
+    std::fs::rename(&tmp, path).inspect_err(|_| {
+        let _ = std::fs::remove_file(&tmp);
+    })
 }
 
 #[cfg(test)]

@@ -18,6 +18,7 @@
 //! [`plan`] is the batch replay's stages 3–7 as a pure function; [`output`]
 //! writes its results (staged directory, trajectory, figures, overlay).
 
+pub mod app;
 pub mod arm;
 pub mod engine;
 pub mod eval;

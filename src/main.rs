@@ -8,8 +8,8 @@ use std::process::ExitCode;
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
+use mimic::app::replay::{self, ReplayJob};
 use mimic::arm::Arm;
-use mimic::engine::builtin::{self, ReplayJob};
 use mimic::plan::{self, PlanConfig, Summary};
 use mimic::stages::outlier::Statistic;
 use mimic::stages::smooth::spline::Lambda;
@@ -403,7 +403,7 @@ fn run_replay(
         .map(|s| s.info().frame_count)
         .unwrap_or(0);
     let (progress, bar) = cli::term::replay_progress(expected);
-    let summary = builtin::replay(&job, Some(progress));
+    let summary = replay::replay(&job, Some(progress));
     bar.finish_and_clear();
     summary.map_err(|e| cli::errors::replay(e, video, out))
 }

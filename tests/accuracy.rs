@@ -11,7 +11,7 @@
 mod common;
 
 use common::Scratch;
-use mimic::engine::builtin::{replay, ReplayJob};
+use mimic::app::replay::{replay, ReplayJob};
 use mimic::stages::detect::Detector;
 use mimic::synth::{write_demo, Motion, SynthConfig};
 

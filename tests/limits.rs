@@ -11,8 +11,8 @@ mod common;
 use std::path::{Path, PathBuf};
 
 use common::Scratch;
+use mimic::app::replay::{replay, ReplayJob};
 use mimic::arm::{Arm, JointMotion};
-use mimic::engine::builtin::{replay, ReplayJob};
 use mimic::stages::detect::Detector;
 
 /// Every test here keeps both cores busy: one at a time.

@@ -11,7 +11,7 @@ mod common;
 use std::path::{Path, PathBuf};
 
 use common::Scratch;
-use mimic::engine::builtin::{replay, ReplayJob};
+use mimic::app::replay::{replay, ReplayJob};
 use mimic::eval::{evaluate, At, Points, Reference, Report, Track};
 use mimic::stages::detect::Detector;
 

@@ -7,8 +7,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
 
+use mimic::app::bench::{BenchReport, Machine, RunResult};
 use mimic::engine::affinity::CoreList;
-use mimic::engine::bench::{BenchReport, Machine, RunResult};
 use mimic::engine::builtin::toml_str;
 use mimic::engine::{Mode, Pipeline, TransportKind};
 use mimic::stages::detect::Detector;
@@ -453,7 +453,7 @@ pub fn cmd_bench(mut a: BenchArgs) -> Result<()> {
         }
     );
     let stalls = if a.probe > 0.0 {
-        let st = mimic::engine::bench::stall_probe(&cores.0, a.probe);
+        let st = mimic::app::bench::stall_probe(&cores.0, a.probe);
         for s in &st {
             println!(
                 "machine pauses{}: {} over 1 ms, {} over 5 ms, {} over 10 ms in {} s of spinning; worst {:.1} ms",

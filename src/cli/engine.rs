@@ -391,7 +391,7 @@ pub fn cmd_mirror(a: MirrorArgs) -> Result<()> {
         sets.push("source.stage=file".to_string());
         sets.push(format!(
             "source.path={}",
-            mimic::engine::builtin::path_text(src, "video")?
+            mimic::app::replay::path_text(src, "video")?
         ));
         sets.push("source.realtime=true".to_string());
         // The first `--seconds` of the file (it plays in real time).
@@ -420,7 +420,7 @@ fn mirror_with(spec: &str, mut sets: Vec<String>, a: &MirrorArgs) -> Result<()> 
     if let Some(out) = &a.out {
         sets.push(format!(
             "serial.out={}",
-            mimic::engine::builtin::path_text(out, "output directory")?
+            mimic::app::replay::path_text(out, "output directory")?
         ));
         if a.force {
             sets.push("serial.force=true".into());
@@ -554,7 +554,7 @@ pub fn arm_set(arm: Option<&std::path::Path>) -> Result<Option<String>> {
     let (node, key) = mimic::engine::config::ARM_OVERRIDE;
     Ok(Some(format!(
         "{node}.{key}={}",
-        mimic::engine::builtin::path_text(f, "arm file")?
+        mimic::app::replay::path_text(f, "arm file")?
     )))
 }
 
@@ -604,7 +604,7 @@ pub struct RecordArgs {
 /// recorder's status. The countdown runs on the live frames: they are
 /// shown, not written.
 fn record_with_view(a: &RecordArgs, view: &str) -> Result<()> {
-    use mimic::engine::builtin::path_text;
+    use mimic::app::replay::path_text;
     let mut sets = Vec::new();
     match &a.source {
         Some(src) => {

@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use mimic::engine::builtin::JobError;
+use mimic::app::replay::JobError;
 use mimic::engine::runtime::RunError;
 use mimic::plan::ReplayError;
 use mimic::stages::SinkError;

@@ -7,7 +7,6 @@
 //! memory, or crossbeam channels).
 
 pub mod affinity;
-pub mod bench;
 pub mod builtin;
 pub mod clock;
 pub mod config;

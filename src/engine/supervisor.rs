@@ -128,7 +128,7 @@ impl NodeSummary {
 
     pub fn write(&self, path: &Path) -> std::io::Result<()> {
         let text = toml::to_string(self).map_err(std::io::Error::other)?;
-        crate::output::staged::write_atomic(path, text.as_bytes())
+        crate::files::write_atomic(path, text.as_bytes())
     }
 
     pub fn read(path: &Path) -> Option<Self> {

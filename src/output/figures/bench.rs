@@ -12,7 +12,7 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 
 use super::{c, csv_bytes, e, extent, legend, mesh, text, DrawResult, Figure, Key};
-use crate::engine::bench::{BenchReport, RunResult};
+use crate::app::bench::{BenchReport, RunResult};
 use crate::output::style::{self, Rgb};
 
 /// The live target for end-to-end p99 (README, *Latency*), ms.

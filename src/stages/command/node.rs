@@ -223,7 +223,7 @@ impl RowWriter {
                     detector: DetectionMsg::detector_name(detector).to_string(),
                     joints: None,
                 };
-                crate::output::staged::write_atomic(
+                crate::files::write_atomic(
                     &out.join(crate::eval::RunInfo::FILE),
                     info.to_json().as_bytes(),
                 )

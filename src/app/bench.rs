@@ -449,7 +449,7 @@ impl BenchReport {
         };
         let mut text = serde_json::to_string_pretty(self).map_err(|e| werr(e.to_string()))?;
         text.push('\n');
-        crate::output::staged::write_atomic(path, text.as_bytes()).map_err(|e| werr(e.to_string()))
+        crate::files::write_atomic(path, text.as_bytes()).map_err(|e| werr(e.to_string()))
     }
 
     /// The figure (`crate::output::figures::bench`): latency by percentile, each
