@@ -364,7 +364,7 @@ fn a_killed_sink_is_restarted_and_continues_the_record() {
 #[test]
 fn the_single_thread_floor_computes_what_the_engine_computes() {
     use mimic::engine::runtime::{run_threads, RunOptions};
-    use mimic::engine::{sequential::run_sequential, Override, Pipeline};
+    use mimic::engine::{sequential::run_sequential, Override};
     let s = Scratch::new("floor");
     let clip = demo(&s, Motion::Wave, 2.0);
     let load = |out: &str| {
@@ -375,7 +375,7 @@ fn the_single_thread_floor_computes_what_the_engine_computes() {
         .iter()
         .map(|o| o.parse().unwrap())
         .collect();
-        Pipeline::load(Path::new(&lossless()), &sets).unwrap()
+        mimic::stages::registry::load_file(Path::new(&lossless()), &sets).unwrap()
     };
     let (floor_nodes, floor_sink) =
         run_sequential(&load("floor"), &RunOptions::new("floor-a")).unwrap();

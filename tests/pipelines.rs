@@ -10,16 +10,22 @@ fn shipped(name: &str) -> Pipeline {
     let p = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("pipelines")
         .join(name);
-    Pipeline::load(&p, &[]).unwrap_or_else(|e| panic!("{e}"))
+    mimic::stages::registry::load_file(&p, &[]).unwrap_or_else(|e| panic!("{e}"))
 }
 
 #[test]
 fn shipped_pipelines_validate() {
     let m = shipped("mirror.toml");
-    assert_eq!(m.nodes.first().map(|n| n.kind), Some(StageKind::Camera));
+    assert_eq!(
+        m.nodes.first().map(|n| n.kind),
+        Some(StageKind::Camera.kind())
+    );
     assert_eq!(m.nodes.last().map(|n| n.id.as_str()), Some("serial"));
     let r = shipped("replay.toml");
-    assert_eq!(r.nodes.last().map(|n| n.kind), Some(StageKind::BatchPlan));
+    assert_eq!(
+        r.nodes.last().map(|n| n.kind),
+        Some(StageKind::BatchPlan.kind())
+    );
     let b = shipped("bench.toml");
     assert_eq!(b.mode, Mode::Processes);
 }
@@ -31,14 +37,14 @@ fn the_documented_overrides_exist() {
         .iter()
         .map(|s| s.parse().unwrap())
         .collect();
-    Pipeline::load(&p.join("replay.toml"), &sets).unwrap();
+    mimic::stages::registry::load_file(&p.join("replay.toml"), &sets).unwrap();
     let serial: Override = "serial.port=/dev/ttyACM0".parse().unwrap();
-    Pipeline::load(&p.join("mirror.toml"), &[serial]).unwrap();
+    mimic::stages::registry::load_file(&p.join("mirror.toml"), &[serial]).unwrap();
 }
 
 #[test]
 fn a_missing_file_is_named() {
-    let e = Pipeline::load(Path::new("pipelines/nope.toml"), &[])
+    let e = mimic::stages::registry::load_file(Path::new("pipelines/nope.toml"), &[])
         .unwrap_err()
         .to_string();
     assert!(e.starts_with("pipelines/nope.toml: "), "{e}");

@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use crate::engine::builtin::{load, toml_str, LoadError};
+use crate::engine::builtin::{toml_str, LoadError};
 use crate::engine::config::{ConfigError, Override};
 use crate::engine::runtime::{run_threads, ProgressFn, RunError, RunOptions};
 use crate::plan::Summary;
@@ -135,7 +135,7 @@ pub fn replay(job: &ReplayJob, progress: Option<ProgressFn>) -> Result<Summary, 
         .iter()
         .map(|s| s.parse())
         .collect::<Result<_, ConfigError>>()?;
-    let p = load("builtin:replay", &sets)?;
+    let p = crate::stages::registry::load("builtin:replay", &sets)?;
     static RUNS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
     let run = RUNS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     let mut opts = RunOptions::new(&format!("mimicreplay{}x{run}", std::process::id()));

@@ -119,8 +119,8 @@ fn ends(p: &Pipeline) -> Result<(String, String)> {
         // The command sink has an output too (a serial arm's acks, for a view).
         .filter(|n| n.kind.output().is_none() || n.kind.ends_run())
         .collect();
-    let latency = sinks.iter().find_map(|n| match &n.config {
-        StageConfig::Commands(c) => Some((n, c.latency)),
+    let latency = sinks.iter().find_map(|n| match n.config.get() {
+        Some(StageConfig::Commands(c)) => Some((n, c.latency)),
         _ => None,
     });
     match latency {
@@ -168,7 +168,7 @@ impl Feed {
     fn label(&self, p: &Pipeline, source: &str) -> String {
         match self {
             Feed::Synthetic { width, height } => {
-                let motion = match p.node(source).map(|n| &n.config) {
+                let motion = match p.node(source).and_then(|n| n.config.get()) {
                     Some(StageConfig::Synthetic(s)) => s.motion.clone(),
                     _ => "wave".into(),
                 };
@@ -250,7 +250,7 @@ fn feed(a: &BenchArgs, p: &Pipeline, source: &str, seconds: f64) -> Result<Feed>
     let size = a.size.as_deref().map(parse_size).transpose()?;
     if a.source == "synthetic" {
         let (width, height) = size.unwrap_or((640, 480));
-        let (motion, seed) = match p.node(source).map(|n| &n.config) {
+        let (motion, seed) = match p.node(source).and_then(|n| n.config.get()) {
             Some(StageConfig::Synthetic(s)) => (s.motion.clone(), s.seed),
             _ => ("wave".into(), 1),
         };

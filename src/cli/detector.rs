@@ -9,7 +9,7 @@ use mimic::engine::Pipeline;
 use mimic::stages::detect::landmarks::models::{self, Install};
 use mimic::stages::detect::landmarks::Variant;
 use mimic::stages::detect::Detector;
-use mimic::stages::{StageConfig, StageKind};
+use mimic::stages::StageConfig;
 
 #[derive(Args, Clone, Debug, Default)]
 pub struct DetectorArgs {
@@ -60,8 +60,8 @@ impl DetectorArgs {
     /// was given.
     pub fn sets(&self, p: &Pipeline) -> Result<Vec<String>> {
         let mut out = Vec::new();
-        for n in p.nodes.iter().filter(|n| n.kind == StageKind::Detect) {
-            let StageConfig::Detect(c) = &n.config else {
+        for n in &p.nodes {
+            let Some(StageConfig::Detect(c)) = n.config.get() else {
                 continue;
             };
             let d = match (self.detector, c.detector) {

@@ -19,7 +19,7 @@ use mimic::stages::source::paced::SourceSpec;
 
 /// Loads `builtin:NAME` or a pipeline file.
 pub fn load_pipeline(spec: &str, sets: &[Override]) -> Result<Pipeline> {
-    Ok(mimic::engine::builtin::load(spec, sets)?)
+    Ok(mimic::stages::registry::load(spec, sets)?)
 }
 
 fn parse_sets(sets: &[String]) -> Result<Vec<Override>> {
@@ -541,7 +541,7 @@ pub fn view_set(view: Option<&str>) -> Result<Option<String>> {
     eprintln!("mimic: live view on http://{parsed}/");
     Ok(Some(format!(
         "{}.addr={}",
-        mimic::engine::config::VIEW_NODE,
+        mimic::stages::registry::VIEW_NODE,
         toml_str(addr)
     )))
 }

@@ -4,6 +4,7 @@
 
 use std::path::Path;
 
+use crate::engine::catalog::Catalog;
 use crate::engine::config::{ConfigError, Override, Pipeline};
 
 /// `(name, text)` of every built-in pipeline.
@@ -24,19 +25,24 @@ pub enum LoadError {
 }
 
 /// Loads `builtin:NAME` or a pipeline file, applying `sets`.
-pub fn load(spec: &str, sets: &[Override]) -> Result<Pipeline, LoadError> {
+pub fn load(
+    catalog: &'static dyn Catalog,
+    spec: &str,
+    sets: &[Override],
+) -> Result<Pipeline, LoadError> {
     if let Some(name) = spec.strip_prefix("builtin:") {
         let (_, text) = BUILTIN
             .iter()
             .find(|(n, _)| *n == name)
             .ok_or_else(|| LoadError::NoBuiltin(name.to_string()))?;
         return Ok(Pipeline::parse(
+            catalog,
             text,
             Path::new(&format!("pipelines/{name}.toml")),
             sets,
         )?);
     }
-    Ok(Pipeline::load(Path::new(spec), sets)?)
+    Ok(Pipeline::load(catalog, Path::new(spec), sets)?)
 }
 
 /// A TOML string literal (so paths with spaces or quotes survive `--set`).

@@ -28,16 +28,17 @@
 //! node.key=value` overrides one value of a node's configuration (the value
 //! is read as TOML, or as a string when it is not valid TOML); `--set
 //! node.stage=KIND` replaces a node's stage, e.g. the camera of a live
-//! pipeline by a file source with the same output; `--set view.KEY=VALUE`
-//! on a pipeline without a node `view` attaches one ([`VIEW_NODE`]).
+//! pipeline by a file source with the same output; `--set ID.KEY=VALUE`
+//! naming no node attaches one where the catalog has a kind for `ID`
+//! ([`Catalog::attachable`]: mimic's `view`).
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
+use crate::engine::catalog::{Catalog, Kind, NodeConfig};
 use crate::msg::MessageType;
-use crate::stages::registry::{StageConfig, StageKind};
 
 /// How nodes run.
 #[derive(Clone, Copy, Debug, Deserialize, PartialEq, Eq, Hash, clap::ValueEnum)]
@@ -149,8 +150,9 @@ pub struct Input {
 #[derive(Clone, Debug)]
 pub struct Node {
     pub id: String,
-    pub kind: StageKind,
-    pub config: StageConfig,
+    pub kind: Kind,
+    /// Its configuration, of its catalog's type (`node.config.get::<T>()`).
+    pub config: Box<dyn NodeConfig>,
     /// Its connections, one per input port used (none for a source).
     pub inputs: Vec<Input>,
     pub mode: Mode,
@@ -162,11 +164,6 @@ impl Node {
         self.inputs.iter().find(|i| i.ty == ty)
     }
 }
-
-/// The node id that `--set view.KEY=VALUE` (what `--view ADDR` passes)
-/// attaches to a pipeline without one: a `view` node reading the frame
-/// source, the last detections and the commands, each latest-only.
-pub const VIEW_NODE: &str = "view";
 
 /// One publisher of a node's output: the readers that share a queue policy
 /// share one service (zero-copy for frames); a second policy gets a service
@@ -184,6 +181,9 @@ pub struct Outlet {
 #[derive(Clone, Debug)]
 pub struct Pipeline {
     pub name: String,
+    /// What its stages are: the catalog it was read with, which also
+    /// builds its nodes.
+    pub catalog: &'static dyn Catalog,
     /// The pipeline's arm file (`[arm] file`), given to every stage that
     /// uses one; `None`: the built-in arm.
     pub arm: Option<String>,
@@ -261,7 +261,11 @@ impl std::str::FromStr for Override {
 
 impl Pipeline {
     /// Reads and validates a pipeline file, applying `overrides`.
-    pub fn load(path: &Path, overrides: &[Override]) -> Result<Self, ConfigError> {
+    pub fn load(
+        catalog: &'static dyn Catalog,
+        path: &Path,
+        overrides: &[Override],
+    ) -> Result<Self, ConfigError> {
         let text = crate::files::read_text(path, crate::files::SMALL).map_err(|e| match e {
             crate::files::FileError::Io { path, source } => ConfigError::Io {
                 path: path.display().to_string(),
@@ -269,11 +273,16 @@ impl Pipeline {
             },
             other => ConfigError::File(other),
         })?;
-        Self::parse(&text, path, overrides)
+        Self::parse(catalog, &text, path, overrides)
     }
 
     /// Validates pipeline text; `path` names it in errors.
-    pub fn parse(text: &str, path: &Path, overrides: &[Override]) -> Result<Self, ConfigError> {
+    pub fn parse(
+        catalog: &'static dyn Catalog,
+        text: &str,
+        path: &Path,
+        overrides: &[Override],
+    ) -> Result<Self, ConfigError> {
         let p = path.display().to_string();
         let spec: FileSpec = toml::from_str(text).map_err(|e| ConfigError::Parse {
             path: p.clone(),
@@ -325,18 +334,21 @@ impl Pipeline {
                 "\"arm\" is reserved for the pipeline's [arm] table; use another id".into(),
             ));
         }
-        // `--set view.…` on a pipeline without a node "view" attaches one.
-        let attach_view = overrides.iter().any(|o| o.node == VIEW_NODE)
-            && !spec.node.iter().any(|n| n.id == VIEW_NODE);
-        for o in overrides
-            .iter()
-            .filter(|o| o.node != ARM_OVERRIDE.0 && !(attach_view && o.node == VIEW_NODE))
-        {
-            if !spec.node.iter().any(|n| n.id == o.node) {
-                return Err(ConfigError::Set {
-                    assignment: o.text.clone(),
-                    reason: format!("{p} has no node {:?}", o.node),
-                });
+        // `--set ID.…` naming no node of the file attaches a node `ID`
+        // when the catalog has a kind for it (mimic: `--view` adds a view).
+        let mut attached: Vec<(&str, Kind)> = Vec::new();
+        for o in overrides.iter().filter(|o| o.node != ARM_OVERRIDE.0) {
+            if spec.node.iter().any(|n| n.id == o.node) || attached.iter().any(|a| a.0 == o.node) {
+                continue;
+            }
+            match catalog.attachable(&o.node) {
+                Some(kind) => attached.push((o.node.as_str(), kind)),
+                None => {
+                    return Err(ConfigError::Set {
+                        assignment: o.text.clone(),
+                        reason: format!("{p} has no node {:?}", o.node),
+                    })
+                }
             }
         }
 
@@ -370,7 +382,7 @@ impl Pipeline {
                 }
                 None => n.stage.clone(),
             };
-            let kind: StageKind = stage.parse().map_err(|e: String| node_err(&n.id, e))?;
+            let kind = catalog.kind(&stage).map_err(|e| node_err(&n.id, e))?;
             let mut table = if swapped.is_some() {
                 toml::Table::new()
             } else {
@@ -382,8 +394,8 @@ impl Pipeline {
             {
                 table.insert(o.key.clone(), o.value.clone());
             }
-            let config =
-                stage_config(kind, table, arm.as_deref()).map_err(|e| node_err(&n.id, e))?;
+            let config = stage_config(catalog, kind, table, arm.as_deref())
+                .map_err(|e| node_err(&n.id, e))?;
             if kind.is_source() && !n.inputs.is_empty() {
                 return Err(node_err(
                     &n.id,
@@ -397,53 +409,41 @@ impl Pipeline {
             }
             nodes.push((n.id, kind, config, inputs, n.mode.unwrap_or(spec.mode)));
         }
-        if attach_view {
+        for (id, kind) in attached {
             let mut table = toml::Table::new();
-            for o in overrides.iter().filter(|o| o.node == VIEW_NODE) {
+            for o in overrides.iter().filter(|o| o.node == id) {
                 if o.key == "stage" {
                     return Err(ConfigError::Set {
                         assignment: o.text.clone(),
-                        reason: format!("{p} has no node \"view\" to change the stage of; --set view.KEY=VALUE attaches a view node"),
+                        reason: format!("{p} has no node {id:?} to change the stage of; --set {id}.KEY=VALUE attaches a {} node", kind.name()),
                     });
                 }
                 table.insert(o.key.clone(), o.value.clone());
             }
-            let config = stage_config(StageKind::View, table, arm.as_deref())
-                .map_err(|e| node_err(VIEW_NODE, e))?;
-            // What the view reads: the frame source, the last detections
-            // (after the outlier filter: it knows what was rejected) and the
-            // commands, each on a latest-only connection of its own.
-            let last = |ty: MessageType| {
-                nodes
+            let config =
+                stage_config(catalog, kind, table, arm.as_deref()).map_err(|e| node_err(id, e))?;
+            // Each port reads the last node writing its type (the frame
+            // source; the detections after the outlier filter, which knows
+            // what was rejected; …), on a latest-only connection of its own.
+            let mut inputs = Vec::new();
+            for port in kind.inputs() {
+                let last = nodes
                     .iter()
                     .rev()
-                    .find(|n| n.1.output() == Some(ty))
-                    .map(|n| format!("{}.{}", n.0, n.1.output_name()))
-            };
-            let frames = nodes
-                .iter()
-                .find(|n| n.1.output() == Some(MessageType::Frame))
-                .map(|n| format!("{}.{}", n.0, n.1.output_name()))
-                .ok_or_else(|| {
-                    node_err(VIEW_NODE, "the pipeline has no frame source to view".into())
-                })?;
-            let inputs = std::iter::once(Some(frames))
-                .chain([
-                    last(MessageType::Detection),
-                    last(MessageType::Command),
-                    last(MessageType::RecordStatus),
-                    last(MessageType::Ack),
-                ])
-                .flatten()
-                .map(|from| (from, Queue::Latest))
-                .collect();
-            nodes.push((
-                VIEW_NODE.to_string(),
-                StageKind::View,
-                config,
-                inputs,
-                spec.mode,
-            ));
+                    .find(|n| n.1.output() == Some(port.ty))
+                    .map(|n| format!("{}.{}", n.0, n.1.output_name()));
+                match last {
+                    Some(from) => inputs.push((from, Queue::Latest)),
+                    None if port.required => {
+                        return Err(node_err(
+                            id,
+                            format!("the pipeline has no {} for its {} port", port.ty, port.name),
+                        ))
+                    }
+                    None => {}
+                }
+            }
+            nodes.push((id.to_string(), kind, config, inputs, spec.mode));
         }
 
         // One arm for the whole pipeline: a map planned for one arm and
@@ -583,6 +583,7 @@ impl Pipeline {
             .collect();
         Ok(Pipeline {
             name: spec.name,
+            catalog,
             arm,
             path: path.to_path_buf(),
             mode: spec.mode,
@@ -653,10 +654,11 @@ impl Pipeline {
 /// A node's typed configuration from its table, with the pipeline's arm
 /// given to the stages that use one.
 fn stage_config(
-    kind: StageKind,
+    catalog: &dyn Catalog,
+    kind: Kind,
     mut table: toml::Table,
     arm: Option<&str>,
-) -> Result<StageConfig, String> {
+) -> Result<Box<dyn NodeConfig>, String> {
     if let Some(a) = arm.filter(|_| kind.takes_arm()) {
         if let Some(own) = table.get("arm") {
             if own.as_str() != Some(a) {
@@ -667,7 +669,8 @@ fn stage_config(
         }
         table.insert("arm".into(), toml::Value::String(a.to_string()));
     }
-    kind.parse_config(table)
+    catalog
+        .config(kind, table)
         .map_err(|e| format!("config: {}", one_line(&e)))
 }
 
@@ -709,325 +712,4 @@ fn input_spec(v: &toml::Value, default_queue: Queue) -> Result<(String, Queue), 
 
 fn one_line(s: &str) -> String {
     s.split_whitespace().collect::<Vec<_>>().join(" ")
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    const GOOD: &str = r#"
-name = "t"
-[[node]]
-id = "source"
-stage = "synthetic"
-[node.config]
-seconds = 1.0
-[[node]]
-id = "detect"
-stage = "detect"
-inputs = ["source.frames"]
-queue = "latest"
-[[node]]
-id = "outliers"
-stage = "outlier_online"
-inputs = ["detect.detections"]
-[[node]]
-id = "smooth"
-stage = "spline_online"
-inputs = ["outliers.detections"]
-[[node]]
-id = "map"
-stage = "workspace_map"
-inputs = ["smooth.points"]
-[[node]]
-id = "ik"
-stage = "ik"
-inputs = ["map.targets"]
-[[node]]
-id = "sink"
-stage = "commands"
-inputs = ["ik.commands"]
-"#;
-
-    fn err(text: &str) -> String {
-        Pipeline::parse(text, Path::new("p.toml"), &[])
-            .err()
-            .map(|e| e.to_string())
-            .unwrap_or_default()
-    }
-
-    #[test]
-    fn a_good_pipeline_is_ordered_sources_first() {
-        let p = Pipeline::parse(GOOD, Path::new("p.toml"), &[]).unwrap();
-        let ids: Vec<&str> = p.nodes.iter().map(|n| n.id.as_str()).collect();
-        assert_eq!(
-            ids,
-            ["source", "detect", "outliers", "smooth", "map", "ik", "sink"]
-        );
-        assert_eq!(p.node("detect").unwrap().inputs[0].queue, Queue::Latest);
-        assert_eq!(p.node("ik").unwrap().inputs[0].queue, Queue::Fifo);
-        let readers: Vec<&str> = p.readers_of("ik").map(|(n, _)| n.id.as_str()).collect();
-        assert_eq!(readers, ["sink"]);
-    }
-
-    const VIEW: &str = r#"
-[[node]]
-id = "view"
-stage = "view"
-inputs = ["source.frames", { from = "ik.commands", queue = "latest" }]
-queue = "latest"
-"#;
-
-    #[test]
-    fn a_node_reads_several_inputs_each_with_its_own_queue() {
-        let text = format!("{GOOD}{VIEW}");
-        let p = Pipeline::parse(&text, Path::new("p.toml"), &[]).unwrap();
-        let view = p.node("view").unwrap();
-        assert_eq!(p.nodes.last().unwrap().id, "view", "after all it reads");
-        let got: Vec<(&str, MessageType, Queue)> = view
-            .inputs
-            .iter()
-            .map(|i| (i.node.as_str(), i.ty, i.queue))
-            .collect();
-        assert_eq!(
-            got,
-            [
-                ("source", MessageType::Frame, Queue::Latest),
-                ("ik", MessageType::Command, Queue::Latest)
-            ]
-        );
-        // ik.commands: the sink's fifo and the view's latest-only are two
-        // outlets; source.frames: detect and view share one (both latest).
-        let o = p.outlets("ik");
-        assert_eq!(o.len(), 2);
-        assert_eq!((o[0].queue, o[0].readers, o[0].index), (Queue::Fifo, 1, 0));
-        assert_eq!(
-            (o[1].queue, o[1].readers, o[1].index),
-            (Queue::Latest, 1, 1)
-        );
-        assert_eq!(p.outlet_of(&view.inputs[1]).index, 1);
-        let o = p.outlets("source");
-        assert_eq!((o.len(), o[0].readers), (1, 2));
-        // An output nobody reads still has its one outlet.
-        assert_eq!(p.outlets("view").len(), 1);
-    }
-
-    #[test]
-    fn bad_multi_input_files_name_node_and_reason() {
-        let with =
-            |inputs: &str| {
-                err(&format!("{GOOD}{}", VIEW.replace(
-            "inputs = [\"source.frames\", { from = \"ik.commands\", queue = \"latest\" }]",
-            inputs,
-        )))
-            };
-        let e = with("inputs = [\"ik.commands\"]");
-        assert!(
-            e.contains("node \"view\": stage view needs an input carrying frame (its frames port)"),
-            "{e}"
-        );
-        let e = with("inputs = [\"source.frames\", \"map.targets\"]");
-        assert!(e.contains("node \"view\": input \"map.targets\" carries arm_point but stage view reads frame or detection or command"), "{e}");
-        let e =
-            with("inputs = [\"source.frames\", \"detect.detections\", \"outliers.detections\"]");
-        assert!(e.contains("node \"view\": input \"outliers.detections\": stage view reads one detection input, and \"detect.detections\" is connected to it already"), "{e}");
-        let e = with("inputs = [{ from = \"source.frames\", queue = \"newest\" }]");
-        assert!(
-            e.contains("node \"view\": input \"source.frames\": queue = \"newest\" is not"),
-            "{e}"
-        );
-        let e = with("inputs = [{ form = \"source.frames\" }]");
-        assert!(
-            e.contains("node \"view\"") && e.contains("unknown field `form`"),
-            "{e}"
-        );
-        let e = with("inputs = [3]");
-        assert!(e.contains("node \"view\": input 3 must be"), "{e}");
-        let e = err(&format!("{GOOD}{VIEW}").replace("[[node]]\nid = \"view\"\nstage = \"view\"", "[[node]]\nid = \"view\"\nstage = \"view\"\n[node.config]\naddr = \"here\"\n[[node]]\nid = \"v2\"\nstage = \"view\""));
-        assert!(e.contains("node \"view\": config: addr = \"here\""), "{e}");
-    }
-
-    #[test]
-    fn set_view_attaches_a_latest_only_view() {
-        let set: Override = "view.addr=127.0.0.1:9000".parse().unwrap();
-        let p = Pipeline::parse(GOOD, Path::new("p.toml"), &[set]).unwrap();
-        let view = p.node("view").unwrap();
-        assert_eq!(view.kind, StageKind::View);
-        let got: Vec<String> = view
-            .inputs
-            .iter()
-            .map(|i| format!("{}.{} {:?}", i.node, i.output, i.queue))
-            .collect();
-        assert_eq!(
-            got,
-            [
-                "source.frames Latest",
-                "outliers.detections Latest",
-                "ik.commands Latest",
-                "sink.acks Latest"
-            ]
-        );
-        match &view.config {
-            StageConfig::View(c) => assert_eq!(c.addr, "127.0.0.1:9000"),
-            other => panic!("{other:?}"),
-        }
-        // The other connections are as the file says.
-        assert_eq!(p.node("sink").unwrap().inputs[0].queue, Queue::Fifo);
-        let bad: Override = "view.addr=nowhere".parse().unwrap();
-        let e = Pipeline::parse(GOOD, Path::new("p.toml"), &[bad])
-            .unwrap_err()
-            .to_string();
-        assert!(
-            e.contains("node \"view\": config: addr = \"nowhere\""),
-            "{e}"
-        );
-        let bad: Override = "view.stage=ik".parse().unwrap();
-        assert!(Pipeline::parse(GOOD, Path::new("p.toml"), &[bad]).is_err());
-    }
-
-    #[test]
-    fn each_bad_file_names_file_node_and_reason() {
-        let e = err("name = \"t\"\nbogus = 1\n[[node]]\nid=\"a\"\nstage=\"synthetic\"\n");
-        assert!(
-            e.starts_with("p.toml: ") && e.contains("unknown field `bogus`"),
-            "{e}"
-        );
-        assert!(err(&GOOD.replace("stage = \"ik\"", "stage = \"teleport\""))
-            .contains("node \"ik\": unknown stage \"teleport\""));
-        assert!(
-            err(&GOOD.replace("inputs = [\"map.targets\"]", "inputs = [\"mapp.targets\"]"))
-                .contains("node \"ik\": input \"mapp.targets\": there is no node \"mapp\"")
-        );
-        assert!(
-            err(&GOOD.replace("inputs = [\"map.targets\"]", "inputs = [\"map.frames\"]"))
-                .contains("has no output \"frames\"")
-        );
-        assert!(err(&GOOD.replace(
-            "inputs = [\"map.targets\"]",
-            "inputs = [\"source.frames\"]\nqueue=\"fifo\""
-        ))
-        .contains("node \"ik\""));
-        let e = err(&GOOD.replace(
-            "inputs = [\"ik.commands\"]",
-            "inputs = [\"detect.detections\"]",
-        ));
-        assert!(e.contains("node \"sink\": input \"detect.detections\" carries detection but stage commands reads command"), "{e}");
-        let e = err(&GOOD.replace(
-            "[node.config]\nseconds = 1.0",
-            "[node.config]\nsecondz = 1.0",
-        ));
-        assert!(
-            e.contains("node \"source\": config:") && e.contains("secondz"),
-            "{e}"
-        );
-        let e = err(&GOOD.replace(
-            "inputs = [\"outliers.detections\"]",
-            "inputs = [\"sink.nothing\"]",
-        ));
-        assert!(e.contains("node \"smooth\""), "{e}");
-        assert!(
-            err(&GOOD.replace("id = \"map\"", "id = \"ik\"")).contains("node \"ik\": duplicate id")
-        );
-        assert!(err("name = \"t\"\n").contains("no [[node]] entries"));
-    }
-
-    #[test]
-    fn one_arm_for_the_whole_pipeline() {
-        let arms = |p: &Pipeline| -> Vec<Option<String>> {
-            p.nodes
-                .iter()
-                .filter(|n| n.kind.takes_arm())
-                .map(|n| n.config.arm().map(str::to_string))
-                .collect()
-        };
-        // `[arm] file` reaches the map, the IK and the sink.
-        let with_arm = GOOD.replacen(
-            "name = \"t\"\n",
-            "name = \"t\"\n[arm]\nfile = \"my.toml\"\n",
-            1,
-        );
-        let p = Pipeline::parse(&with_arm, Path::new("p.toml"), &[]).unwrap();
-        assert_eq!(p.arm.as_deref(), Some("my.toml"));
-        assert_eq!(arms(&p), vec![Some("my.toml".to_string()); 3]);
-        // So does `--set arm.file=F` (what `--arm F` passes), over the file's.
-        let set: Override = "arm.file=other.toml".parse().unwrap();
-        let p = Pipeline::parse(&with_arm, Path::new("p.toml"), &[set]).unwrap();
-        assert_eq!(arms(&p), vec![Some("other.toml".to_string()); 3]);
-        // Without one, all use the built-in arm.
-        let p = Pipeline::parse(GOOD, Path::new("p.toml"), &[]).unwrap();
-        assert_eq!(arms(&p), vec![None; 3]);
-        // One node naming its own arm: an error before anything starts,
-        // naming both nodes and both arms.
-        let set: Override = "sink.arm=serial.toml".parse().unwrap();
-        let e = Pipeline::parse(GOOD, Path::new("p.toml"), &[set])
-            .unwrap_err()
-            .to_string();
-        assert!(
-            e.contains("different arms")
-                && e.contains("\"map\" uses the built-in arm")
-                && e.contains("\"sink\" uses \"serial.toml\""),
-            "{e}"
-        );
-        let e = err(&with_arm.replace(
-            "stage = \"ik\"\ninputs = [\"map.targets\"]",
-            "stage = \"ik\"\ninputs = [\"map.targets\"]\n[node.config]\narm = \"x.toml\"",
-        ));
-        assert!(e.contains("node \"ik\"") && e.contains("differs"), "{e}");
-        let set: Override = "arm.path=x.toml".parse().unwrap();
-        let e = Pipeline::parse(GOOD, Path::new("p.toml"), &[set])
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("arm.file=PATH"), "{e}");
-    }
-
-    #[test]
-    fn a_cycle_is_found() {
-        let cyc = r#"
-name = "c"
-[[node]]
-id = "a"
-stage = "outlier_online"
-inputs = ["b.detections"]
-[[node]]
-id = "b"
-stage = "outlier_online"
-inputs = ["a.detections"]
-"#;
-        assert!(
-            err(cyc).contains("p.toml: cycle through nodes a, b"),
-            "{}",
-            err(cyc)
-        );
-    }
-
-    #[test]
-    fn overrides_apply_and_are_checked() {
-        let o: Override = "source.seconds=2.5".parse().unwrap();
-        assert_eq!(o.value, toml::Value::Float(2.5));
-        let s: Override = "sink.out=runs/x".parse().unwrap();
-        assert_eq!(s.value, toml::Value::String("runs/x".into()));
-        let p = Pipeline::parse(GOOD, Path::new("p.toml"), &[o]).unwrap();
-        match &p.node("source").unwrap().config {
-            StageConfig::Synthetic(c) => assert_eq!(c.seconds, 2.5),
-            other => panic!("{other:?}"),
-        }
-        // Swapping a stage drops the old stage's config.
-        let swap: Vec<Override> = ["source.stage=file", "source.path=clip.mp4"]
-            .iter()
-            .map(|s| s.parse().unwrap())
-            .collect();
-        let p = Pipeline::parse(GOOD, Path::new("p.toml"), &swap).unwrap();
-        assert_eq!(p.node("source").unwrap().kind, StageKind::File);
-        let bad: Override = "nobody.x=1".parse().unwrap();
-        let e = Pipeline::parse(GOOD, Path::new("p.toml"), &[bad])
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("has no node \"nobody\""), "{e}");
-        assert!("justtext".parse::<Override>().is_err());
-        let wrong: Override = "source.seconds=\"long\"".parse().unwrap();
-        assert!(Pipeline::parse(GOOD, Path::new("p.toml"), &[wrong])
-            .unwrap_err()
-            .to_string()
-            .contains("node \"source\": config:"));
-    }
 }

@@ -8,6 +8,7 @@
 
 pub mod affinity;
 pub mod builtin;
+pub mod catalog;
 pub mod clock;
 pub mod config;
 pub mod node;

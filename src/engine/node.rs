@@ -328,8 +328,10 @@ pub fn run_node(
     };
     // Built first: a sink that cannot start (a view's port in use, an
     // unwritable output) fails before any frame flows.
-    let built =
-        crate::stages::registry::build(p, node, opts).map_err(|e| stage_err(&node.id, e))?;
+    let built = p
+        .catalog
+        .build(p, node, opts)
+        .map_err(|e| stage_err(&node.id, e))?;
     let io = Context::in_domain(transport, &node.id, transport::DEFAULT_DOMAIN).map_err(tr)?;
     let signal_ready = || {
         if let Some(r) = ready {

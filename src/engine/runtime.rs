@@ -9,10 +9,10 @@ use std::time::{Duration, Instant};
 use hdrhistogram::Histogram;
 
 use crate::engine::affinity::CoreList;
+use crate::engine::catalog::Kind;
 use crate::engine::config::{Mode, Node, Pipeline, TransportKind};
 use crate::engine::stage::Outcome;
 use crate::engine::transport::{self, Transport, TransportError};
-use crate::stages::registry::StageKind;
 
 pub use crate::engine::node::{NodeOutcome, END_SEQ};
 
@@ -43,7 +43,7 @@ pub enum RunError {
 #[derive(Clone, Debug)]
 pub struct NodeReport {
     pub id: String,
-    pub kind: StageKind,
+    pub kind: Kind,
     /// Messages taken in (frames produced, for a source).
     pub received: u64,
     /// Messages published (or consumed, for a sink).

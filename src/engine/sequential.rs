@@ -63,8 +63,7 @@ pub fn run_sequential(
         crate::engine::affinity::pin_current_thread(core)
             .map_err(|e| other(nodes[0], e.to_string()))?;
     }
-    let build =
-        |n: &Node| crate::stages::registry::build(p, n, opts).map_err(|e| stage_err(&n.id, e));
+    let build = |n: &Node| p.catalog.build(p, n, opts).map_err(|e| stage_err(&n.id, e));
     let mut stages: Vec<Box<dyn AnyStage>> = Vec::new();
     let mut sink: Option<Box<dyn Sink>> = None;
     for (i, n) in nodes.iter().enumerate().skip(1) {

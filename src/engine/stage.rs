@@ -10,7 +10,7 @@
 //! loop ([`super::node`]) receives, calls [`Stage::process`] and publishes,
 //! the same in threads mode, in processes mode and in the sequential runner
 //! ([`super::sequential`]), which calls the very same objects one after
-//! another. Stages are made by the registry (`crate::stages::registry`)
+//! another. Stages are made by the pipeline's catalog ([`super::catalog`])
 //! from their typed configuration; their errors are boxed, and the engine
 //! reports them with the node's id.
 

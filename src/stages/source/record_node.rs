@@ -13,14 +13,14 @@ use crate::engine::config::{Node, Pipeline};
 use crate::engine::stage::{FrameView, Frames, Outcome, RunCtx, Stage, StageError};
 use crate::engine::supervisor::NodeSummary;
 use crate::msg::{MessageType, PixelFormat, RecordStatusMsg};
-use crate::stages::registry::{RecordConfig, StageConfig};
+use crate::stages::registry::{config_of, RecordConfig, StageConfig};
 use crate::stages::source::file::{Trim, VideoSource};
 use crate::stages::source::record::{Recorded, Recorder};
 
 /// The rate a source node's frames come at: a camera's asked rate, a
 /// file's own (or the rate it is released at), a synthetic clip's.
 fn source_fps(p: &Pipeline, id: &str) -> Result<f64, String> {
-    match p.node(id).map(|n| &n.config) {
+    match p.node(id).and_then(|n| config_of(n).ok()) {
         Some(StageConfig::Camera(c)) => Ok(c.fps as f64),
         Some(StageConfig::Synthetic(s)) => Ok(s.fps),
         Some(StageConfig::File(f)) => match f.fps {
