@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::{bail, Context, Result};
-use clap::{Args, Parser, Subcommand, ValueEnum};
+use clap::{Args, Parser, Subcommand};
 
 use mimic::app::replay::{self, ReplayJob};
 use mimic::arm::Arm;
@@ -144,14 +144,6 @@ Examples:
     Completions { shell: clap_complete::Shell },
 }
 
-#[derive(Clone, Copy, ValueEnum)]
-enum StatArg {
-    /// mean + k·σ of the link distances (the paper's literal rule)
-    MeanStd,
-    /// median + k·1.4826·MAD (robust)
-    MedianMad,
-}
-
 #[derive(Args, Clone)]
 struct PlanArgs {
     /// Arm file (TOML); the built-in default when absent
@@ -162,7 +154,7 @@ struct PlanArgs {
     cascade: Option<PathBuf>,
     /// Outlier statistic of the link-distance rule
     #[arg(long, value_enum, default_value = "mean-std")]
-    outliers: StatArg,
+    outliers: Statistic,
     /// Threshold multiplier of the link-distance rule (the paper's 2)
     #[arg(long, default_value_t = 2.0, value_parser = cli::values::positive, allow_negative_numbers = true)]
     k: f64,
@@ -348,10 +340,7 @@ fn plan_config(a: &PlanArgs) -> PlanConfig {
         Some(l) => Lambda::Fixed(l),
     };
     PlanConfig {
-        statistic: match a.outliers {
-            StatArg::MeanStd => Statistic::MeanStd,
-            StatArg::MedianMad => Statistic::MedianMad,
-        },
+        statistic: a.outliers,
         k: a.k,
         lambda,
     }
@@ -382,13 +371,7 @@ fn run_replay(
         out: out.to_path_buf(),
         arm: a.arm.clone(),
         cascade: a.cascade.clone(),
-        outliers: Some(
-            match cfg.statistic {
-                Statistic::MeanStd => "mean_std",
-                Statistic::MedianMad => "median_mad",
-            }
-            .to_string(),
-        ),
+        outliers: Some(cfg.statistic),
         k: Some(cfg.k),
         lambda: a.lambda,
         render: a.render,

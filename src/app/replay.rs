@@ -6,7 +6,10 @@ use std::path::{Path, PathBuf};
 use crate::engine::builtin::{toml_str, LoadError};
 use crate::engine::config::{ConfigError, Override};
 use crate::engine::runtime::{run_threads, ProgressFn, RunError, RunOptions};
+use crate::engine::Pipeline;
 use crate::plan::Summary;
+use crate::stages::outlier::Statistic;
+use crate::stages::registry::{self, BatchPlanConfig, DetectConfig, FileConfig};
 use crate::stages::source::file::Trim;
 
 /// Settings of a replay beyond the video.
@@ -17,8 +20,8 @@ pub struct ReplayJob {
     pub out: PathBuf,
     pub arm: Option<PathBuf>,
     pub cascade: Option<PathBuf>,
-    /// "mean_std" or "median_mad".
-    pub outliers: Option<String>,
+    /// The outlier rule; `None`: the pipeline's (mean + k·σ).
+    pub outliers: Option<Statistic>,
     pub k: Option<f64>,
     pub lambda: Option<f64>,
     pub render: bool,
@@ -37,79 +40,57 @@ pub struct ReplayJob {
 /// A path as pipeline text (TOML strings are UTF-8): refused by name when
 /// it is not, rather than mangled into a path that does not exist.
 pub fn path_text(path: &Path, what: &'static str) -> Result<String, JobError> {
-    path.to_str()
-        .map(toml_str)
-        .ok_or_else(|| JobError::NotUtf8 {
-            what,
-            path: path.to_path_buf(),
-        })
+    utf8(path, what).map(toml_str)
+}
+
+/// `path` as UTF-8 text, or [`JobError::NotUtf8`] naming it.
+pub fn utf8<'a>(path: &'a Path, what: &'static str) -> Result<&'a str, JobError> {
+    path.to_str().ok_or_else(|| JobError::NotUtf8 {
+        what,
+        path: path.to_path_buf(),
+    })
 }
 
 impl ReplayJob {
-    /// The `--set` overrides of `pipelines/replay.toml` for this job.
-    pub fn overrides(&self) -> Result<Vec<String>, JobError> {
+    /// `pipelines/replay.toml` set up for this job: its typed stage
+    /// configurations changed, each checked again.
+    pub fn pipeline(&self) -> Result<Pipeline, JobError> {
+        // OpenCV and the outputs take paths as UTF-8 text: refuse others by name.
         for (what, p) in [("video", &self.video), ("output directory", &self.out)] {
-            path_text(p, what)?;
+            utf8(p, what)?;
         }
-        for p in self
-            .arm
-            .iter()
-            .chain(&self.cascade)
-            .chain(&self.adopt)
-            .chain(&self.truth)
-        {
-            path_text(p, "file")?;
+        for p in self.cascade.iter().chain(&self.adopt).chain(&self.truth) {
+            utf8(p, "file")?;
         }
-        let p = |p: &Path| toml_str(&p.display().to_string());
-        let mut s = vec![
-            format!("source.path={}", p(&self.video)),
-            format!("sink.out={}", p(&self.out)),
-            format!("sink.video={}", p(&self.video)),
-        ];
-        if let Some(f) = self.trim.from_s {
-            s.push(format!("source.from_s={f:?}"));
-        }
-        if let Some(t) = self.trim.to_s {
-            s.push(format!("source.to_s={t:?}"));
-        }
-        if let Some(a) = &self.arm {
-            s.push(format!("arm.file={}", p(a)));
-        }
-        if let Some(c) = &self.cascade {
-            s.push(format!("detect.cascade={}", p(c)));
-        }
-        if let Some(o) = &self.outliers {
-            s.push(format!("sink.outliers={}", toml_str(o)));
-        }
-        if let Some(k) = self.k {
-            s.push(format!("sink.k={k:?}"));
-        }
-        if let Some(l) = self.lambda {
-            s.push(format!("sink.lambda={l:?}"));
-        }
-        if self.render {
-            s.push("sink.render=true".into());
-        }
-        if let Some(d) = self.detector {
-            s.push(format!("detect.detector={}", toml_str(d.name())));
-        }
-        if let Some(m) = self.model {
-            s.push(format!("detect.model={}", toml_str(m.name())));
-        }
-        if let Some(t) = self.detector_threads {
-            s.push(format!("detect.threads={t}"));
-        }
-        if self.force {
-            s.push("sink.force=true".into());
-        }
-        if let Some(t) = &self.truth {
-            s.push(format!("sink.truth={}", p(t)));
-        }
-        if !self.adopt.is_empty() {
-            let files: Vec<String> = self.adopt.iter().map(|f| p(f)).collect();
-            s.push(format!("sink.adopt=[{}]", files.join(",")));
-        }
-        Ok(s)
+        // The arm is the pipeline's, named in its text.
+        let arm = match &self.arm {
+            Some(a) => vec![Override::arm(utf8(a, "arm file")?)],
+            None => Vec::new(),
+        };
+        let mut p = registry::load("builtin:replay", &arm)?;
+        registry::configure(&mut p, "source", |f: &mut FileConfig| {
+            f.path = Some(self.video.clone());
+            f.from_s = self.trim.from_s;
+            f.to_s = self.trim.to_s;
+        })?;
+        registry::configure(&mut p, "detect", |d: &mut DetectConfig| {
+            d.cascade.clone_from(&self.cascade);
+            d.detector = self.detector.or(d.detector);
+            d.model = self.model.unwrap_or(d.model);
+            d.threads = self.detector_threads.unwrap_or(d.threads);
+        })?;
+        registry::configure(&mut p, "sink", |b: &mut BatchPlanConfig| {
+            b.out = Some(self.out.clone());
+            b.video = Some(self.video.clone());
+            b.outliers = self.outliers.unwrap_or(b.outliers);
+            b.k = self.k.unwrap_or(b.k);
+            b.lambda = self.lambda.or(b.lambda);
+            b.render = self.render;
+            b.force = self.force;
+            b.adopt.clone_from(&self.adopt);
+            b.truth.clone_from(&self.truth);
+        })?;
+        Ok(p)
     }
 }
 
@@ -130,12 +111,7 @@ pub enum JobError {
 /// told how it gets on. Ctrl-C stops it with [`RunError::Stopped`] and
 /// nothing written (the previous result in `job.out` stays).
 pub fn replay(job: &ReplayJob, progress: Option<ProgressFn>) -> Result<Summary, JobError> {
-    let sets: Vec<Override> = job
-        .overrides()?
-        .iter()
-        .map(|s| s.parse())
-        .collect::<Result<_, ConfigError>>()?;
-    let p = crate::stages::registry::load("builtin:replay", &sets)?;
+    let p = job.pipeline()?;
     static RUNS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
     let run = RUNS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     let mut opts = RunOptions::new(&format!("mimicreplay{}x{run}", std::process::id()));

@@ -226,6 +226,18 @@ pub struct Override {
     pub text: String,
 }
 
+impl Override {
+    /// The pipeline's arm file (what `--arm FILE` sets): `arm.file=FILE`.
+    pub fn arm(file: &str) -> Self {
+        Override {
+            node: ARM_OVERRIDE.0.into(),
+            key: ARM_OVERRIDE.1.into(),
+            value: toml::Value::String(file.into()),
+            text: format!("{}.{}={file:?}", ARM_OVERRIDE.0, ARM_OVERRIDE.1),
+        }
+    }
+}
+
 impl std::str::FromStr for Override {
     type Err = ConfigError;
     fn from_str(s: &str) -> Result<Self, ConfigError> {

@@ -2,7 +2,7 @@
 //! pipeline and, at the end of the stream, runs [`crate::plan::plan`] over
 //! them and writes the outputs (all files or none).
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use crate::engine::runtime::{Progress, ProgressFn};
 use crate::engine::stage::{Outcome, Received, RunCtx, Sink, StageError, Stopped};
@@ -14,7 +14,7 @@ use crate::stages::detect::{Detection, Source as DetSource};
 use crate::stages::registry::BatchPlanConfig;
 use crate::stages::smooth::spline::Lambda;
 use crate::stages::source::file::{FrameMeta, Trim, VideoInfo, VideoSource};
-use crate::stages::{load_arm, statistic, SinkError};
+use crate::stages::{load_arm, SinkError};
 
 fn source_of(code: u8) -> DetSource {
     match code {
@@ -28,6 +28,8 @@ fn source_of(code: u8) -> DetSource {
 /// Collects a clip's detections and runs the batch stages at its end.
 pub struct BatchPlanSink {
     cfg: BatchPlanConfig,
+    /// The output directory (`cfg.out`, which must be set).
+    out: PathBuf,
     /// Created at the start so an unwritable output fails before any decoding.
     staged: Staged,
     obs: Vec<Observation>,
@@ -40,20 +42,17 @@ pub struct BatchPlanSink {
 
 impl BatchPlanSink {
     pub fn new(cfg: &BatchPlanConfig, trim: Trim) -> Result<Self, SinkError> {
-        if cfg.out.is_empty() {
+        let Some(out) = cfg.out.clone() else {
             return Err(SinkError::Other(
                 "batch_plan: `out` (the output directory) is not set; use --set sink.out=DIR"
                     .into(),
             ));
-        }
+        };
         // Load the arm now so a bad arm file fails before any frame is decoded.
         load_arm(cfg.arm.as_deref())?;
-        statistic(&cfg.outliers)?;
         Ok(Self {
-            staged: Staged::new(
-                Path::new(&cfg.out),
-                crate::output::staged::Replace::from_force(cfg.force),
-            )?,
+            staged: Staged::new(&out, crate::output::staged::Replace::from_force(cfg.force))?,
+            out,
             cfg: cfg.clone(),
             obs: Vec::new(),
             size: (0, 0),
@@ -101,42 +100,38 @@ impl BatchPlanSink {
         let arm = load_arm(self.cfg.arm.as_deref())?;
         let staged = self.staged;
         if self.obs.is_empty() {
-            return Err(SinkError::Replay(
-                if trim == Trim::default() && !self.cfg.video.is_empty() {
-                    ReplayError::Source(crate::stages::source::file::SourceError::ZeroFrames(
-                        PathBuf::from(&self.cfg.video),
-                    ))
-                } else {
-                    ReplayError::EmptyWindow
-                },
-            ));
+            return Err(SinkError::Replay(match &self.cfg.video {
+                Some(v) if trim == Trim::default() => ReplayError::Source(
+                    crate::stages::source::file::SourceError::ZeroFrames(v.clone()),
+                ),
+                _ => ReplayError::EmptyWindow,
+            }));
         }
-        let video = if self.cfg.video.is_empty() {
-            VideoInfo {
+        let video = match &self.cfg.video {
+            None => VideoInfo {
                 path: PathBuf::new(),
                 width: self.size.0 as i32,
                 height: self.size.1 as i32,
                 fps: estimate_fps(&self.obs),
                 frame_count: self.obs.len() as u64,
-            }
-        } else {
-            VideoSource::open(Path::new(&self.cfg.video), trim)
+            },
+            Some(v) => VideoSource::open(v, trim)
                 .map_err(ReplayError::from)?
                 .info()
-                .clone()
+                .clone(),
         };
         let detect_s = self.started.elapsed().as_secs_f64();
         let cfg = PlanConfig {
-            statistic: statistic(&self.cfg.outliers)?,
+            statistic: self.cfg.outliers,
             k: self.cfg.k,
             lambda: self.cfg.lambda.map(Lambda::Fixed).unwrap_or(Lambda::Gcv),
         };
         let plan = plan::plan(&self.obs, &arm, &cfg)?;
         // A video that moves into the output with it (the demo's) is named
         // by where it will be, not by the scratch file it is read from now.
-        let recorded = match Path::new(&self.cfg.video).file_name() {
-            Some(name) if self.cfg.adopt.contains(&self.cfg.video) => VideoInfo {
-                path: Path::new(&self.cfg.out).join(name),
+        let recorded = match self.cfg.video.as_deref().and_then(|v| Some((v, v.file_name()?))) {
+            Some((v, name)) if self.cfg.adopt.iter().any(|a| a == v) => VideoInfo {
+                path: self.out.join(name),
                 ..video.clone()
             },
             _ => video.clone(),
@@ -152,14 +147,14 @@ impl BatchPlanSink {
         )?;
         let plan_s = self.started.elapsed().as_secs_f64() - detect_s;
         let mut render_s = None;
-        if self.cfg.render && !self.cfg.video.is_empty() && !stopped() {
+        if let Some(v) = self.cfg.video.as_deref().filter(|_| self.cfg.render && !stopped()) {
             let t0 = std::time::Instant::now();
             let total = video.frame_count;
             tell(Progress::Rendering { done: 0, total });
             plan::render(
                 &staged,
                 &plan,
-                Path::new(&self.cfg.video),
+                v,
                 trim,
                 &arm,
                 &mut |done| tell(Progress::Rendering { done, total }),
@@ -170,13 +165,15 @@ impl BatchPlanSink {
             // The staging directory goes with `staged`; the previous result stays.
             return Err(SinkError::Stopped);
         }
-        for f in &self.cfg.adopt {
-            let from = Path::new(f);
+        for from in &self.cfg.adopt {
             let Some(name) = from.file_name().and_then(|n| n.to_str()) else {
-                return Err(SinkError::Other(format!("cannot adopt {f}: no file name")));
+                return Err(SinkError::Other(format!(
+                    "cannot adopt {}: no file name",
+                    from.display()
+                )));
             };
             std::fs::rename(from, staged.path(name)).map_err(|source| SinkError::Io {
-                what: format!("moving {f} into the output"),
+                what: format!("moving {} into the output", from.display()),
                 source,
             })?;
         }
@@ -198,22 +195,21 @@ impl BatchPlanSink {
 /// that cannot be read again only leaves the background out (the clip
 /// was just decoded); a truth file that cannot be read is an error.
 fn figure_inputs(cfg: &BatchPlanConfig, trim: Trim) -> Result<plan::FigureInputs, SinkError> {
-    let first_frame = if cfg.video.is_empty() {
-        None
-    } else {
-        match crate::output::figures::replay::Frame::first_of(Path::new(&cfg.video), trim) {
+    let first_frame = match &cfg.video {
+        None => None,
+        Some(v) => match crate::output::figures::replay::Frame::first_of(v, trim) {
             Ok(f) => f,
             Err(e) => {
-                tracing::warn!(video = %cfg.video, error = %e, "detections.png drawn without the first frame");
+                tracing::warn!(video = %v.display(), error = %e, "detections.png drawn without the first frame");
                 None
             }
-        }
+        },
     };
-    let truth = if cfg.truth.is_empty() {
-        Vec::new()
-    } else {
-        crate::synth::read_truth_csv(Path::new(&cfg.truth))
-            .map_err(|e| SinkError::Other(format!("ground truth {}: {e}", cfg.truth)))?
+    let truth = match &cfg.truth {
+        None => Vec::new(),
+        Some(t) => crate::synth::read_truth_csv(t).map_err(|e| {
+            SinkError::Other(format!("ground truth {}: {e}", t.display()))
+        })?,
     };
     Ok(plan::FigureInputs { first_frame, truth })
 }

@@ -30,7 +30,7 @@ pub use registry::{StageConfig, StageKind};
 
 use crate::arm::Arm;
 use crate::stages::detect::DetectError;
-use crate::stages::outlier::{OutlierError, Statistic};
+use crate::stages::outlier::OutlierError;
 use crate::stages::smooth::fixed_lag::OnlineError;
 use crate::stages::smooth::spline::SplineError;
 use crate::stages::workspace::WorkspaceError;
@@ -54,8 +54,6 @@ pub enum NodeError {
     Arm(String),
     #[error("frame {frame}: {reason}")]
     BadFrame { frame: u64, reason: String },
-    #[error("unknown outlier statistic {0:?} (mean_std or median_mad)")]
-    Statistic(String),
 }
 
 /// Why a sink failed.
@@ -87,14 +85,6 @@ pub fn load_arm(path: Option<&str>) -> Result<Arm, NodeError> {
     // An empty string (the pipeline files' "unset") means the default too.
     Arm::load_or_default(path.filter(|p| !p.is_empty()).map(std::path::Path::new))
         .map_err(|e| NodeError::Arm(e.to_string()))
-}
-
-pub fn statistic(name: &str) -> Result<Statistic, NodeError> {
-    match name {
-        "mean_std" => Ok(Statistic::MeanStd),
-        "median_mad" => Ok(Statistic::MedianMad),
-        other => Err(NodeError::Statistic(other.to_string())),
-    }
 }
 
 #[cfg(test)]

@@ -135,11 +135,11 @@ fn io_err(what: &str) -> impl Fn(std::io::Error) -> SinkError + '_ {
 }
 
 impl RowWriter {
-    fn start(cfg: &CommandsConfig, tag: &RunTag) -> Result<Self, SinkError> {
+    fn start(cfg: &CommandsConfig, out: &Path, tag: &RunTag) -> Result<Self, SinkError> {
         use std::io::{Seek, Write};
         let arm = load_arm(cfg.arm.as_deref())?;
         let dir = crate::output::staged::LiveDir::open(
-            Path::new(&cfg.out),
+            out,
             &tag.run,
             crate::output::staged::Replace::from_force(cfg.force),
         )?;
@@ -295,10 +295,9 @@ impl CommandSink {
     pub fn new(cfg: &CommandsConfig, warmup: u64, tag: &RunTag) -> Result<Self, SinkError> {
         // The arm file is checked before anything runs, output or not.
         load_arm(cfg.arm.as_deref())?;
-        let writer = if cfg.out.is_empty() {
-            None
-        } else {
-            Some(RowWriter::start(cfg, tag)?)
+        let writer = match &cfg.out {
+            None => None,
+            Some(out) => Some(RowWriter::start(cfg, out, tag)?),
         };
         Ok(Self {
             cfg: cfg.clone(),

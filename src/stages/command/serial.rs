@@ -26,7 +26,8 @@ pub struct LiveLink {
 
 impl LiveLink {
     /// Opens, handshakes and configures the arm; fails with the port's error.
-    pub fn open(cfg: &CommandsConfig) -> Result<Self, SinkError> {
+    /// Opens the arm on `port` with `cfg`'s baud rate and arm.
+    pub fn open(cfg: &CommandsConfig, port: &str) -> Result<Self, SinkError> {
         let arm = load_arm(cfg.arm.as_deref())?;
         rest_pulses(&arm).map_err(|e| SinkError::Other(e.to_string()))?;
         let serial = SerialConfig {
@@ -34,7 +35,7 @@ impl LiveLink {
             max_step_us: playing_step_us(&arm),
             ..SerialConfig::default()
         };
-        let mut link = SerialArm::open_for_arm(&cfg.port, &arm, &serial)
+        let mut link = SerialArm::open_for_arm(port, &arm, &serial)
             .map_err(|e| SinkError::Other(e.to_string()))?;
         link.set_observer(|e: &LinkEvent| {
             if let LinkEvent::Approaching { what, to_us, .. } = e {

@@ -103,14 +103,18 @@ pub mod node;
 
 use thiserror::Error;
 
-/// Which centre and spread define the long-link threshold τ = centre + k·spread.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+/// Which centre and spread define the long-link threshold τ = centre + k·spread
+/// (`mean_std` in pipeline files, `mean-std` on the command line).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
 pub enum Statistic {
     /// τ = mean(d) + k·std(d) with the population standard deviation: the
     /// paper's literal reading.
     #[default]
+    #[value(help = "mean + k·σ of the link distances (the paper's literal rule)")]
     MeanStd,
     /// τ = median(d) + k·1.4826·MAD(d): robust to the outliers themselves.
+    #[value(help = "median + k·1.4826·MAD (robust)")]
     MedianMad,
 }
 

@@ -4,7 +4,7 @@ use crate::engine::stage::{RunCtx, Stage, StageError};
 use crate::msg::DetectionMsg;
 use crate::stages::outlier::{Decision, OnlineLinkFilter};
 use crate::stages::registry;
-use crate::stages::{statistic, NodeError};
+use crate::stages::NodeError;
 
 /// Stage 3 live: the sliding-window link-distance rule.
 pub struct OutlierNode {
@@ -14,7 +14,7 @@ pub struct OutlierNode {
 impl OutlierNode {
     pub fn new(cfg: &registry::OutlierConfig) -> Result<Self, NodeError> {
         Ok(Self {
-            filter: OnlineLinkFilter::new(cfg.k, statistic(&cfg.statistic)?, cfg.window)?,
+            filter: OnlineLinkFilter::new(cfg.k, cfg.statistic, cfg.window)?,
         })
     }
 

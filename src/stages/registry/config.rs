@@ -2,7 +2,11 @@
 //! fields, with defaults, and [`StageConfig::validate`], which checks every
 //! value against its range when the pipeline is read.
 
-use serde::Deserialize;
+use std::path::PathBuf;
+
+use serde::{Deserialize, Deserializer};
+
+use crate::stages::outlier::Statistic;
 
 /// A node's typed configuration.
 #[derive(Clone, Debug, PartialEq)]
@@ -91,8 +95,7 @@ impl StageConfig {
             }
             StageConfig::OutlierOnline(c) => {
                 within("k", c.k, 0.1, 100.0)?;
-                within("window", c.window, 2, 100_000)?;
-                one_of("statistic", &c.statistic, &["mean_std", "median_mad"])
+                within("window", c.window, 2, 100_000)
             }
             StageConfig::SplineOnline(c) => {
                 within("window", c.window, 3, 10_000)?;
@@ -108,10 +111,10 @@ impl StageConfig {
             StageConfig::Commands(c) => within("baud", c.baud, 300, 4_000_000),
             StageConfig::BatchPlan(c) => {
                 within("k", c.k, 0.1, 100.0)?;
-                if let Some(l) = c.lambda {
-                    within("lambda", l, 1e-12, 1e12)?;
+                match c.lambda {
+                    Some(l) => within("lambda", l, 1e-12, 1e12),
+                    None => Ok(()),
                 }
-                one_of("outliers", &c.outliers, &["mean_std", "median_mad"])
             }
             StageConfig::View(c) => {
                 if c.addr.parse::<std::net::SocketAddr>().is_err() {
@@ -166,7 +169,8 @@ impl Default for CameraConfig {
 #[derive(Clone, Debug, Deserialize, PartialEq, Default)]
 #[serde(deny_unknown_fields, default)]
 pub struct FileConfig {
-    pub path: String,
+    #[serde(deserialize_with = "path_or_none")]
+    pub path: Option<PathBuf>,
     /// Play at the clip's frame rate (as if it were the camera) or as fast as possible.
     pub realtime: bool,
     pub from_s: Option<f64>,
@@ -205,7 +209,8 @@ impl Default for SyntheticConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct DetectConfig {
     pub work_size: i32,
-    pub cascade: Option<String>,
+    #[serde(deserialize_with = "path_or_none")]
+    pub cascade: Option<PathBuf>,
     /// "landmarks", "skin" or "cascade"; absent: landmarks when installed, else skin.
     pub detector: Option<crate::stages::detect::Detector>,
     /// Size of the landmark networks: "full" or "lite".
@@ -233,8 +238,7 @@ impl Default for DetectConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct OutlierConfig {
     pub k: f64,
-    /// "mean_std" or "median_mad".
-    pub statistic: String,
+    pub statistic: Statistic,
     pub window: usize,
 }
 
@@ -246,7 +250,7 @@ impl Default for OutlierConfig {
             // links rejects what the batch rule (k = 2 over the whole clip)
             // rejects, measured on the synthetic clips.
             k: 3.0,
-            statistic: "mean_std".into(),
+            statistic: Statistic::MeanStd,
             window: 30,
         }
     }
@@ -294,12 +298,14 @@ pub struct IkConfig {
 #[derive(Clone, Debug, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct CommandsConfig {
-    /// Serial port of the arm; empty = dry run.
-    pub port: String,
+    /// Serial port of the arm; none: a dry run.
+    #[serde(deserialize_with = "text_or_none")]
+    pub port: Option<String>,
     pub baud: u32,
     pub arm: Option<String>,
-    /// Directory for `trajectory.csv` (and `latency.csv`); empty = none.
-    pub out: String,
+    /// Directory for `trajectory.csv` (and `latency.csv`); none: not written.
+    #[serde(deserialize_with = "path_or_none")]
+    pub out: Option<PathBuf>,
     /// Record end-to-end latency in a histogram (bench sinks).
     pub latency: bool,
     /// Replace `out` even if mimic did not write it.
@@ -309,10 +315,10 @@ pub struct CommandsConfig {
 impl Default for CommandsConfig {
     fn default() -> Self {
         Self {
-            port: String::new(),
+            port: None,
             baud: 115_200,
             arm: None,
-            out: String::new(),
+            out: None,
             latency: true,
             force: false,
         }
@@ -322,38 +328,41 @@ impl Default for CommandsConfig {
 #[derive(Clone, Debug, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct BatchPlanConfig {
-    pub out: String,
+    /// The output directory (required).
+    #[serde(deserialize_with = "path_or_none")]
+    pub out: Option<PathBuf>,
     pub arm: Option<String>,
-    /// "mean_std" or "median_mad".
-    pub outliers: String,
+    pub outliers: Statistic,
     pub k: f64,
     pub lambda: Option<f64>,
     /// Also write overlay.mp4 (re-reads `video`).
     pub render: bool,
     /// The video, for the overlay and the summary (normally the file source's path).
-    pub video: String,
+    #[serde(deserialize_with = "path_or_none")]
+    pub video: Option<PathBuf>,
     /// Replace `out` even if mimic did not write it.
     pub force: bool,
     /// Files moved into the output with the results (the demo's clip and truth).
-    pub adopt: Vec<String>,
+    pub adopt: Vec<PathBuf>,
     /// A synthetic clip's ground truth (`mimic synth`'s `.truth.csv`), drawn
-    /// in `detections.png`; empty: none.
-    pub truth: String,
+    /// in `detections.png`.
+    #[serde(deserialize_with = "path_or_none")]
+    pub truth: Option<PathBuf>,
 }
 
 impl Default for BatchPlanConfig {
     fn default() -> Self {
         Self {
-            out: String::new(),
+            out: None,
             arm: None,
-            outliers: "mean_std".into(),
+            outliers: Statistic::MeanStd,
             k: 2.0,
             lambda: None,
             render: false,
-            video: String::new(),
+            video: None,
             force: false,
             adopt: Vec::new(),
-            truth: String::new(),
+            truth: None,
         }
     }
 }
@@ -400,8 +409,10 @@ impl Default for ViewConfig {
 #[derive(Clone, Debug, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct RecordConfig {
-    /// The video file to write (written under a temporary name, renamed when complete).
-    pub out: String,
+    /// The video file to write (written under a temporary name, renamed when
+    /// complete); required.
+    #[serde(deserialize_with = "path_or_none")]
+    pub out: Option<PathBuf>,
     /// Seconds to record, at the source's rate.
     pub seconds: f64,
     /// Seconds of frames passed on (to a view) but not written before recording starts.
@@ -413,10 +424,21 @@ pub struct RecordConfig {
 impl Default for RecordConfig {
     fn default() -> Self {
         Self {
-            out: String::new(),
+            out: None,
             seconds: 10.0,
             countdown_s: 0.0,
             fps: 0.0,
         }
     }
+}
+
+/// A path setting: absent or `""` (what older pipeline files wrote for
+/// "unset") is `None`.
+fn path_or_none<'de, D: Deserializer<'de>>(d: D) -> Result<Option<PathBuf>, D::Error> {
+    Ok(text_or_none(d)?.map(PathBuf::from))
+}
+
+/// A text setting: absent or `""` is `None`.
+fn text_or_none<'de, D: Deserializer<'de>>(d: D) -> Result<Option<String>, D::Error> {
+    Ok(Option::<String>::deserialize(d)?.filter(|s| !s.is_empty()))
 }

@@ -243,6 +243,68 @@ pub fn config_of(node: &Node) -> Result<&StageConfig, NotOurs> {
     node.config.get().ok_or_else(|| NotOurs(node.id.clone()))
 }
 
+/// One kind's configuration type, found inside a [`StageConfig`].
+pub trait KindConfig: Sized {
+    const KIND: StageKind;
+    fn inside(c: &mut StageConfig) -> Option<&mut Self>;
+}
+
+macro_rules! kind_configs {
+    ($($kind:ident => $ty:ty),* $(,)?) => {$(
+        impl KindConfig for $ty {
+            const KIND: StageKind = StageKind::$kind;
+            fn inside(c: &mut StageConfig) -> Option<&mut Self> {
+                match c {
+                    StageConfig::$kind(c) => Some(c),
+                    _ => None,
+                }
+            }
+        }
+    )*};
+}
+
+kind_configs! {
+    Camera => CameraConfig, File => FileConfig, Synthetic => SyntheticConfig,
+    Detect => DetectConfig, OutlierOnline => OutlierConfig, SplineOnline => SplineConfig,
+    WorkspaceMap => MapConfig, Ik => IkConfig, Commands => CommandsConfig,
+    BatchPlan => BatchPlanConfig, View => ViewConfig, Record => RecordConfig,
+}
+
+/// Changes the typed configuration of node `id` (of the kind `T` is for)
+/// in a pipeline read with [`CATALOG`], and checks it again: what a
+/// program does instead of writing `--set` text.
+///
+/// ```ignore
+/// registry::configure(&mut p, "source", |f: &mut FileConfig| f.path = Some(video))?;
+/// ```
+pub fn configure<T: KindConfig>(
+    p: &mut Pipeline,
+    id: &str,
+    change: impl FnOnce(&mut T),
+) -> Result<(), ConfigError> {
+    let path = p.path.display().to_string();
+    let err = |reason: String| ConfigError::Node {
+        path: path.clone(),
+        node: id.to_string(),
+        reason,
+    };
+    let node = p
+        .nodes
+        .iter_mut()
+        .find(|n| n.id == id)
+        .ok_or_else(|| err("there is no such node".into()))?;
+    let config = node
+        .config
+        .get_mut::<StageConfig>()
+        .and_then(T::inside)
+        .ok_or_else(|| err(format!("is not a {} stage", T::KIND.name())))?;
+    change(config);
+    node.config
+        .get::<StageConfig>()
+        .map_or(Ok(()), StageConfig::validate)
+        .map_err(|e| err(format!("config: {e}")))
+}
+
 /// A node read with another catalog than mimic's.
 #[derive(Debug, thiserror::Error)]
 #[error("node {0:?} is not one of mimic's stages")]
@@ -284,8 +346,8 @@ pub fn build(p: &Pipeline, node: &Node, opts: &RunOptions) -> Result<Built, Stag
                 restart: opts.restart,
             };
             let mut sink = command::node::CommandSink::new(c, opts.warmup, &tag)?;
-            if !c.port.is_empty() {
-                sink = sink.with_serial(command::serial::LiveLink::open(c)?);
+            if let Some(port) = &c.port {
+                sink = sink.with_serial(command::serial::LiveLink::open(c, port)?);
             }
             Built::stage(sink)
         }

@@ -24,11 +24,11 @@ pub fn source_spec(cfg: &StageConfig) -> Result<SourceSpec, String> {
             })
         }
         StageConfig::File(f) => {
-            if f.path.is_empty() {
+            let Some(path) = &f.path else {
                 return Err("file source: `path` is not set; use --set source.path=VIDEO".into());
-            }
+            };
             SourceSpec::File {
-                path: f.path.clone().into(),
+                path: path.clone(),
                 realtime: f.realtime,
                 trim: Trim {
                     from_s: f.from_s,

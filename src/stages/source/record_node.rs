@@ -26,7 +26,7 @@ fn source_fps(p: &Pipeline, id: &str) -> Result<f64, String> {
         Some(StageConfig::File(f)) => match f.fps {
             Some(r) => Ok(r),
             None => VideoSource::open(
-                std::path::Path::new(&f.path),
+                f.path.as_deref().ok_or("the file source has no path")?,
                 Trim {
                     from_s: f.from_s,
                     to_s: f.to_s,
@@ -58,9 +58,10 @@ pub struct RecordNode {
 
 impl RecordNode {
     pub fn new(p: &Pipeline, node: &Node, cfg: &RecordConfig) -> Result<Self, StageError> {
-        if cfg.out.is_empty() {
-            return Err("`out` is not set; use --set record.out=VIDEO".into());
-        }
+        let out = cfg
+            .out
+            .clone()
+            .ok_or("`out` is not set; use --set record.out=VIDEO")?;
         let input = node.input_of(MessageType::Frame).ok_or("no frame input")?;
         let fps = if cfg.fps > 0.0 {
             cfg.fps
@@ -71,7 +72,7 @@ impl RecordNode {
             return Err(format!("the source's frame rate {fps} is not positive").into());
         }
         Ok(Self {
-            out: cfg.out.clone().into(),
+            out,
             seconds: cfg.seconds,
             fps,
             limit: (cfg.seconds * fps).round().max(1.0) as u64,
