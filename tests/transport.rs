@@ -17,8 +17,8 @@ use std::thread;
 use std::time::{Duration, Instant};
 
 use mimic::engine::transport::{
-    census, cleanup_stale, remove_domain, service_name, Context, FrameSubscriber, PortOptions,
-    Transport, TransportError,
+    census, cleanup_stale, remove_domain, service_name, Context, FramePublisher, FrameSample,
+    FrameSubscriber, PortOptions, Publisher, Subscriber, Transport, TransportError,
 };
 use mimic::msg::{
     ArmPointMsg, CommandMsg, DetectionMsg, FrameHeader, Message, PathPointMsg, PixelFormat,
@@ -63,6 +63,66 @@ fn svc(test: &str, output: &str) -> String {
 fn ctx(transport: Transport, test: &str) -> Context {
     Context::in_domain(transport, test, &domain(test))
         .unwrap_or_else(|e| panic!("{transport}: context: {e}"))
+}
+
+/// Runs `f` under a watchdog of `limit` once per transport, with the test
+/// name `{prefix}_{transport}`; the name's domain files go after each run.
+fn on_every_transport(
+    limit: Duration,
+    prefix: &'static str,
+    f: impl Fn(Transport, &str) + Send + 'static,
+) {
+    watchdog(limit, move || {
+        for t in Transport::ALL {
+            let name = format!("{prefix}_{}", t.name().replace('-', "_"));
+            let _files = DomainFiles::new(&name);
+            f(t, &name);
+        }
+    });
+}
+
+/// `unwrap` of a transport's result that fails the test naming the
+/// transport: `{t}: {error}`.
+trait OrFail<T> {
+    fn or_fail(self, t: Transport) -> T;
+}
+
+impl<T> OrFail<T> for Result<T, TransportError> {
+    #[track_caller]
+    fn or_fail(self, t: Transport) -> T {
+        self.unwrap_or_else(|e| panic!("{t}: {e}"))
+    }
+}
+
+/// A subscriber and then a publisher of `T` on `service`.
+fn ports<T: Message>(
+    c: &Context,
+    service: &str,
+    opts: &PortOptions,
+) -> (Subscriber<T>, Publisher<T>) {
+    let t = c.transport();
+    let sub = c.subscriber::<T>(service, opts).or_fail(t);
+    let publ = c.publisher::<T>(service, opts).or_fail(t);
+    (sub, publ)
+}
+
+/// A frame subscriber and then a frame publisher (of frames up to
+/// `max_len` bytes) on `service`.
+fn frame_ports(
+    c: &Context,
+    service: &str,
+    opts: &PortOptions,
+    max_len: usize,
+) -> (FrameSubscriber, FramePublisher) {
+    let t = c.transport();
+    let sub = c.frame_subscriber(service, opts).or_fail(t);
+    let publ = c.frame_publisher(service, opts, max_len).or_fail(t);
+    (sub, publ)
+}
+
+/// The next frame, which must arrive within `LONG`.
+fn next_frame(sub: &mut FrameSubscriber, t: Transport) -> FrameSample {
+    sub.recv_timeout(LONG).or_fail(t).expect("a frame")
 }
 
 fn header(seq: u64, (width, height): (u32, u32)) -> FrameHeader {
@@ -256,19 +316,12 @@ impl Drop for ChildGuard {
 fn round_trip<T: Message>(ctx: &Context, service: &str, msgs: &[T]) {
     let t = ctx.transport();
     let opts = PortOptions::fifo(msgs.len().max(1));
-    let mut sub = ctx
-        .subscriber::<T>(service, &opts)
-        .unwrap_or_else(|e| panic!("{t}: {e}"));
-    let mut publ = ctx
-        .publisher::<T>(service, &opts)
-        .unwrap_or_else(|e| panic!("{t}: {e}"));
+    let (mut sub, mut publ) = ports::<T>(ctx, service, &opts);
     for m in msgs {
         publ.send(*m).unwrap_or_else(|e| panic!("{t}: send: {e}"));
     }
     for m in msgs {
-        let got = sub
-            .recv_timeout(LONG)
-            .unwrap_or_else(|e| panic!("{t}: {e}"));
+        let got = sub.recv_timeout(LONG).or_fail(t);
         assert_eq!(got.as_ref(), Some(m), "{t}: {}", T::TYPE);
     }
     assert_eq!(sub.try_recv().ok().flatten(), None, "{t}: nothing more");
@@ -281,120 +334,96 @@ fn round_trip<T: Message>(ctx: &Context, service: &str, msgs: &[T]) {
 
 #[test]
 fn every_message_type_round_trips_on_every_transport() {
-    watchdog(Duration::from_secs(60), || {
-        for t in Transport::ALL {
-            let name = format!("rt_{}", t.name().replace('-', "_"));
-            let _files = DomainFiles::new(&name);
-            let c = ctx(t, &name);
-            round_trip(
-                &c,
-                &svc(&name, "det"),
-                &[detection(1), detection(2), DetectionMsg::default()],
-            );
-            round_trip(
-                &c,
-                &svc(&name, "path"),
-                &[PathPointMsg {
-                    seq: 9,
-                    capture_ns: 10,
-                    frame: 11,
-                    point_frame: 8,
-                    t_ns: 12,
-                    x_px: -1.5,
-                    y_px: 2.25,
-                    lag_frames: 3,
-                    valid: 1,
-                    ..PathPointMsg::default()
-                }],
-            );
-            round_trip(
-                &c,
-                &svc(&name, "arm"),
-                &[ArmPointMsg {
-                    seq: 5,
-                    capture_ns: 6,
-                    frame: 7,
-                    point_frame: 4,
-                    x_m: 0.125,
-                    y_m: -0.0625,
-                    ..ArmPointMsg::default()
-                }],
-            );
-            round_trip(
-                &c,
-                &svc(&name, "cmd"),
-                &[CommandMsg {
-                    seq: 1,
-                    capture_ns: 2,
-                    frame: 3,
-                    point_frame: 0,
-                    theta1_deg: 45.5,
-                    theta2_deg: -30.25,
-                    pulse_us: [1500, 2012],
-                    ..CommandMsg::default()
-                }],
-            );
-            // A frame header with its pixels is its own test below; here
-            // the header as a typed message.
-            round_trip(&c, &svc(&name, "hdr"), &[header(3, VGA)]);
-        }
+    on_every_transport(Duration::from_secs(60), "rt", |t, name| {
+        let c = ctx(t, name);
+        round_trip(
+            &c,
+            &svc(name, "det"),
+            &[detection(1), detection(2), DetectionMsg::default()],
+        );
+        round_trip(
+            &c,
+            &svc(name, "path"),
+            &[PathPointMsg {
+                seq: 9,
+                capture_ns: 10,
+                frame: 11,
+                point_frame: 8,
+                t_ns: 12,
+                x_px: -1.5,
+                y_px: 2.25,
+                lag_frames: 3,
+                valid: 1,
+                ..PathPointMsg::default()
+            }],
+        );
+        round_trip(
+            &c,
+            &svc(name, "arm"),
+            &[ArmPointMsg {
+                seq: 5,
+                capture_ns: 6,
+                frame: 7,
+                point_frame: 4,
+                x_m: 0.125,
+                y_m: -0.0625,
+                ..ArmPointMsg::default()
+            }],
+        );
+        round_trip(
+            &c,
+            &svc(name, "cmd"),
+            &[CommandMsg {
+                seq: 1,
+                capture_ns: 2,
+                frame: 3,
+                point_frame: 0,
+                theta1_deg: 45.5,
+                theta2_deg: -30.25,
+                pulse_us: [1500, 2012],
+                ..CommandMsg::default()
+            }],
+        );
+        // A frame header with its pixels is its own test below; here
+        // the header as a typed message.
+        round_trip(&c, &svc(name, "hdr"), &[header(3, VGA)]);
     });
 }
 
 #[test]
 fn a_vga_frame_arrives_intact_on_every_transport() {
-    watchdog(Duration::from_secs(60), || {
-        for t in Transport::ALL {
-            let name = format!("vga_{}", t.name().replace('-', "_"));
-            let _files = DomainFiles::new(&name);
-            let c = ctx(t, &name);
-            let service = svc(&name, "frames");
-            let opts = PortOptions::latest();
-            let mut sub = c
-                .frame_subscriber(&service, &opts)
-                .unwrap_or_else(|e| panic!("{t}: {e}"));
-            let mut publ = c
-                .frame_publisher(&service, &opts, VGA_LEN)
-                .unwrap_or_else(|e| panic!("{t}: {e}"));
-            for seq in 0..3 {
-                let h = header(seq, VGA);
-                let mut loan = publ.loan(h, VGA_LEN).unwrap_or_else(|e| panic!("{t}: {e}"));
-                assert_eq!((loan.len(), *loan.header()), (VGA_LEN, h), "{t}");
-                fill(loan.pixels_mut(), seq);
-                publ.send(loan).unwrap_or_else(|e| panic!("{t}: {e}"));
-                let frame = sub
-                    .recv_timeout(LONG)
-                    .unwrap_or_else(|e| panic!("{t}: {e}"))
-                    .expect("a frame");
-                assert_eq!(*frame.header(), h, "{t}");
-                assert_eq!(frame.pixels().len(), VGA_LEN, "{t}");
-                assert!(intact(frame.pixels(), seq), "{t}: pixels differ");
-            }
-            // Smaller frames through the same publisher, and the copy helper.
-            let small = vec![7u8; 1000];
-            publ.send_copy(header(3, (10, 10)), &small)
-                .unwrap_or_else(|e| panic!("{t}: {e}"));
-            let frame = sub
-                .recv_timeout(LONG)
-                .unwrap_or_else(|e| panic!("{t}: {e}"))
-                .expect("a frame");
-            assert_eq!(frame.pixels(), &small[..], "{t}");
-            assert!(
-                matches!(
-                    publ.loan(header(4, VGA), VGA_LEN + 1),
-                    Err(TransportError::FrameTooLarge { .. })
-                ),
-                "{t}: oversize loan must fail"
-            );
-            // An empty frame (the pipeline's end-of-stream marker).
-            publ.send_copy(header(5, (0, 0)), &[])
-                .unwrap_or_else(|e| panic!("{t}: empty frame: {e}"));
-            let frame = sub
-                .recv_timeout(LONG)
-                .unwrap_or_else(|e| panic!("{t}: {e}"))
-                .expect("a frame");
-            assert_eq!((frame.header().seq, frame.pixels().len()), (5, 0), "{t}");
+    on_every_transport(Duration::from_secs(60), "vga", |t, name| {
+        let c = ctx(t, name);
+        let (mut sub, mut publ) =
+            frame_ports(&c, &svc(name, "frames"), &PortOptions::latest(), VGA_LEN);
+        for seq in 0..3 {
+            let h = header(seq, VGA);
+            let mut loan = publ.loan(h, VGA_LEN).or_fail(t);
+            assert_eq!((loan.len(), *loan.header()), (VGA_LEN, h), "{t}");
+            fill(loan.pixels_mut(), seq);
+            publ.send(loan).or_fail(t);
+            let frame = next_frame(&mut sub, t);
+            assert_eq!(*frame.header(), h, "{t}");
+            assert_eq!(frame.pixels().len(), VGA_LEN, "{t}");
+            assert!(intact(frame.pixels(), seq), "{t}: pixels differ");
         }
+        // Smaller frames through the same publisher, and the copy helper.
+        let small = vec![7u8; 1000];
+        publ.send_copy(header(3, (10, 10)), &small).or_fail(t);
+        let frame = next_frame(&mut sub, t);
+        assert_eq!(frame.pixels(), &small[..], "{t}");
+        assert!(
+            matches!(
+                publ.loan(header(4, VGA), VGA_LEN + 1),
+                Err(TransportError::FrameTooLarge { .. })
+            ),
+            "{t}: oversize loan must fail"
+        );
+        // An empty frame (the pipeline's end-of-stream marker).
+        publ.send_copy(header(5, (0, 0)), &[])
+            .unwrap_or_else(|e| panic!("{t}: empty frame: {e}"));
+        let frame = next_frame(&mut sub, t);
+        assert_eq!((frame.header().seq, frame.pixels().len()), (5, 0), "{t}");
     });
 }
 
@@ -402,275 +431,197 @@ fn a_vga_frame_arrives_intact_on_every_transport() {
 
 #[test]
 fn latest_keeps_only_the_newest_frame_and_counts_the_rest() {
-    watchdog(Duration::from_secs(60), || {
-        for t in Transport::ALL {
-            let name = format!("lat_{}", t.name().replace('-', "_"));
-            let _files = DomainFiles::new(&name);
-            let c = ctx(t, &name);
-            let service = svc(&name, "frames");
-            let opts = PortOptions::latest();
-            let mut sub = c
-                .frame_subscriber(&service, &opts)
-                .unwrap_or_else(|e| panic!("{t}: {e}"));
-            let mut publ = c
-                .frame_publisher(&service, &opts, VGA_LEN)
-                .unwrap_or_else(|e| panic!("{t}: {e}"));
-            // The subscriber is busy elsewhere while 100 frames go out.
-            for seq in 0..100 {
-                let mut loan = publ
-                    .loan(header(seq, VGA), VGA_LEN)
-                    .unwrap_or_else(|e| panic!("{t}: {e}"));
-                loan.pixels_mut()[..8].copy_from_slice(&seq.to_le_bytes());
-                publ.send(loan)
-                    .unwrap_or_else(|e| panic!("{t}: send {seq}: {e}"));
-            }
-            let frame = sub
-                .recv_timeout(LONG)
-                .unwrap_or_else(|e| panic!("{t}: {e}"))
-                .expect("a frame");
-            assert_eq!(frame.header().seq, 99, "{t}: the newest frame");
-            assert_eq!(&frame.pixels()[..8], &99u64.to_le_bytes(), "{t}");
-            drop(frame);
-            assert!(
-                sub.try_recv()
-                    .unwrap_or_else(|e| panic!("{t}: {e}"))
-                    .is_none(),
-                "{t}: nothing older"
-            );
-            assert_eq!((sub.received(), sub.dropped()), (1, 99), "{t}");
+    on_every_transport(Duration::from_secs(60), "lat", |t, name| {
+        let c = ctx(t, name);
+        let (mut sub, mut publ) =
+            frame_ports(&c, &svc(name, "frames"), &PortOptions::latest(), VGA_LEN);
+        // The subscriber is busy elsewhere while 100 frames go out.
+        for seq in 0..100 {
+            let mut loan = publ.loan(header(seq, VGA), VGA_LEN).or_fail(t);
+            loan.pixels_mut()[..8].copy_from_slice(&seq.to_le_bytes());
+            publ.send(loan)
+                .unwrap_or_else(|e| panic!("{t}: send {seq}: {e}"));
         }
+        let frame = next_frame(&mut sub, t);
+        assert_eq!(frame.header().seq, 99, "{t}: the newest frame");
+        assert_eq!(&frame.pixels()[..8], &99u64.to_le_bytes(), "{t}");
+        drop(frame);
+        assert!(sub.try_recv().or_fail(t).is_none(), "{t}: nothing older");
+        assert_eq!((sub.received(), sub.dropped()), (1, 99), "{t}");
     });
 }
 
 #[test]
 fn latest_with_a_slow_subscriber_thread_sees_only_newer_frames() {
-    watchdog(Duration::from_secs(60), || {
-        for t in Transport::ALL {
-            let name = format!("slow_{}", t.name().replace('-', "_"));
-            let _files = DomainFiles::new(&name);
-            let c = ctx(t, &name);
-            let service = svc(&name, "frames");
-            let opts = PortOptions::latest();
-            let mut sub = c
-                .frame_subscriber(&service, &opts)
-                .unwrap_or_else(|e| panic!("{t}: {e}"));
-            let mut publ = c
-                .frame_publisher(&service, &opts, 4096)
-                .unwrap_or_else(|e| panic!("{t}: {e}"));
-            let (done_tx, done_rx) = mpsc::channel::<()>();
-            // Ports are Send: the subscriber moves into its own thread.
-            let reader = thread::spawn(move || {
-                let mut seen = Vec::new();
-                loop {
-                    match sub.recv_timeout(Duration::from_millis(20)) {
-                        Ok(Some(f)) => {
-                            seen.push(f.header().seq);
-                            thread::sleep(Duration::from_millis(3)); // a slow stage
-                        }
-                        Ok(None) if done_rx.try_recv().is_ok() => break,
-                        Ok(None) => {}
-                        Err(e) => panic!("receive: {e}"),
+    on_every_transport(Duration::from_secs(60), "slow", |t, name| {
+        let c = ctx(t, name);
+        let (mut sub, mut publ) =
+            frame_ports(&c, &svc(name, "frames"), &PortOptions::latest(), 4096);
+        let (done_tx, done_rx) = mpsc::channel::<()>();
+        // Ports are Send: the subscriber moves into its own thread.
+        let reader = thread::spawn(move || {
+            let mut seen = Vec::new();
+            loop {
+                match sub.recv_timeout(Duration::from_millis(20)) {
+                    Ok(Some(f)) => {
+                        seen.push(f.header().seq);
+                        thread::sleep(Duration::from_millis(3)); // a slow stage
                     }
+                    Ok(None) if done_rx.try_recv().is_ok() => break,
+                    Ok(None) => {}
+                    Err(e) => panic!("receive: {e}"),
                 }
-                (seen, sub.received(), sub.dropped())
-            });
-            for seq in 0..200 {
-                publ.send_copy(header(seq, (32, 32)), &[seq as u8; 4096])
-                    .unwrap_or_else(|e| panic!("{t}: {e}"));
-                thread::sleep(Duration::from_micros(300));
             }
-            let _ = done_tx.send(());
-            let (seen, received, dropped) = reader
-                .join()
-                .unwrap_or_else(|_| panic!("{t}: reader panicked"));
-            assert!(
-                seen.windows(2).all(|w| w[0] < w[1]),
-                "{t}: frames only move forward"
-            );
-            assert_eq!(seen.last(), Some(&199), "{t}: the last frame is the newest");
-            assert_eq!(
-                received + dropped,
-                200,
-                "{t}: every frame received or counted as dropped"
-            );
-            assert!(dropped > 0, "{t}: the slow reader skipped frames");
+            (seen, sub.received(), sub.dropped())
+        });
+        for seq in 0..200 {
+            publ.send_copy(header(seq, (32, 32)), &[seq as u8; 4096])
+                .or_fail(t);
+            thread::sleep(Duration::from_micros(300));
         }
+        let _ = done_tx.send(());
+        let (seen, received, dropped) = reader
+            .join()
+            .unwrap_or_else(|_| panic!("{t}: reader panicked"));
+        assert!(
+            seen.windows(2).all(|w| w[0] < w[1]),
+            "{t}: frames only move forward"
+        );
+        assert_eq!(seen.last(), Some(&199), "{t}: the last frame is the newest");
+        assert_eq!(
+            received + dropped,
+            200,
+            "{t}: every frame received or counted as dropped"
+        );
+        assert!(dropped > 0, "{t}: the slow reader skipped frames");
     });
 }
 
 #[test]
 fn fifo_loses_nothing_on_every_transport() {
-    watchdog(Duration::from_secs(120), || {
-        for t in Transport::ALL {
-            let name = format!("fifo_{}", t.name().replace('-', "_"));
-            let _files = DomainFiles::new(&name);
-            let c = ctx(t, &name);
-            let opts = PortOptions::fifo(4);
-            let frames_svc = svc(&name, "frames");
-            let det_svc = svc(&name, "det");
-            let mut frames = c
-                .frame_subscriber(&frames_svc, &opts)
-                .unwrap_or_else(|e| panic!("{t}: {e}"));
-            let mut dets = c
-                .subscriber::<DetectionMsg>(&det_svc, &opts)
-                .unwrap_or_else(|e| panic!("{t}: {e}"));
-            let mut fpub = c
-                .frame_publisher(&frames_svc, &opts, VGA_LEN)
-                .unwrap_or_else(|e| panic!("{t}: {e}"));
-            let mut dpub = c
-                .publisher::<DetectionMsg>(&det_svc, &opts)
-                .unwrap_or_else(|e| panic!("{t}: {e}"));
-            // The start-up barrier: every input connected before data flows.
-            assert!(
-                frames.connect(LONG).unwrap_or_else(|e| panic!("{t}: {e}")),
-                "{t}"
-            );
-            assert!(
-                dets.connect(LONG).unwrap_or_else(|e| panic!("{t}: {e}")),
-                "{t}"
-            );
-            assert!(
-                dpub.wait_for_subscribers(1, LONG) && fpub.wait_for_subscribers(1, LONG),
-                "{t}"
-            );
-            const N: u64 = 60;
-            // The producer is much faster than the consumer and must wait.
-            let producer = thread::spawn(move || -> Result<_, TransportError> {
-                for seq in 0..N {
-                    let mut loan = fpub.loan(header(seq, VGA), VGA_LEN)?;
-                    fill(loan.pixels_mut(), seq);
-                    fpub.send(loan)?;
-                    for k in 0..5 {
-                        dpub.send(detection(seq * 5 + k))?;
-                    }
-                }
-                Ok((fpub, dpub))
-            });
+    on_every_transport(Duration::from_secs(120), "fifo", |t, name| {
+        let c = ctx(t, name);
+        let opts = PortOptions::fifo(4);
+        let frames_svc = svc(name, "frames");
+        let det_svc = svc(name, "det");
+        let mut frames = c.frame_subscriber(&frames_svc, &opts).or_fail(t);
+        let mut dets = c.subscriber::<DetectionMsg>(&det_svc, &opts).or_fail(t);
+        let mut fpub = c.frame_publisher(&frames_svc, &opts, VGA_LEN).or_fail(t);
+        let mut dpub = c.publisher::<DetectionMsg>(&det_svc, &opts).or_fail(t);
+        // The start-up barrier: every input connected before data flows.
+        assert!(frames.connect(LONG).or_fail(t), "{t}");
+        assert!(dets.connect(LONG).or_fail(t), "{t}");
+        assert!(
+            dpub.wait_for_subscribers(1, LONG) && fpub.wait_for_subscribers(1, LONG),
+            "{t}"
+        );
+        const N: u64 = 60;
+        // The producer is much faster than the consumer and must wait.
+        let producer = thread::spawn(move || -> Result<_, TransportError> {
             for seq in 0..N {
-                let f = frames
-                    .recv_timeout(LONG)
-                    .unwrap_or_else(|e| panic!("{t}: {e}"))
-                    .expect("a frame");
-                assert_eq!(f.header().seq, seq, "{t}: in order");
-                assert!(intact(f.pixels(), seq), "{t}: pixels of {seq}");
-                drop(f);
+                let mut loan = fpub.loan(header(seq, VGA), VGA_LEN)?;
+                fill(loan.pixels_mut(), seq);
+                fpub.send(loan)?;
                 for k in 0..5 {
-                    let d = dets
-                        .recv_timeout(LONG)
-                        .unwrap_or_else(|e| panic!("{t}: {e}"))
-                        .expect("a detection");
-                    assert_eq!(d, detection(seq * 5 + k), "{t}");
-                }
-                if seq % 8 == 0 {
-                    thread::sleep(Duration::from_millis(5));
+                    dpub.send(detection(seq * 5 + k))?;
                 }
             }
-            let (fpub, dpub) = producer
-                .join()
-                .unwrap_or_else(|_| panic!("{t}: producer panicked"))
-                .unwrap_or_else(|e| panic!("{t}: {e}"));
-            assert_eq!((fpub.undelivered(), dpub.undelivered()), (0, 0), "{t}");
-            assert_eq!((frames.received(), frames.dropped()), (N, 0), "{t}");
-            assert_eq!((dets.received(), dets.dropped()), (5 * N, 0), "{t}");
+            Ok((fpub, dpub))
+        });
+        for seq in 0..N {
+            let f = next_frame(&mut frames, t);
+            assert_eq!(f.header().seq, seq, "{t}: in order");
+            assert!(intact(f.pixels(), seq), "{t}: pixels of {seq}");
+            drop(f);
+            for k in 0..5 {
+                let d = dets.recv_timeout(LONG).or_fail(t).expect("a detection");
+                assert_eq!(d, detection(seq * 5 + k), "{t}");
+            }
+            if seq % 8 == 0 {
+                thread::sleep(Duration::from_millis(5));
+            }
         }
+        let (fpub, dpub) = producer
+            .join()
+            .unwrap_or_else(|_| panic!("{t}: producer panicked"))
+            .or_fail(t);
+        assert_eq!((fpub.undelivered(), dpub.undelivered()), (0, 0), "{t}");
+        assert_eq!((frames.received(), frames.dropped()), (N, 0), "{t}");
+        assert_eq!((dets.received(), dets.dropped()), (5 * N, 0), "{t}");
     });
 }
 
 #[test]
 fn fifo_send_fails_after_its_timeout_when_nobody_reads() {
-    watchdog(Duration::from_secs(60), || {
-        for t in Transport::ALL {
-            let name = format!("fto_{}", t.name().replace('-', "_"));
-            let _files = DomainFiles::new(&name);
-            let c = ctx(t, &name);
-            let opts = PortOptions::fifo(2).with_fifo_timeout(Some(Duration::from_millis(200)));
-            let service = svc(&name, "det");
-            let mut sub = c
-                .subscriber::<DetectionMsg>(&service, &opts)
-                .unwrap_or_else(|e| panic!("{t}: {e}"));
-            let mut publ = c
-                .publisher::<DetectionMsg>(&service, &opts)
-                .unwrap_or_else(|e| panic!("{t}: {e}"));
-            // Until it is connected iceoryx2 would not wait for this subscriber.
-            assert!(
-                sub.connect(LONG).unwrap_or_else(|e| panic!("{t}: {e}")),
-                "{t}: connected"
-            );
-            publ.send(detection(0))
-                .unwrap_or_else(|e| panic!("{t}: {e}"));
-            publ.send(detection(1))
-                .unwrap_or_else(|e| panic!("{t}: {e}"));
-            let start = Instant::now();
-            let third = publ.send(detection(2));
-            assert!(
-                matches!(third, Err(TransportError::FifoTimeout { .. })),
-                "{t}: {third:?}"
-            );
-            assert!(
-                start.elapsed() >= Duration::from_millis(150),
-                "{t}: it waited first"
-            );
-            // The two that fitted are there, and the lost one is counted.
-            assert_eq!(sub.try_recv().ok().flatten(), Some(detection(0)), "{t}");
-            assert_eq!(sub.try_recv().ok().flatten(), Some(detection(1)), "{t}");
-            publ.send(detection(3))
-                .unwrap_or_else(|e| panic!("{t}: {e}"));
-            assert_eq!(
-                sub.recv_timeout(LONG).ok().flatten(),
-                Some(detection(3)),
-                "{t}"
-            );
-            assert_eq!(sub.dropped(), 1, "{t}");
-        }
+    on_every_transport(Duration::from_secs(60), "fto", |t, name| {
+        let c = ctx(t, name);
+        let opts = PortOptions::fifo(2).with_fifo_timeout(Some(Duration::from_millis(200)));
+        let (mut sub, mut publ) = ports::<DetectionMsg>(&c, &svc(name, "det"), &opts);
+        // Until it is connected iceoryx2 would not wait for this subscriber.
+        assert!(sub.connect(LONG).or_fail(t), "{t}: connected");
+        publ.send(detection(0)).or_fail(t);
+        publ.send(detection(1)).or_fail(t);
+        let start = Instant::now();
+        let third = publ.send(detection(2));
+        assert!(
+            matches!(third, Err(TransportError::FifoTimeout { .. })),
+            "{t}: {third:?}"
+        );
+        assert!(
+            start.elapsed() >= Duration::from_millis(150),
+            "{t}: it waited first"
+        );
+        // The two that fitted are there, and the lost one is counted.
+        assert_eq!(sub.try_recv().ok().flatten(), Some(detection(0)), "{t}");
+        assert_eq!(sub.try_recv().ok().flatten(), Some(detection(1)), "{t}");
+        publ.send(detection(3)).or_fail(t);
+        assert_eq!(
+            sub.recv_timeout(LONG).ok().flatten(),
+            Some(detection(3)),
+            "{t}"
+        );
+        assert_eq!(sub.dropped(), 1, "{t}");
     });
 }
 
 #[test]
 fn ports_of_different_contexts_and_threads_connect() {
-    watchdog(Duration::from_secs(60), || {
-        for t in Transport::ALL {
-            let name = format!("ctx_{}", t.name().replace('-', "_"));
-            let _files = DomainFiles::new(&name);
-            let service = svc(&name, "det");
-            let opts = PortOptions::fifo(8);
-            // Each stage thread makes its own context, as the engine does,
-            // and reports ready once connected (the start-up barrier).
-            let (svc2, name2) = (service.clone(), name.clone());
-            let (ready_tx, ready_rx) = mpsc::channel();
-            let consumer = thread::spawn(move || -> Result<Vec<u64>, TransportError> {
-                let c = Context::in_domain(t, "consumer", &domain(&name2))?;
-                let mut sub = c.subscriber::<DetectionMsg>(&svc2, &opts)?;
-                assert!(sub.connect(LONG)?, "{t}: a publisher appeared");
-                let _ = ready_tx.send(());
-                let mut seqs = Vec::new();
-                while seqs.len() < 20 {
-                    match sub.recv_timeout(LONG)? {
-                        Some(m) => seqs.push(m.seq),
-                        None => break,
-                    }
+    on_every_transport(Duration::from_secs(60), "ctx", |t, name| {
+        let service = svc(name, "det");
+        let opts = PortOptions::fifo(8);
+        // Each stage thread makes its own context, as the engine does,
+        // and reports ready once connected (the start-up barrier).
+        let (svc2, name2) = (service.clone(), name.to_owned());
+        let (ready_tx, ready_rx) = mpsc::channel();
+        let consumer = thread::spawn(move || -> Result<Vec<u64>, TransportError> {
+            let c = Context::in_domain(t, "consumer", &domain(&name2))?;
+            let mut sub = c.subscriber::<DetectionMsg>(&svc2, &opts)?;
+            assert!(sub.connect(LONG)?, "{t}: a publisher appeared");
+            let _ = ready_tx.send(());
+            let mut seqs = Vec::new();
+            while seqs.len() < 20 {
+                match sub.recv_timeout(LONG)? {
+                    Some(m) => seqs.push(m.seq),
+                    None => break,
                 }
-                Ok(seqs)
-            });
-            let c = Context::in_domain(t, "producer", &domain(&name))
-                .unwrap_or_else(|e| panic!("{t}: {e}"));
-            let mut publ = c
-                .publisher::<DetectionMsg>(&service, &opts)
-                .unwrap_or_else(|e| panic!("{t}: {e}"));
-            assert!(
-                publ.wait_for_subscribers(1, LONG),
-                "{t}: the consumer subscribed"
-            );
-            ready_rx.recv_timeout(LONG).expect("the consumer is ready");
-            for seq in 0..20 {
-                publ.send(detection(seq))
-                    .unwrap_or_else(|e| panic!("{t}: {e}"));
             }
-            let seqs = consumer
-                .join()
-                .unwrap_or_else(|_| panic!("{t}: consumer panicked"))
-                .unwrap_or_else(|e| panic!("{t}: {e}"));
-            assert_eq!(seqs, (0..20).collect::<Vec<_>>(), "{t}");
+            Ok(seqs)
+        });
+        let c = Context::in_domain(t, "producer", &domain(name)).or_fail(t);
+        let mut publ = c.publisher::<DetectionMsg>(&service, &opts).or_fail(t);
+        assert!(
+            publ.wait_for_subscribers(1, LONG),
+            "{t}: the consumer subscribed"
+        );
+        ready_rx.recv_timeout(LONG).expect("the consumer is ready");
+        for seq in 0..20 {
+            publ.send(detection(seq)).or_fail(t);
         }
+        let seqs = consumer
+            .join()
+            .unwrap_or_else(|_| panic!("{t}: consumer panicked"))
+            .or_fail(t);
+        assert_eq!(seqs, (0..20).collect::<Vec<_>>(), "{t}");
     });
 }
 
@@ -678,41 +629,37 @@ fn ports_of_different_contexts_and_threads_connect() {
 
 #[test]
 fn mismatched_types_policies_and_second_publishers_are_refused() {
-    watchdog(Duration::from_secs(60), || {
-        for t in Transport::ALL {
-            let name = format!("bad_{}", t.name().replace('-', "_"));
-            let _files = DomainFiles::new(&name);
-            let c = ctx(t, &name);
-            let service = svc(&name, "det");
-            let _publ = c
-                .publisher::<DetectionMsg>(&service, &PortOptions::latest())
-                .unwrap_or_else(|e| panic!("{t}: {e}"));
-            let wrong_type = c.subscriber::<CommandMsg>(&service, &PortOptions::latest());
-            assert!(
-                matches!(wrong_type, Err(TransportError::TypeMismatch { .. })),
-                "{t}: {wrong_type:?}"
-            );
-            let wrong_policy = c.subscriber::<DetectionMsg>(&service, &PortOptions::fifo(4));
-            assert!(
-                matches!(wrong_policy, Err(TransportError::PolicyMismatch { .. })),
-                "{t}: {wrong_policy:?}"
-            );
-            let second = c.publisher::<DetectionMsg>(&service, &PortOptions::latest());
-            assert!(
-                matches!(second, Err(TransportError::PublisherExists { .. })),
-                "{t}: {second:?}"
-            );
-            let frames = c.frame_subscriber(&service, &PortOptions::latest());
-            assert!(
-                matches!(frames, Err(TransportError::TypeMismatch { .. })),
-                "{t}: {frames:?}"
-            );
-            let bad = c.subscriber::<DetectionMsg>(&service, &PortOptions::fifo(0));
-            assert!(
-                matches!(bad, Err(TransportError::InvalidOptions { .. })),
-                "{t}: {bad:?}"
-            );
-        }
+    on_every_transport(Duration::from_secs(60), "bad", |t, name| {
+        let c = ctx(t, name);
+        let service = svc(name, "det");
+        let _publ = c
+            .publisher::<DetectionMsg>(&service, &PortOptions::latest())
+            .or_fail(t);
+        let wrong_type = c.subscriber::<CommandMsg>(&service, &PortOptions::latest());
+        assert!(
+            matches!(wrong_type, Err(TransportError::TypeMismatch { .. })),
+            "{t}: {wrong_type:?}"
+        );
+        let wrong_policy = c.subscriber::<DetectionMsg>(&service, &PortOptions::fifo(4));
+        assert!(
+            matches!(wrong_policy, Err(TransportError::PolicyMismatch { .. })),
+            "{t}: {wrong_policy:?}"
+        );
+        let second = c.publisher::<DetectionMsg>(&service, &PortOptions::latest());
+        assert!(
+            matches!(second, Err(TransportError::PublisherExists { .. })),
+            "{t}: {second:?}"
+        );
+        let frames = c.frame_subscriber(&service, &PortOptions::latest());
+        assert!(
+            matches!(frames, Err(TransportError::TypeMismatch { .. })),
+            "{t}: {frames:?}"
+        );
+        let bad = c.subscriber::<DetectionMsg>(&service, &PortOptions::fifo(0));
+        assert!(
+            matches!(bad, Err(TransportError::InvalidOptions { .. })),
+            "{t}: {bad:?}"
+        );
     });
 }
 
@@ -720,64 +667,49 @@ fn mismatched_types_policies_and_second_publishers_are_refused() {
 
 #[test]
 fn zero_copy_in_process_subscribers_read_the_publishers_buffer() {
-    watchdog(Duration::from_secs(60), || {
-        for t in Transport::ALL {
-            let name = format!("zc_{}", t.name().replace('-', "_"));
-            let _files = DomainFiles::new(&name);
-            let c = ctx(t, &name);
-            let service = svc(&name, "frames");
-            let opts = PortOptions::latest();
-            let mut sub = c
-                .frame_subscriber(&service, &opts)
-                .unwrap_or_else(|e| panic!("{t}: {e}"));
-            let mut publ = c
-                .frame_publisher(&service, &opts, VGA_LEN)
-                .unwrap_or_else(|e| panic!("{t}: {e}"));
-            for seq in 0..20 {
-                let mut loan = publ
-                    .loan(header(seq, VGA), VGA_LEN)
-                    .unwrap_or_else(|e| panic!("{t}: {e}"));
-                fill(loan.pixels_mut(), seq);
-                let written = loan.pixels_mut().as_ptr();
-                let written_at = mapped_location(written);
-                publ.send(loan).unwrap_or_else(|e| panic!("{t}: {e}"));
-                let frame = sub
-                    .recv_timeout(LONG)
-                    .unwrap_or_else(|e| panic!("{t}: {e}"))
-                    .expect("a frame");
-                let read = frame.pixels().as_ptr();
-                assert!(intact(frame.pixels(), seq), "{t}");
-                match t {
-                    // The subscriber maps the publisher's segment itself: the
-                    // address may differ, the bytes are the same file's.
-                    Transport::Ipc => {
-                        let (file, offset) =
-                            mapped_location(read).expect("the sample lies in a mapping");
-                        assert!(
-                            file.starts_with("/dev/shm/iox2_"),
-                            "{t}: {file} is iceoryx2 shared memory"
-                        );
-                        assert_eq!(
-                            Some((file, offset)),
-                            written_at,
-                            "{t}: same shared-memory bytes"
-                        );
-                    }
-                    Transport::Local | Transport::Crossbeam => {
-                        assert_eq!(read, written, "{t}: the subscriber reads the loaned buffer")
-                    }
-                    Transport::CrossbeamCopy => {
-                        assert_ne!(read, written, "{t}: a copy, as designed")
-                    }
+    on_every_transport(Duration::from_secs(60), "zc", |t, name| {
+        let c = ctx(t, name);
+        let (mut sub, mut publ) =
+            frame_ports(&c, &svc(name, "frames"), &PortOptions::latest(), VGA_LEN);
+        for seq in 0..20 {
+            let mut loan = publ.loan(header(seq, VGA), VGA_LEN).or_fail(t);
+            fill(loan.pixels_mut(), seq);
+            let written = loan.pixels_mut().as_ptr();
+            let written_at = mapped_location(written);
+            publ.send(loan).or_fail(t);
+            let frame = next_frame(&mut sub, t);
+            let read = frame.pixels().as_ptr();
+            assert!(intact(frame.pixels(), seq), "{t}");
+            match t {
+                // The subscriber maps the publisher's segment itself: the
+                // address may differ, the bytes are the same file's.
+                Transport::Ipc => {
+                    let (file, offset) =
+                        mapped_location(read).expect("the sample lies in a mapping");
+                    assert!(
+                        file.starts_with("/dev/shm/iox2_"),
+                        "{t}: {file} is iceoryx2 shared memory"
+                    );
+                    assert_eq!(
+                        Some((file, offset)),
+                        written_at,
+                        "{t}: same shared-memory bytes"
+                    );
+                }
+                Transport::Local | Transport::Crossbeam => {
+                    assert_eq!(read, written, "{t}: the subscriber reads the loaned buffer")
+                }
+                Transport::CrossbeamCopy => {
+                    assert_ne!(read, written, "{t}: a copy, as designed")
                 }
             }
-            let expected_copies = if t.zero_copy_frames() { 0 } else { 20 };
-            assert_eq!(
-                publ.copies(),
-                expected_copies,
-                "{t}: pixel copies made by the transport"
-            );
         }
+        let expected_copies = if t.zero_copy_frames() { 0 } else { 20 };
+        assert_eq!(
+            publ.copies(),
+            expected_copies,
+            "{t}: pixel copies made by the transport"
+        );
     });
 }
 
