@@ -61,6 +61,28 @@ fn wait_listening(port: u16, limit: Duration) -> bool {
     false
 }
 
+/// Starts `mimic args --view 127.0.0.1:PORT` (a free port) in the scratch
+/// directory and waits until the view listens: the run and the port.
+fn start_viewed(s: &Scratch, args: &[&str]) -> (Child, u16) {
+    let port = free_port();
+    let addr = format!("127.0.0.1:{port}");
+    let mut args = args.to_vec();
+    args.extend(["--view", &addr]);
+    let child = Child::spawn(mimic_cmd(&s.0, &args));
+    assert!(
+        wait_listening(port, Duration::from_secs(60)),
+        "the view never listened"
+    );
+    (child, port)
+}
+
+/// [`start_viewed`] for `mimic mirror --source clip` with `extra` arguments.
+fn mirror_viewed(s: &Scratch, clip: &Path, extra: &[&str]) -> (Child, u16) {
+    let mut args = vec!["mirror", "--source", clip.to_str().unwrap()];
+    args.extend(extra);
+    start_viewed(s, &args)
+}
+
 /// A synthetic demonstration (`mimic synth`): a waving hand on a plain
 /// background, so the frames differ where the hand moves.
 fn clip(dir: &Path, seconds: u32) -> PathBuf {
@@ -133,52 +155,36 @@ fn ws_viewer(port: u16, frames: Option<usize>) -> std::thread::JoinHandle<usize>
     })
 }
 
-const FIFO_PIPELINE: &str = r#"
-# Every connection lossless, the clip as fast as it goes: the same commands
-# every run, whatever the machine is doing.
-name = "viewtest"
-[[node]]
-id = "source"
-stage = "file"
-[node.config]
-realtime = false
-[[node]]
-id = "detect"
-stage = "detect"
-inputs = ["source.frames"]
-queue = "fifo"
-[[node]]
-id = "outliers"
-stage = "outlier_online"
-inputs = ["detect.detections"]
-queue = "fifo"
-[[node]]
-id = "smooth"
-stage = "spline_online"
-inputs = ["outliers.detections"]
-queue = "fifo"
-[[node]]
-id = "map"
-stage = "workspace_map"
-inputs = ["smooth.points"]
-queue = "fifo"
-[[node]]
-id = "ik"
-stage = "ik"
-inputs = ["map.targets"]
-queue = "fifo"
-[[node]]
-id = "serial"
-stage = "commands"
-inputs = ["ik.commands"]
-queue = "fifo"
-"#;
+/// A `[[node]]` of a pipeline file: `id` running `stage` on `input` through
+/// a `queue` queue.
+fn node(id: &str, stage: &str, input: &str, queue: &str) -> String {
+    format!("[[node]]\nid = \"{id}\"\nstage = \"{stage}\"\ninputs = [\"{input}\"]\nqueue = \"{queue}\"\n")
+}
+
+/// Every connection lossless, the clip as fast as it goes: the same commands
+/// every run, whatever the machine is doing.
+fn fifo_pipeline() -> String {
+    let mut p = String::from(
+        "name = \"viewtest\"\n[[node]]\nid = \"source\"\nstage = \"file\"\n[node.config]\nrealtime = false\n",
+    );
+    for (id, stage, input) in [
+        ("detect", "detect", "source.frames"),
+        ("outliers", "outlier_online", "detect.detections"),
+        ("smooth", "spline_online", "outliers.detections"),
+        ("map", "workspace_map", "smooth.points"),
+        ("ik", "ik", "map.targets"),
+        ("serial", "commands", "ik.commands"),
+    ] {
+        p += &node(id, stage, input, "fifo");
+    }
+    p
+}
 
 /// The trajectory of `mimic run` on the fifo pipeline, with or without a
 /// view (and a viewer reading every frame it is sent).
 fn run_fifo(s: &Scratch, clip: &Path, out: &str, mode: &str, view: bool) -> Vec<String> {
     let p = s.path("fifo.toml");
-    std::fs::write(&p, FIFO_PIPELINE).unwrap();
+    std::fs::write(&p, fifo_pipeline()).unwrap();
     let port = free_port();
     let addr = format!("127.0.0.1:{port}");
     let mut args = vec![
@@ -266,10 +272,12 @@ fn bad_view_addresses_are_one_line_before_anything_runs() {
     // A view node written in a pipeline file, on a port in use: its node
     // and the reason, before any frame flows.
     let p = s.path("v.toml");
+    let look = node("look", "view", "source.frames", "latest");
     std::fs::write(
         &p,
         format!(
-            "{FIFO_PIPELINE}[[node]]\nid = \"look\"\nstage = \"view\"\ninputs = [\"source.frames\"]\nqueue = \"latest\"\n[node.config]\naddr = \"127.0.0.1:{port}\"\n"
+            "{}{look}[node.config]\naddr = \"127.0.0.1:{port}\"\n",
+            fifo_pipeline()
         ),
     )
     .unwrap();
@@ -296,24 +304,8 @@ fn viewers_that_hang_up_or_never_read_do_not_stop_the_run() {
     let _one = serial();
     let s = Scratch::new("view-hangup");
     let clip = clip(&s.0, 6);
-    let port = free_port();
     let out = s.path("run");
-    let child = Child::spawn(mimic_cmd(
-        &s.0,
-        &[
-            "mirror",
-            "--source",
-            clip.to_str().unwrap(),
-            "--view",
-            &format!("127.0.0.1:{port}"),
-            "--out",
-            out.to_str().unwrap(),
-        ],
-    ));
-    assert!(
-        wait_listening(port, Duration::from_secs(60)),
-        "the view never listened"
-    );
+    let (child, port) = mirror_viewed(&s, &clip, &["--out", out.to_str().unwrap()]);
     // Three that never read a byte after the handshake (their socket
     // buffers fill, the server cuts them off), one that hangs up after five
     // frames and comes back for five more.
@@ -428,8 +420,9 @@ impl Browser {
         Some(b)
     }
 
-    fn post(&self, url: &str, body: Value) -> Value {
-        let mut r = self.agent.post(url).send_json(body).expect("webdriver");
+    /// The `value` of a WebDriver reply.
+    fn value(reply: Result<ureq::http::Response<ureq::Body>, ureq::Error>) -> Value {
+        let mut r = reply.expect("webdriver");
         let v: Value = r
             .body_mut()
             .with_config()
@@ -439,19 +432,12 @@ impl Browser {
         v["value"].clone()
     }
 
+    fn post(&self, url: &str, body: Value) -> Value {
+        Self::value(self.agent.post(url).send_json(body))
+    }
+
     fn get(&self, path: &str) -> Value {
-        let mut r = self
-            .agent
-            .get(format!("{}{path}", self.base))
-            .call()
-            .expect("webdriver");
-        let v: Value = r
-            .body_mut()
-            .with_config()
-            .limit(64 << 20)
-            .read_json()
-            .expect("webdriver json");
-        v["value"].clone()
+        Self::value(self.agent.get(format!("{}{path}", self.base)).call())
     }
 
     fn cmd(&self, path: &str, body: Value) -> Value {
@@ -575,24 +561,8 @@ fn the_page_in_chromium_follows_the_run() {
     };
     let s = Scratch::new("view-browser");
     let clip = clip(&s.0, 20);
-    let port = free_port();
     let out = s.path("run");
-    let child = Child::spawn(mimic_cmd(
-        &s.0,
-        &[
-            "mirror",
-            "--source",
-            clip.to_str().unwrap(),
-            "--view",
-            &format!("127.0.0.1:{port}"),
-            "--out",
-            out.to_str().unwrap(),
-        ],
-    ));
-    assert!(
-        wait_listening(port, Duration::from_secs(60)),
-        "the view never listened"
-    );
+    let (child, port) = mirror_viewed(&s, &clip, &["--out", out.to_str().unwrap()]);
     let page = format!("http://127.0.0.1:{port}/");
     browser.goto(&page);
     browser.wait_for(
@@ -736,20 +706,7 @@ fn latency_websocket_against_mjpeg() {
     };
     let s = Scratch::new("view-latency");
     let clip = clip(&s.0, 40);
-    let port = free_port();
-    let child = Child::spawn(mimic_cmd(
-        &s.0,
-        &[
-            "mirror",
-            "--source",
-            clip.to_str().unwrap(),
-            "--view",
-            &format!("127.0.0.1:{port}"),
-            "--set",
-            "view.stamp=true",
-        ],
-    ));
-    assert!(wait_listening(port, Duration::from_secs(60)));
+    let (child, port) = mirror_viewed(&s, &clip, &["--set", "view.stamp=true"]);
     for round in 0..2 {
         for stream in ["ws", "mjpeg"] {
             browser.goto(&format!("http://127.0.0.1:{port}/?measure&stream={stream}"));
@@ -918,10 +875,9 @@ fn the_record_page_in_chromium_counts_down_then_records() {
     };
     let s = Scratch::new("view-record-browser");
     let clip = clip(&s.0, 12);
-    let port = free_port();
     let out = s.path("me.mp4");
-    let child = Child::spawn(mimic_cmd(
-        &s.0,
+    let (child, port) = start_viewed(
+        &s,
         &[
             "record",
             "--source",
@@ -932,13 +888,7 @@ fn the_record_page_in_chromium_counts_down_then_records() {
             "4",
             "--out",
             out.to_str().unwrap(),
-            "--view",
-            &format!("127.0.0.1:{port}"),
         ],
-    ));
-    assert!(
-        wait_listening(port, Duration::from_secs(60)),
-        "the view never listened"
     );
     browser.goto(&format!("http://127.0.0.1:{port}/"));
     let dir = shots_dir();
@@ -1012,23 +962,7 @@ fn the_page_draws_the_pulses_a_serial_arm_acknowledges() {
     let sim = harness::Sim::start();
     let s = Scratch::new("view-ack");
     let clip = clip(&s.0, 20);
-    let port = free_port();
-    let child = Child::spawn(mimic_cmd(
-        &s.0,
-        &[
-            "mirror",
-            "--source",
-            clip.to_str().unwrap(),
-            "--serial",
-            &sim.pty,
-            "--view",
-            &format!("127.0.0.1:{port}"),
-        ],
-    ));
-    assert!(
-        wait_listening(port, Duration::from_secs(60)),
-        "the view never listened"
-    );
+    let (child, port) = mirror_viewed(&s, &clip, &["--serial", &sim.pty]);
     browser.goto(&format!("http://127.0.0.1:{port}/"));
     // The arm answers: its output pulses reach the page, and the green arm
     // is drawn where the angles of those pulses put it.
