@@ -253,6 +253,21 @@ fn ok(o: &Output) -> String {
     stdout(o)
 }
 
+/// The camera asked for on the command line: `--set` items of the source's
+/// format and size.
+fn camera_sets(format: &str, w: u32, h: u32) -> String {
+    format!("--set source.format={format} --set source.width={w} --set source.height={h}")
+}
+
+/// The whole video at `path` (`what` names it if it does not open).
+fn open_video(path: &Path, what: &str) -> mimic::stages::source::file::VideoSource {
+    mimic::stages::source::file::VideoSource::open(
+        path,
+        mimic::stages::source::file::Trim::default(),
+    )
+    .expect(what)
+}
+
 /// One delivered frame in the fake camera's log.
 #[derive(Clone, Copy, Debug)]
 struct Logged {
@@ -388,27 +403,11 @@ fn mirror_plays_the_clip(format: &str, w: u32, h: u32) {
     let s = &rig.s;
     let log = s.path("fakecam.log");
     let fake = Fake::default().playing(&clip).logged(&log);
-    let o = rig.mimic(
-        &fake,
-        &[
-            "mirror",
-            "--device",
-            "/dev/video0",
-            "--seconds",
-            "5",
-            "--out",
-            "d",
-            "--set",
-            &format!("source.format={format}"),
-            "--set",
-            &format!("source.width={w}"),
-            "--set",
-            &format!("source.height={h}"),
-            "--set",
-            "source.fps=30",
-        ],
-        Duration::from_secs(60),
+    let line = format!(
+        "mirror --device /dev/video0 --seconds 5 --out d {} --set source.fps=30",
+        camera_sets(format, w, h)
     );
+    let o = rig.mimic(&fake, &words(&line), Duration::from_secs(60));
     let out = ok(&o);
     let fourcc = if format == "yuyv" { "YUYV" } else { "MJPG" };
     let granted = format!("camera /dev/video0: {fourcc} {w}x{h} at 30 fps");
@@ -551,33 +550,17 @@ fn the_camera_path_matches_mirror_source_of_the_same_clip() {
                 .collect()
         };
     let file = by_frame(rows(&s.path("file")), &|p| p);
-    let v = mimic::stages::source::file::VideoSource::open(
-        &clip,
-        mimic::stages::source::file::Trim::default(),
-    )
-    .expect("clip");
+    let v = open_video(&clip, "clip");
     let diag = (v.info().width as f64).hypot(v.info().height as f64);
     for (format, w, h) in [("yuyv", 640, 480), ("mjpeg", 1280, 720)] {
         let log = s.path(&format!("{format}.log"));
         let fake = Fake::default().playing(&clip).logged(&log);
         let dir = format!("cam-{format}");
-        let o = rig.mimic(
-            &fake,
-            &[
-                "mirror",
-                "--seconds",
-                "5",
-                "--out",
-                &dir,
-                "--set",
-                &format!("source.format={format}"),
-                "--set",
-                &format!("source.width={w}"),
-                "--set",
-                &format!("source.height={h}"),
-            ],
-            Duration::from_secs(60),
+        let line = format!(
+            "mirror --seconds 5 --out {dir} {}",
+            camera_sets(format, w, h)
         );
+        let o = rig.mimic(&fake, &words(&line), Duration::from_secs(60));
         ok(&o);
         // The camera's sequence number is the clip's frame number (same rate).
         for (seq, l) in delivered(&log) {
@@ -714,11 +697,7 @@ fn record_device_yuyv_and_mjpeg() {
             )),
             "{text}"
         );
-        let mut v = mimic::stages::source::file::VideoSource::open(
-            &s.path(&out),
-            mimic::stages::source::file::Trim::default(),
-        )
-        .expect("recorded video");
+        let mut v = open_video(&s.path(&out), "recorded video");
         assert_eq!((v.info().width, v.info().height), (w, h));
         let mut m = Mat::default();
         let mut n = 0;
@@ -763,11 +742,7 @@ fn an_unplugged_camera_ends_record_and_keeps_the_video() {
         &o,
         "camera /dev/video0: disconnected after 45 frames; the 45 frames before are in r.mp4",
     );
-    let v = mimic::stages::source::file::VideoSource::open(
-        &s.path("r.mp4"),
-        mimic::stages::source::file::Trim::default(),
-    )
-    .expect("the recorded video");
+    let v = open_video(&s.path("r.mp4"), "the recorded video");
     assert_eq!(v.info().frame_count, 45);
 }
 
