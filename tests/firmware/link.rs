@@ -660,6 +660,28 @@ fn reconnects_after_the_cable_is_pulled() {
     });
 }
 
+/// The live pipeline's arm link on `port`, as the sink opens it (without
+/// latency probes).
+fn live_link(port: String) -> LiveLink {
+    let cfg = CommandsConfig {
+        port,
+        latency: false,
+        ..CommandsConfig::default()
+    };
+    LiveLink::open(&cfg).expect("open the simulated arm")
+}
+
+/// The `k`th command of a live run: frame `k`, pulses `pulse_us`.
+fn command(k: usize, pulse_us: [u16; 2]) -> CommandMsg {
+    CommandMsg {
+        seq: k as u64,
+        frame: k as u64,
+        point_frame: k as u64,
+        pulse_us,
+        ..CommandMsg::default()
+    }
+}
+
 /// The live pipeline's arm link ([`LiveLink`]: one target per command, sent
 /// the moment the command arrives, on the sink's own thread) through a
 /// cable pull and a re-plug, at 30 fps. What the pipeline sees is how long
@@ -678,12 +700,7 @@ fn live_sink_reconnects_without_stalling_the_pipeline() {
         let mut sim = Sim::start();
         let link = sim.dir.path().join("arm");
         std::os::unix::fs::symlink(&sim.pty, &link).expect("symlink");
-        let cfg = CommandsConfig {
-            port: link.to_string_lossy().into_owned(),
-            latency: false,
-            ..CommandsConfig::default()
-        };
-        let mut live = LiveLink::open(&cfg).expect("open the simulated arm");
+        let mut live = live_link(link.to_string_lossy().into_owned());
         let fps = 30.0;
         let n = 150usize; // 5 s
         let (unplug_at, plug_at) = (45usize, 75usize); // 1.5 s and 2.5 s
@@ -711,13 +728,7 @@ fn live_sink_reconnects_without_stalling_the_pipeline() {
                     plugged_at = Some(k);
                 }
             }
-            let msg = CommandMsg {
-                seq: k as u64,
-                frame: k as u64,
-                point_frame: k as u64,
-                pulse_us: *c,
-                ..CommandMsg::default()
-            };
+            let msg = command(k, *c);
             let t0 = Instant::now();
             live.send(&msg)
                 .unwrap_or_else(|e| panic!("frame {k}: the live send failed: {e}"));
@@ -1253,22 +1264,11 @@ fn live_sink_approaches_the_first_command_gently() {
         before.send_target(a).expect("send");
         std::thread::sleep(Duration::from_millis(100));
         before.finish().expect("finish");
-        let cfg = CommandsConfig {
-            port: sim.pty.clone(),
-            latency: false,
-            ..CommandsConfig::default()
-        };
-        let mut live = LiveLink::open(&cfg).expect("open the simulated arm");
+        let mut live = live_link(sim.pty.clone());
         let cmds: Vec<[u16; 2]> = (0..30).map(|k| [1300 + 2 * k as u16, 1400]).collect();
         let t0 = Instant::now();
         for (k, c) in cmds.iter().enumerate() {
-            let msg = CommandMsg {
-                seq: k as u64,
-                frame: k as u64,
-                point_frame: k as u64,
-                pulse_us: *c,
-                ..CommandMsg::default()
-            };
+            let msg = command(k, *c);
             live.send(&msg).expect("send");
             if k == 0 {
                 println!(
