@@ -70,6 +70,62 @@ fn assert_on_the_pins(commands: &[(f64, [u16; 2])], per: &[Period], what: &str) 
     );
 }
 
+/// Writes `rows` as the trajectory file `name` into `dir`: its path.
+fn write_rows(dir: &Path, name: &str, rows: &[(f64, [u16; 2])]) -> String {
+    let path = dir.join(name);
+    std::fs::write(&path, trajectory_csv(rows)).expect("write");
+    path.to_string_lossy().into_owned()
+}
+
+/// `mimic play CSV --serial PTY`, then `extra`, in `dir`.
+fn mimic_play(dir: &Path, csv: &str, pty: &str, extra: &[&str]) -> Output {
+    let mut args = vec!["play", csv, "--serial", pty];
+    args.extend(extra);
+    run(dir, &args)
+}
+
+/// Writes a synthetic demonstration of `seconds` as `demo.mp4` into `dir`,
+/// and [`fast_arm`] as `fast.toml`.
+fn write_demo_and_fast_arm(dir: &Path, seconds: f64) {
+    let cfg = mimic::synth::SynthConfig {
+        seconds,
+        ..mimic::synth::SynthConfig::default()
+    };
+    mimic::synth::write_demo(&cfg, &dir.join("demo.mp4")).expect("write the demonstration");
+    std::fs::write(dir.join("fast.toml"), fast_arm().to_toml()).expect("write the arm file");
+}
+
+/// `mimic replay` of `demo.mp4` with the skin detector, on `fast.toml`,
+/// through the arm at `pty` (see [`write_demo_and_fast_arm`]); into `run`.
+fn replay_serial(pty: &str) -> [&str; 10] {
+    [
+        "replay",
+        "demo.mp4",
+        "--out",
+        "run",
+        "--detector",
+        "skin",
+        "--arm",
+        "fast.toml",
+        "--serial",
+        pty,
+    ]
+}
+
+/// The commands of the trajectory file `path`, on the default arm (`what`
+/// names it if it cannot be read).
+fn commands_in(path: &Path, what: &str) -> Vec<mimic::output::trajectory::Command> {
+    mimic::output::trajectory::read_commands(path, &mimic::arm::Arm::default_arm()).expect(what)
+}
+
+/// Both joints' peak speeds `peak` are within `limit` °/s (and 0.1 °/s of
+/// measurement); `what` begins the message.
+fn assert_peaks_within(peak: [f64; 2], limit: f64, what: &str) {
+    for v in peak {
+        assert!(v <= limit + 0.1, "{what}{peak:?} °/s");
+    }
+}
+
 #[test]
 fn mimic_play_moves_the_simulated_arm() {
     if skip_without_firmware("mimic_play_moves_the_simulated_arm") {
@@ -78,13 +134,9 @@ fn mimic_play_moves_the_simulated_arm() {
     with_watchdog("mimic play", Duration::from_secs(180), || {
         let sim = Sim::start();
         let pty = sim.pty.clone();
-        let path = sim.dir.path().join("trajectory.csv");
         let rows = two_seconds();
-        std::fs::write(&path, trajectory_csv(&rows)).expect("write");
-        let o = run(
-            sim.dir.path(),
-            &["play", &path.to_string_lossy(), "--serial", &sim.pty],
-        );
+        let path = write_rows(sim.dir.path(), "trajectory.csv", &rows);
+        let o = mimic_play(sim.dir.path(), &path, &sim.pty, &[]);
         let (_, pulses) = sim.stop();
         let (out, err) = (stdout(&o), stderr(&o));
         println!("mimic play:\n{out}{err}");
@@ -113,42 +165,18 @@ fn mimic_replay_serial_executes_the_learned_movement() {
         // The simulator's own directory goes when it stops.
         let work = tempfile::tempdir().expect("temp dir");
         let dir = work.path();
-        let clip = dir.join("demo.mp4");
-        let cfg = mimic::synth::SynthConfig {
-            seconds: 2.0,
-            ..mimic::synth::SynthConfig::default()
-        };
-        mimic::synth::write_demo(&cfg, &clip).expect("write the demonstration");
         // The demonstration's plan flips the elbow branch (issue 13), faster
         // than the default arm's joints may move, and the firmware's speed
         // limit would slew through it (`mimic_play_obeys_the_arm_files_speed_limit`
         // tests that): this test checks that the commands are executed as
         // planned, with joints that may move at any speed.
-        std::fs::write(dir.join("fast.toml"), fast_arm().to_toml()).expect("write the arm file");
-        let o = run(
-            dir,
-            &[
-                "replay",
-                "demo.mp4",
-                "--out",
-                "run",
-                "--detector",
-                "skin",
-                "--arm",
-                "fast.toml",
-                "--serial",
-                &sim.pty,
-            ],
-        );
+        write_demo_and_fast_arm(dir, 2.0);
+        let o = run(dir, &replay_serial(&sim.pty));
         let (_, pulses) = sim.stop();
         let (out, err) = (stdout(&o), stderr(&o));
         println!("mimic replay --serial:\n{out}{err}");
         assert!(o.status.success(), "mimic replay --serial failed: {err}");
-        let commands = mimic::output::trajectory::read_commands(
-            &dir.join("run/trajectory.csv"),
-            &mimic::arm::Arm::default_arm(),
-        )
-        .expect("the replay's trajectory");
+        let commands = commands_in(&dir.join("run/trajectory.csv"), "the replay's trajectory");
         assert!(commands.len() >= 55, "{} commands", commands.len());
         let [sent, acked, refused, skipped] = link_counts(&out);
         assert_eq!(sent + skipped, commands.len() as u64, "{out}");
@@ -200,12 +228,8 @@ fn mimic_play_fails_when_the_arm_refuses_every_target() {
     with_watchdog("mimic play refused", Duration::from_secs(180), || {
         let sim = Sim::start_with(&["--drop-config"]);
         let pty = sim.pty.clone();
-        let path = sim.dir.path().join("trajectory.csv");
-        std::fs::write(&path, trajectory_csv(&two_seconds())).expect("write");
-        let o = run(
-            sim.dir.path(),
-            &["play", &path.to_string_lossy(), "--serial", &sim.pty],
-        );
+        let path = write_rows(sim.dir.path(), "trajectory.csv", &two_seconds());
+        let o = mimic_play(sim.dir.path(), &path, &sim.pty, &[]);
         let (stats, pulses) = sim.stop();
         let (out, err) = (stdout(&o), stderr(&o));
         println!("mimic play, refused:\n{out}{err}{}", stats.stderr);
@@ -246,8 +270,17 @@ pub fn fast_arm() -> mimic::arm::Arm {
     arm
 }
 
-/// Writes `arm` as `NAME.toml` into `dir` and loads it back as mimic does.
-fn write_arm(dir: &Path, arm: &mimic::arm::Arm) -> (String, mimic::arm::Arm) {
+/// The default arm named `name` and changed by `change`, written as
+/// `NAME.toml` into `dir` and loaded back as mimic does: its path and the
+/// arm loaded.
+fn write_arm(
+    dir: &Path,
+    name: &str,
+    change: impl FnOnce(&mut mimic::arm::Arm),
+) -> (String, mimic::arm::Arm) {
+    let mut arm = mimic::arm::Arm::default_arm();
+    arm.name = name.into();
+    change(&mut arm);
     let path = dir.join(format!("{}.toml", arm.name));
     std::fs::write(&path, arm.to_toml()).expect("write the arm file");
     let loaded = mimic::arm::Arm::load(&path).expect("the arm file loads");
@@ -299,12 +332,11 @@ fn mimic_play_obeys_the_arm_files_speed_limit() {
     with_watchdog("speed limit", Duration::from_secs(120), || {
         let sim = Sim::start();
         let dir = sim.dir.path().to_path_buf();
-        let mut arm = mimic::arm::Arm::default_arm();
-        arm.name = "slow".into();
-        for m in &mut arm.joint_motion {
-            m.max_speed_deg_s = 90.0;
-        }
-        let (arm_path, arm) = write_arm(&dir, &arm);
+        let (arm_path, arm) = write_arm(&dir, "slow", |arm| {
+            for m in &mut arm.joint_motion {
+                m.max_speed_deg_s = 90.0;
+            }
+        });
         let step = mimic::arm::playback::playing_step_us(&arm);
         assert_eq!(step, 20);
         // 0.5 s at one pose, a jump, 1.5 s at the other.
@@ -312,20 +344,9 @@ fn mimic_play_obeys_the_arm_files_speed_limit() {
         let rows: Vec<(f64, [u16; 2])> = (0..60)
             .map(|k| (k as f64 / 30.0, if k < 15 { a } else { b }))
             .collect();
-        let path = dir.join("jump.csv");
-        std::fs::write(&path, trajectory_csv(&rows)).expect("write");
+        let path = write_rows(&dir, "jump.csv", &rows);
         // `mimic play` refuses the file: the jump is above the arm's speed.
-        let o = run(
-            &dir,
-            &[
-                "play",
-                &path.to_string_lossy(),
-                "--serial",
-                &sim.pty,
-                "--arm",
-                &arm_path,
-            ],
-        );
+        let o = mimic_play(&dir, &path, &sim.pty, &["--arm", &arm_path]);
         crate::common::assert_clear_failure(
             &o,
             "jump.csv:17: column pulse1_us: the shoulder would move at",
@@ -373,9 +394,7 @@ fn mimic_play_obeys_the_arm_files_speed_limit() {
         assert_eq!(largest, step, "the limit was not obeyed, or never bound");
         // 800 µs at 20 µs per period: 40 periods.
         assert_eq!(m.len() - 1, 40, "{m:?}");
-        for v in peak {
-            assert!(v <= 90.0 + 0.1, "{peak:?} °/s");
-        }
+        assert_peaks_within(peak, 90.0, "");
     });
 }
 
@@ -394,30 +413,18 @@ fn mimic_play_starts_gently_and_returns_to_rest() {
     with_watchdog("gentle start", Duration::from_secs(120), || {
         let sim = Sim::start();
         let dir = sim.dir.path().to_path_buf();
-        let mut arm = mimic::arm::Arm::default_arm();
-        arm.name = "resting".into();
-        arm.motion.approach_speed_deg_s = 45.0;
-        arm.motion.rest = Some(mimic::arm::kinematics::Joints::from_deg(90.0, 0.0));
-        let (arm_path, arm) = write_arm(&dir, &arm);
+        let (arm_path, arm) = write_arm(&dir, "resting", |arm| {
+            arm.motion.approach_speed_deg_s = 45.0;
+            arm.motion.rest = Some(mimic::arm::kinematics::Joints::from_deg(90.0, 0.0));
+        });
         let step = mimic::arm::playback::approach_step_us(&arm);
         assert_eq!(step, 10);
         let rest = [1500u16, 1500u16];
         let rows = two_seconds();
         let first = rows[0].1;
         let last = rows[rows.len() - 1].1;
-        let path = dir.join("trajectory.csv");
-        std::fs::write(&path, trajectory_csv(&rows)).expect("write");
-        let o = run(
-            &dir,
-            &[
-                "play",
-                &path.to_string_lossy(),
-                "--serial",
-                &sim.pty,
-                "--arm",
-                &arm_path,
-            ],
-        );
+        let path = write_rows(&dir, "trajectory.csv", &rows);
+        let o = mimic_play(&dir, &path, &sim.pty, &["--arm", &arm_path]);
         let (_, pulses) = sim.stop();
         let (out, err) = (stdout(&o), stderr(&o));
         println!("gentle start:\n{out}{err}");
@@ -454,9 +461,7 @@ fn mimic_play_starts_gently_and_returns_to_rest() {
         assert!(largest <= step, "{largest} µs per period");
         // 500 µs at 10 µs per period.
         assert_eq!(to_start.len() - 1, 50);
-        for v in peak {
-            assert!(v <= 45.0 + 0.1, "approach at {peak:?} °/s");
-        }
+        assert_peaks_within(peak, 45.0, "approach at ");
         let i_last = per
             .iter()
             .rposition(|p| p.whole_us() == last)
@@ -494,14 +499,13 @@ fn mimic_jog_moves_to_the_requested_angles() {
     with_watchdog("jog", Duration::from_secs(120), || {
         let sim = Sim::start();
         let dir = sim.dir.path().to_path_buf();
-        let mut arm = mimic::arm::Arm::default_arm();
-        arm.name = "jogged".into();
-        arm.shoulder_servo.offset_us = 600.0;
-        arm.shoulder_servo.us_per_deg = 10.0;
-        arm.elbow_servo.offset_us = 1450.0;
-        arm.elbow_servo.direction = -1;
-        arm.elbow_servo.us_per_deg = 10.5;
-        let (arm_path, arm) = write_arm(&dir, &arm);
+        let (arm_path, arm) = write_arm(&dir, "jogged", |arm| {
+            arm.shoulder_servo.offset_us = 600.0;
+            arm.shoulder_servo.us_per_deg = 10.0;
+            arm.elbow_servo.offset_us = 1450.0;
+            arm.elbow_servo.direction = -1;
+            arm.elbow_servo.us_per_deg = 10.5;
+        });
         let step = mimic::arm::playback::approach_step_us(&arm);
         assert_eq!(step, 6);
         let exact = |t1: f64, t2: f64| {
@@ -585,9 +589,7 @@ fn mimic_jog_moves_to_the_requested_angles() {
             mean[1]
         );
         assert!(largest_step_us(m) <= step);
-        for v in peak {
-            assert!(v <= 30.0 + 0.1, "{peak:?} °/s");
-        }
+        assert_peaks_within(peak, 30.0, "");
     });
 }
 
@@ -606,27 +608,8 @@ fn ctrl_c_during_replay_serial_stops_the_arm() {
         let sim = Sim::start();
         let work = tempfile::tempdir().expect("temp dir");
         let dir = work.path();
-        let cfg = mimic::synth::SynthConfig {
-            seconds: 4.0,
-            ..mimic::synth::SynthConfig::default()
-        };
-        mimic::synth::write_demo(&cfg, &dir.join("demo.mp4")).expect("write the demonstration");
-        std::fs::write(dir.join("fast.toml"), fast_arm().to_toml()).expect("write the arm file");
-        let child = Child::spawn(mimic_cmd(
-            dir,
-            &[
-                "replay",
-                "demo.mp4",
-                "--out",
-                "run",
-                "--detector",
-                "skin",
-                "--arm",
-                "fast.toml",
-                "--serial",
-                &sim.pty,
-            ],
-        ));
+        write_demo_and_fast_arm(dir, 4.0);
+        let child = Child::spawn(mimic_cmd(dir, &replay_serial(&sim.pty)));
         // The first pulse on the pins: the arm starts moving.
         let give_up = std::time::Instant::now() + Duration::from_secs(120);
         while sim.pulses().is_empty() {
@@ -674,11 +657,7 @@ fn ctrl_c_during_replay_serial_stops_the_arm() {
             "the arm did not hold after SIGINT (held {held_s:.2} s)"
         );
         // Interrupted, not finished: the 4 s plan was not sent to its end.
-        let commands = mimic::output::trajectory::read_commands(
-            &dir.join("run/trajectory.csv"),
-            &mimic::arm::Arm::default_arm(),
-        )
-        .expect("the replay's trajectory");
+        let commands = commands_in(&dir.join("run/trajectory.csv"), "the replay's trajectory");
         assert!(
             (sent + skipped) < commands.len() as u64 * 3 / 4,
             "{} of {} frames sent",
@@ -1062,11 +1041,7 @@ fn saved_movements_and_minimal_csvs_play_through_the_binary() {
         let out = ok(&run(dir, &["list", "--library", "lib"]), "list");
         assert!(out.contains("wave") && out.contains("clip.mp4"), "{out}");
 
-        let commands = mimic::output::trajectory::read_commands(
-            &dir.join("lib/wave/trajectory.csv"),
-            &mimic::arm::Arm::default_arm(),
-        )
-        .expect("the saved trajectory");
+        let commands = commands_in(&dir.join("lib/wave/trajectory.csv"), "the saved trajectory");
         let out = ok(
             &run(
                 dir,
