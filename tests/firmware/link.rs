@@ -664,11 +664,10 @@ fn reconnects_after_the_cable_is_pulled() {
 /// latency probes).
 fn live_link(port: String) -> LiveLink {
     let cfg = CommandsConfig {
-        port,
         latency: false,
         ..CommandsConfig::default()
     };
-    LiveLink::open(&cfg).expect("open the simulated arm")
+    LiveLink::open(&cfg, &port).expect("open the simulated arm")
 }
 
 /// The `k`th command of a live run: frame `k`, pulses `pulse_us`.
