@@ -30,29 +30,42 @@ impl Rgb {
     }
 }
 
+/// Okabe and Ito's colour-blind-safe hues, named once; the roles below pick
+/// from them.
+mod okabe_ito {
+    use super::Rgb;
+    pub const BLUE: Rgb = Rgb(0, 114, 178);
+    pub const ORANGE: Rgb = Rgb(230, 159, 0);
+    pub const BLUISH_GREEN: Rgb = Rgb(0, 158, 115);
+    pub const REDDISH_PURPLE: Rgb = Rgb(204, 121, 167);
+    pub const SKY_BLUE: Rgb = Rgb(86, 180, 233);
+    pub const VERMILLION: Rgb = Rgb(213, 94, 0);
+}
+use okabe_ito::*;
+
 /// A raw detection that survived outlier rejection (drawn as o).
-pub const DETECTION: Rgb = Rgb(0, 114, 178);
+pub const DETECTION: Rgb = BLUE;
 /// A detection rejected as an outlier (drawn as ×).
-pub const OUTLIER: Rgb = Rgb(213, 94, 0);
+pub const OUTLIER: Rgb = VERMILLION;
 /// The smooth path in a time plot, and the trail in the overlay.
-pub const SMOOTH: Rgb = Rgb(0, 158, 115);
+pub const SMOOTH: Rgb = BLUISH_GREEN;
 /// The synthetic demonstration's ground truth.
-pub const TRUTH: Rgb = Rgb(204, 121, 167);
+pub const TRUTH: Rgb = REDDISH_PURPLE;
 /// The planned arm path (the smooth path scaled into the workspace).
-pub const PLANNED: Rgb = Rgb(0, 158, 115);
+pub const PLANNED: Rgb = BLUISH_GREEN;
 /// What the quantised servo commands execute (forward kinematics).
 pub const EXECUTED: Rgb = Rgb(30, 30, 30);
 /// Joint 1 (shoulder, θ1).
-pub const SHOULDER: Rgb = Rgb(0, 114, 178);
+pub const SHOULDER: Rgb = BLUE;
 /// Joint 2 (elbow, θ2).
-pub const ELBOW: Rgb = Rgb(230, 159, 0);
+pub const ELBOW: Rgb = ORANGE;
 /// A limit the data must stay inside: joint limits, speed limits, the
 /// frame budget and the latency target.
-pub const LIMIT: Rgb = Rgb(213, 94, 0);
+pub const LIMIT: Rgb = VERMILLION;
 /// The reachable workspace (area fill).
 pub const WORKSPACE: Rgb = Rgb(222, 233, 244);
 /// The workspace's inscribed rectangle.
-pub const RECTANGLE: Rgb = Rgb(86, 180, 233);
+pub const RECTANGLE: Rgb = SKY_BLUE;
 /// The drawn arm's links.
 pub const ARM: Rgb = Rgb(60, 60, 60);
 /// The hand's landmark skeleton in the overlay (pale, under the marks).
@@ -64,12 +77,12 @@ pub const GRID: Rgb = Rgb(200, 200, 200);
 
 /// Colours for a list of series with no role of their own (bench runs).
 pub const SERIES: [Rgb; 7] = [
-    Rgb(0, 114, 178),
-    Rgb(230, 159, 0),
-    Rgb(0, 158, 115),
-    Rgb(204, 121, 167),
-    Rgb(86, 180, 233),
-    Rgb(213, 94, 0),
+    BLUE,
+    ORANGE,
+    BLUISH_GREEN,
+    REDDISH_PURPLE,
+    SKY_BLUE,
+    VERMILLION,
     Rgb(120, 120, 120),
 ];
 
