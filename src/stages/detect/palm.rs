@@ -47,6 +47,19 @@ pub struct Palm {
     pub has_entry: bool,
 }
 
+/// The blob to search: the pixels of a `width` × `height` label image
+/// (row-major) that are `label`, and optionally where the palm may be.
+#[derive(Clone, Copy, Debug)]
+pub struct Blob<'a> {
+    pub labels: &'a [i32],
+    pub width: usize,
+    pub height: usize,
+    pub label: i32,
+    /// Non-zero = may hold the palm (e.g. pixels that moved recently); see
+    /// [`PalmFinder::find`].
+    pub allowed: Option<&'a [u8]>,
+}
+
 /// Reusable buffers for the palm search (no allocation per frame once sized).
 #[derive(Default)]
 pub struct PalmFinder {
@@ -61,8 +74,8 @@ pub struct PalmFinder {
 const INF: f32 = f32::MAX;
 
 impl PalmFinder {
-    /// Finds the palm of the blob whose pixels have `labels[i] == label`.
-    /// Pixels outside the blob are background. Returns `None` for an empty blob.
+    /// Finds the palm of the blob (pixels with `labels[i] == label`; the
+    /// others are background). Returns `None` for an empty blob.
     ///
     /// With `allowed` (non-zero = may hold the palm, e.g. pixels that moved
     /// recently), the palm is searched among those pixels only, while widths
@@ -70,15 +83,8 @@ impl PalmFinder {
     /// static skin-coloured object merges with it into one blob, and the
     /// object must not become the palm. If too few blob pixels are allowed
     /// (a hand at rest), the restriction is dropped.
-    pub fn find(
-        &mut self,
-        labels: &[i32],
-        width: usize,
-        height: usize,
-        label: i32,
-        allowed: Option<&[u8]>,
-    ) -> Option<Palm> {
-        self.find_window(labels, width, height, label, allowed, [true; 4])
+    pub fn find(&mut self, blob: Blob<'_>) -> Option<Palm> {
+        self.find_window(blob, [true; 4])
     }
 
     /// [`find`](Self::find) restricted to the blob's bounding box `(x, y, w, h)`
@@ -87,14 +93,11 @@ impl PalmFinder {
     /// cost three full-frame passes).
     pub fn find_in_box(
         &mut self,
-        labels: &[i32],
-        width: usize,
-        height: usize,
-        label: i32,
-        allowed: Option<&[u8]>,
+        blob: Blob<'_>,
         bbox: (usize, usize, usize, usize),
     ) -> Option<Palm> {
         let (x0, y0, bw, bh) = bbox;
+        let (width, height) = (blob.width, blob.height);
         if bw == 0 || bh == 0 || x0 + bw > width || y0 + bh > height {
             return None;
         }
@@ -103,15 +106,21 @@ impl PalmFinder {
         crop.clear();
         crop_allowed.clear();
         for y in y0..y0 + bh {
-            crop.extend_from_slice(&labels[y * width + x0..y * width + x0 + bw]);
-            if let Some(a) = allowed {
+            crop.extend_from_slice(&blob.labels[y * width + x0..y * width + x0 + bw]);
+            if let Some(a) = blob.allowed {
                 crop_allowed.extend_from_slice(&a[y * width + x0..y * width + x0 + bw]);
             }
         }
         // Only box sides on the frame border can be where an arm enters.
         let sides = [y0 == 0, y0 + bh == height, x0 == 0, x0 + bw == width];
-        let a = allowed.map(|_| &crop_allowed[..]);
-        let palm = self.find_window(&crop, bw, bh, label, a, sides);
+        let cropped = Blob {
+            labels: &crop,
+            width: bw,
+            height: bh,
+            label: blob.label,
+            allowed: blob.allowed.map(|_| &crop_allowed[..]),
+        };
+        let palm = self.find_window(cropped, sides);
         self.crop_labels = crop;
         self.crop_allowed = crop_allowed;
         palm.map(|p| Palm {
@@ -123,15 +132,14 @@ impl PalmFinder {
 
     /// The search on one window; `border` says which sides (top, bottom,
     /// left, right) are the frame's border.
-    fn find_window(
-        &mut self,
-        labels: &[i32],
-        width: usize,
-        height: usize,
-        label: i32,
-        allowed: Option<&[u8]>,
-        border: [bool; 4],
-    ) -> Option<Palm> {
+    fn find_window(&mut self, blob: Blob<'_>, border: [bool; 4]) -> Option<Palm> {
+        let Blob {
+            labels,
+            width,
+            height,
+            label,
+            allowed,
+        } = blob;
         let n = width * height;
         debug_assert_eq!(labels.len(), n);
         if n == 0 {
@@ -416,9 +424,20 @@ mod tests {
         m
     }
 
+    /// Blob `label` of the `w` × `h` label image `m`, with no motion given.
+    fn blob(m: &[i32], w: usize, h: usize, label: i32) -> Blob<'_> {
+        Blob {
+            labels: m,
+            width: w,
+            height: h,
+            label,
+            allowed: None,
+        }
+    }
+
     /// The palm of blob `label` found with no motion given.
     fn palm(m: &[i32], w: usize, h: usize, label: i32) -> Palm {
-        PalmFinder::default().find(m, w, h, label, None).unwrap()
+        PalmFinder::default().find(blob(m, w, h, label)).unwrap()
     }
 
     /// Asserts that `p` is less than `dx`, `dy` away from `(x, y)`.
@@ -469,7 +488,10 @@ mod tests {
         let free = palm(&m, w, h, 1);
         assert!(free.x > 80.0, "without motion the block wins: {free:?}");
         let p = PalmFinder::default()
-            .find(&m, w, h, 1, Some(&moved))
+            .find(Blob {
+                allowed: Some(&moved),
+                ..blob(&m, w, h, 1)
+            })
             .unwrap();
         assert_near(&p, (60.0, 50.0), (4.0, 4.0));
     }
@@ -489,7 +511,7 @@ mod tests {
             }
         }
         let boxed = PalmFinder::default()
-            .find_in_box(&m, w, h, 1, None, (x0, y0, x1 - x0 + 1, y1 - y0 + 1))
+            .find_in_box(blob(&m, w, h, 1), (x0, y0, x1 - x0 + 1, y1 - y0 + 1))
             .unwrap();
         assert!(
             (full.x - boxed.x).abs() < 1e-9 && (full.y - boxed.y).abs() < 1e-9,
@@ -501,7 +523,7 @@ mod tests {
     #[test]
     fn empty_blob_gives_none() {
         let m = vec![0i32; 50 * 40];
-        assert!(PalmFinder::default().find(&m, 50, 40, 1, None).is_none());
+        assert!(PalmFinder::default().find(blob(&m, 50, 40, 1)).is_none());
     }
 
     #[test]
@@ -512,7 +534,7 @@ mod tests {
         for k in 0..10 {
             let cx = 60.0 + 0.3 * k as f64;
             let m = hand_mask(w, h, cx, 50.0, 12.0, 7.0);
-            let p = f.find(&m, w, h, 1, None).unwrap();
+            let p = f.find(blob(&m, w, h, 1)).unwrap();
             assert!((p.x - cx).abs() < 1.5, "{k}: {p:?}");
             if let Some(prev) = last {
                 let step: f64 = p.x - prev;

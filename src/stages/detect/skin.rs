@@ -26,7 +26,7 @@ use opencv::imgproc;
 use opencv::prelude::*;
 
 use super::face::{self, Face};
-use super::palm::{Palm, PalmFinder};
+use super::palm::{Blob, Palm, PalmFinder};
 use super::{cv, mask_of_size, DetectError};
 
 /// Frames between refreshes of the tabulated skin model.
@@ -530,14 +530,14 @@ impl SkinDetector {
                 stat(imgproc::CC_STAT_WIDTH),
                 stat(imgproc::CC_STAT_HEIGHT),
             );
-            if let Some(palm) = self.palm.find_in_box(
-                &self.label_buf,
-                w as usize,
-                h as usize,
+            let blob = Blob {
+                labels: &self.label_buf,
+                width: w as usize,
+                height: h as usize,
                 label,
                 allowed,
-                bbox,
-            ) {
+            };
+            if let Some(palm) = self.palm.find_in_box(blob, bbox) {
                 self.blobs.push(SkinBlob { label, area, palm });
             }
         }
