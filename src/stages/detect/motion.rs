@@ -17,6 +17,7 @@ use opencv::core::{self, Mat, Point, Size};
 use opencv::imgproc;
 use opencv::prelude::*;
 
+use super::skin::{morphology, Components};
 use super::{cv, mask_of_size, DetectError};
 
 /// How much the short motion history decays per frame (255 = just moved):
@@ -51,9 +52,7 @@ pub struct MotionDetector {
     diff: Mat,
     mask: Mat,
     cleaned: Mat,
-    labels: Mat,
-    stats: Mat,
-    centroids: Mat,
+    components: Components,
     kernel: Mat,
     history: Vec<u8>,
     long: Vec<u8>,
@@ -80,9 +79,7 @@ impl MotionDetector {
             diff: Mat::default(),
             mask: Mat::default(),
             cleaned: Mat::default(),
-            labels: Mat::default(),
-            stats: Mat::default(),
-            centroids: Mat::default(),
+            components: Components::default(),
             kernel,
             history: Vec::new(),
             long: Vec::new(),
@@ -194,32 +191,21 @@ impl MotionDetector {
                 *o = if v > thr { 255 } else { 0 };
             }
         }
-        let anchor = Point::new(-1, -1);
-        let bval = imgproc::morphology_default_border_value().unwrap_or_default();
         let mut opened = Mat::default();
-        cv(
-            imgproc::morphology_ex(
-                &self.mask,
-                &mut opened,
-                imgproc::MORPH_OPEN,
-                &self.kernel,
-                anchor,
-                1,
-                core::BORDER_CONSTANT,
-                bval,
-            ),
+        morphology(
+            &self.mask,
+            &mut opened,
+            imgproc::MORPH_OPEN,
+            &self.kernel,
+            1,
             "motion: opening",
         )?;
-        cv(
-            imgproc::dilate(
-                &opened,
-                &mut self.cleaned,
-                &self.kernel,
-                anchor,
-                2,
-                core::BORDER_CONSTANT,
-                bval,
-            ),
+        morphology(
+            &opened,
+            &mut self.cleaned,
+            imgproc::MORPH_DILATE,
+            &self.kernel,
+            2,
             "motion: dilation",
         )?;
         {
@@ -250,28 +236,17 @@ impl MotionDetector {
             return Ok(None);
         }
         let n = self.history.len();
-        let count = cv(
-            imgproc::connected_components_with_stats(
-                &self.cleaned,
-                &mut self.labels,
-                &mut self.stats,
-                &mut self.centroids,
-                8,
-                core::CV_32S,
-            ),
-            "motion: components",
-        )?;
+        let count = self.components.label(&self.cleaned, "motion: components")?;
         let min_area = (self.min_area_frac * n as f64).max(4.0) as i32;
         let mut best: Option<MotionBlob> = None;
         for l in 1..count {
-            let stat = |k| self.stats.at_2d::<i32>(l, k).copied().unwrap_or(0);
+            let stat = |k| self.components.stat(l, k);
             let area = stat(imgproc::CC_STAT_AREA);
             if area < min_area || best.is_some_and(|b| b.area >= area) {
                 continue;
             }
             let (bw, bh) = (stat(imgproc::CC_STAT_WIDTH), stat(imgproc::CC_STAT_HEIGHT));
-            let cx = self.centroids.at_2d::<f64>(l, 0).copied().unwrap_or(0.0);
-            let cy = self.centroids.at_2d::<f64>(l, 1).copied().unwrap_or(0.0);
+            let (cx, cy) = self.components.centroid(l);
             best = Some(MotionBlob {
                 x: cx + 0.5,
                 y: cy + 0.5,

@@ -272,9 +272,7 @@ pub struct SkinDetector {
     ycrcb: Mat,
     mask: Mat,
     cleaned: Mat,
-    labels: Mat,
-    stats: Mat,
-    centroids: Mat,
+    components: Components,
     open_kernel: Mat,
     close_kernel: Mat,
     label_buf: Vec<i32>,
@@ -314,9 +312,7 @@ impl SkinDetector {
             ycrcb: Mat::default(),
             mask: Mat::default(),
             cleaned: Mat::default(),
-            labels: Mat::default(),
-            stats: Mat::default(),
-            centroids: Mat::default(),
+            components: Components::default(),
             open_kernel: cv(ellipse(3), "skin kernel")?,
             close_kernel: cv(ellipse(3), "skin kernel")?,
             label_buf: Vec::new(),
@@ -462,55 +458,34 @@ impl SkinDetector {
                 }
             }
         }
-        let anchor = Point::new(-1, -1);
-        let border = core::BORDER_CONSTANT;
-        let bval = imgproc::morphology_default_border_value().unwrap_or_default();
         let mut opened = Mat::default();
-        cv(
-            imgproc::morphology_ex(
-                &self.mask,
-                &mut opened,
-                imgproc::MORPH_OPEN,
-                &self.open_kernel,
-                anchor,
-                1,
-                border,
-                bval,
-            ),
+        morphology(
+            &self.mask,
+            &mut opened,
+            imgproc::MORPH_OPEN,
+            &self.open_kernel,
+            1,
             "skin: opening",
         )?;
-        cv(
-            imgproc::morphology_ex(
-                &opened,
-                &mut self.cleaned,
-                imgproc::MORPH_CLOSE,
-                &self.close_kernel,
-                anchor,
-                1,
-                border,
-                bval,
-            ),
+        morphology(
+            &opened,
+            &mut self.cleaned,
+            imgproc::MORPH_CLOSE,
+            &self.close_kernel,
+            1,
             "skin: closing",
         )?;
-        let n = cv(
-            imgproc::connected_components_with_stats(
-                &self.cleaned,
-                &mut self.labels,
-                &mut self.stats,
-                &mut self.centroids,
-                8,
-                core::CV_32S,
-            ),
-            "skin: components",
-        )?;
+        let n = self.components.label(&self.cleaned, "skin: components")?;
         self.label_buf.clear();
-        self.label_buf
-            .extend_from_slice(cv(self.labels.data_typed::<i32>(), "skin: labels")?);
+        self.label_buf.extend_from_slice(cv(
+            self.components.labels.data_typed::<i32>(),
+            "skin: labels",
+        )?);
 
         let min_area = (self.min_area_frac * (w * h) as f64).max(4.0) as i32;
         let mut by_area: Vec<(i32, i32)> = (1..n)
             .filter_map(|l| {
-                let area = *self.stats.at_2d::<i32>(l, imgproc::CC_STAT_AREA).ok()?;
+                let area = self.components.stat(l, imgproc::CC_STAT_AREA);
                 (area >= min_area).then_some((area, l))
             })
             .collect();
@@ -518,12 +493,7 @@ impl SkinDetector {
         self.blobs.clear();
         for &(area, label) in by_area.iter().take(self.max_blobs) {
             let allowed = (self.allowed.len() == self.label_buf.len()).then_some(&self.allowed[..]);
-            let stat = |k| {
-                self.stats
-                    .at_2d::<i32>(label, k)
-                    .map(|v| (*v).max(0) as usize)
-                    .unwrap_or(0)
-            };
+            let stat = |k| self.components.stat(label, k).max(0) as usize;
             let bbox = (
                 stat(imgproc::CC_STAT_LEFT),
                 stat(imgproc::CC_STAT_TOP),
@@ -589,6 +559,77 @@ impl SkinDetector {
         self.samples = samples;
         Ok(())
     }
+}
+
+/// The connected components of a mask (8-connected) with their statistics
+/// and centroids, in buffers reused from frame to frame.
+#[derive(Default)]
+pub(super) struct Components {
+    pub labels: Mat,
+    stats: Mat,
+    centroids: Mat,
+}
+
+impl Components {
+    /// Labels `mask`; returns the number of labels, the background's included.
+    pub(super) fn label(&mut self, mask: &Mat, what: &'static str) -> Result<i32, DetectError> {
+        cv(
+            imgproc::connected_components_with_stats(
+                mask,
+                &mut self.labels,
+                &mut self.stats,
+                &mut self.centroids,
+                8,
+                core::CV_32S,
+            ),
+            what,
+        )
+    }
+
+    /// Statistic `k` (an `imgproc::CC_STAT_*`) of component `label`; 0 if
+    /// there is no such component.
+    pub(super) fn stat(&self, label: i32, k: i32) -> i32 {
+        self.stats.at_2d::<i32>(label, k).copied().unwrap_or(0)
+    }
+
+    /// The centroid of component `label` (`(0, 0)` if there is none).
+    pub(super) fn centroid(&self, label: i32) -> (f64, f64) {
+        let at = |c| {
+            self.centroids
+                .at_2d::<f64>(label, c)
+                .copied()
+                .unwrap_or(0.0)
+        };
+        (at(0), at(1))
+    }
+}
+
+/// `iterations` of the morphological operation `op` (an `imgproc::MORPH_*`)
+/// on the mask `src` into `dst`, as the detectors clean their masks: the
+/// kernel centred on each pixel and OpenCV's default border value, so the
+/// frame edge neither grows nor erodes a blob.
+pub(super) fn morphology(
+    src: &Mat,
+    dst: &mut Mat,
+    op: i32,
+    kernel: &Mat,
+    iterations: i32,
+    what: &'static str,
+) -> Result<(), DetectError> {
+    let border_value = imgproc::morphology_default_border_value().unwrap_or_default();
+    cv(
+        imgproc::morphology_ex(
+            src,
+            dst,
+            op,
+            kernel,
+            Point::new(-1, -1),
+            iterations,
+            core::BORDER_CONSTANT,
+            border_value,
+        ),
+        what,
+    )
 }
 
 #[cfg(test)]
