@@ -742,21 +742,11 @@ impl PathSpline {
     /// joint GCV score (RSS of x plus RSS of y over the same trace, since both
     /// share the same smoother matrix A(λ)).
     pub fn fit(t: &[f64], x: &[f64], y: &[f64], lambda: Lambda) -> Result<Self, SplineError> {
-        Self::fit_weighted(t, x, y, None, lambda)
+        Self::fit_with(&mut SplineWorkspace::new(), t, x, y, None, lambda)
     }
 
-    /// [`fit`](Self::fit) with optional weights shared by both coordinates.
-    pub fn fit_weighted(
-        t: &[f64],
-        x: &[f64],
-        y: &[f64],
-        w: Option<&[f64]>,
-        lambda: Lambda,
-    ) -> Result<Self, SplineError> {
-        Self::fit_with(&mut SplineWorkspace::new(), t, x, y, w, lambda)
-    }
-
-    /// [`fit_weighted`](Self::fit_weighted) reusing `ws` for scratch storage.
+    /// [`fit`](Self::fit) with optional weights shared by both coordinates,
+    /// reusing `ws` for scratch storage.
     pub fn fit_with(
         ws: &mut SplineWorkspace,
         t: &[f64],
@@ -1397,7 +1387,8 @@ mod tests {
                 )
             }
             [x, y] => {
-                let p = PathSpline::fit_weighted(&c.t, x, y, c.w.as_deref(), lambda).unwrap();
+                let mut ws = SplineWorkspace::new();
+                let p = PathSpline::fit_with(&mut ws, &c.t, x, y, c.w.as_deref(), lambda).unwrap();
                 let (fx, fy) = c.at.iter().map(|&a| p.eval(a)).unzip();
                 (p.lambda(), p.x.gcv_score(), vec![fx, fy])
             }
