@@ -24,7 +24,8 @@ use std::sync::Arc;
 use std::thread::{self, JoinHandle};
 use std::time::{Duration, Instant};
 
-use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use criterion::measurement::WallTime;
+use criterion::{criterion_group, criterion_main, BenchmarkGroup, Criterion, Throughput};
 use mimic::engine::transport::{
     service_name, Context, FramePublisher, FrameSubscriber, PortOptions, Publisher, Subscriber,
     Transport, TransportError,
@@ -136,12 +137,32 @@ struct Echo {
 }
 
 impl Echo {
+    /// Runs `echo` in a thread of its own; it gets the flag that
+    /// [`stop`](Self::stop) sets and should return soon after.
+    fn spawn(echo: impl FnOnce(Arc<AtomicBool>) + Send + 'static) -> Echo {
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = Arc::clone(&stop);
+        Echo {
+            stop,
+            thread: Some(thread::spawn(move || echo(flag))),
+        }
+    }
+
     fn stop(mut self) {
         self.stop.store(true, Ordering::Relaxed);
         if let Some(t) = self.thread.take() {
             let _ = t.join();
         }
     }
+}
+
+/// The services of one ping-pong: `(ping, pong)`.
+fn ping_pong_names(v: Variant, what: &str) -> Result<(String, String), TransportError> {
+    let node = format!("{}-{what}", v.label);
+    Ok((
+        service_name("bench", &node, "ping")?,
+        service_name("bench", &node, "pong")?,
+    ))
 }
 
 struct Ends {
@@ -151,31 +172,42 @@ struct Ends {
 
 fn frame_pair(v: Variant, payload: &str, len: usize) -> Result<(Ends, Echo), TransportError> {
     let ctx = Context::in_domain(v.transport, "bench", DOMAIN)?;
-    let ping_name = service_name("bench", &format!("{}-{payload}", v.label), "ping")?;
-    let pong_name = service_name("bench", &format!("{}-{payload}", v.label), "pong")?;
+    let (ping_name, pong_name) = ping_pong_names(v, payload)?;
     let mut ping_sub = ctx.frame_subscriber(&ping_name, &opts())?;
     let mut pong_pub = ctx.frame_publisher(&pong_name, &opts(), len)?;
     let mut pong = ctx.frame_subscriber(&pong_name, &opts())?;
     let ping = ctx.frame_publisher(&ping_name, &opts(), len)?;
     ping_sub.connect(WAIT)?;
     pong.connect(WAIT)?;
-    let stop = Arc::new(AtomicBool::new(false));
-    let flag = Arc::clone(&stop);
     let wake = v.wake;
-    let thread = thread::spawn(move || {
-        while let Ok(Some((seq, _))) = recv_frame(&mut ping_sub, wake, &flag) {
+    let echo = Echo::spawn(move |stop| {
+        while let Ok(Some((seq, _))) = recv_frame(&mut ping_sub, wake, &stop) {
             if send_frame(&mut pong_pub, seq, len).is_err() {
                 break;
             }
         }
     });
-    Ok((
-        Ends { ping, pong },
-        Echo {
-            stop,
-            thread: Some(thread),
-        },
-    ))
+    Ok((Ends { ping, pong }, echo))
+}
+
+/// Benchmarks `round_trip(seq)` for seq = 1, 2, 3, … (continuing across
+/// criterion's batches) as `label`, reporting half of each round trip.
+fn bench_round_trips(
+    group: &mut BenchmarkGroup<'_, WallTime>,
+    label: &str,
+    mut round_trip: impl FnMut(u64),
+) {
+    let mut seq = 0u64;
+    group.bench_function(label, |b| {
+        b.iter_custom(|iters| {
+            let start = Instant::now();
+            for _ in 0..iters {
+                seq += 1;
+                round_trip(seq);
+            }
+            start.elapsed() / 2
+        })
+    });
 }
 
 fn bench_frames(c: &mut Criterion) {
@@ -201,25 +233,17 @@ fn bench_frames(c: &mut Criterion) {
                 }
             };
             let never = AtomicBool::new(false);
-            let mut seq = 0u64;
-            group.bench_function(v.label, |b| {
-                b.iter_custom(|iters| {
-                    let start = Instant::now();
-                    for _ in 0..iters {
-                        seq += 1;
-                        if let Err(e) = send_frame(&mut ends.ping, seq, len) {
-                            panic!("send: {e}");
-                        }
-                        match recv_frame(&mut ends.pong, v.wake, &never) {
-                            Ok(Some((back, marker))) => {
-                                debug_assert_eq!((back, marker), (seq, seq as u8));
-                                black_box(marker);
-                            }
-                            other => panic!("echo lost: {other:?}"),
-                        }
+            bench_round_trips(&mut group, v.label, |seq| {
+                if let Err(e) = send_frame(&mut ends.ping, seq, len) {
+                    panic!("send: {e}");
+                }
+                match recv_frame(&mut ends.pong, v.wake, &never) {
+                    Ok(Some((back, marker))) => {
+                        debug_assert_eq!((back, marker), (seq, seq as u8));
+                        black_box(marker);
                     }
-                    start.elapsed() / 2
-                })
+                    other => panic!("echo lost: {other:?}"),
+                }
             });
             echo.stop();
         }
@@ -231,19 +255,16 @@ fn msg_pair(
     v: Variant,
 ) -> Result<(Publisher<DetectionMsg>, Subscriber<DetectionMsg>, Echo), TransportError> {
     let ctx = Context::in_domain(v.transport, "bench", DOMAIN)?;
-    let ping_name = service_name("bench", &format!("{}-msg", v.label), "ping")?;
-    let pong_name = service_name("bench", &format!("{}-msg", v.label), "pong")?;
+    let (ping_name, pong_name) = ping_pong_names(v, "msg")?;
     let mut ping_sub = ctx.subscriber::<DetectionMsg>(&ping_name, &opts())?;
     let mut pong_pub = ctx.publisher::<DetectionMsg>(&pong_name, &opts())?;
     let mut pong = ctx.subscriber::<DetectionMsg>(&pong_name, &opts())?;
     let ping = ctx.publisher::<DetectionMsg>(&ping_name, &opts())?;
     ping_sub.connect(WAIT)?;
     pong.connect(WAIT)?;
-    let stop = Arc::new(AtomicBool::new(false));
-    let flag = Arc::clone(&stop);
     let wake = v.wake;
-    let thread = thread::spawn(move || {
-        while !flag.load(Ordering::Relaxed) {
+    let echo = Echo::spawn(move |stop| {
+        while !stop.load(Ordering::Relaxed) {
             let msg = match wake {
                 Wake::Event => ping_sub.recv_timeout(Duration::from_millis(50)),
                 Wake::Poll => ping_sub.try_recv(),
@@ -259,14 +280,7 @@ fn msg_pair(
             }
         }
     });
-    Ok((
-        ping,
-        pong,
-        Echo {
-            stop,
-            thread: Some(thread),
-        },
-    ))
+    Ok((ping, pong, echo))
 }
 
 fn bench_messages(c: &mut Criterion) {
@@ -289,33 +303,25 @@ fn bench_messages(c: &mut Criterion) {
                 continue;
             }
         };
-        let mut seq = 0u64;
-        group.bench_function(v.label, |b| {
-            b.iter_custom(|iters| {
-                let start = Instant::now();
-                for _ in 0..iters {
-                    seq += 1;
-                    if let Err(e) = ping.send(DetectionMsg {
-                        seq,
-                        ..DetectionMsg::default()
-                    }) {
-                        panic!("send: {e}");
-                    }
-                    let back = loop {
-                        let m = match v.wake {
-                            Wake::Event => pong.recv_timeout(WAIT),
-                            Wake::Poll => pong.try_recv(),
-                        };
-                        match m {
-                            Ok(Some(m)) => break m,
-                            Ok(None) if matches!(v.wake, Wake::Poll) => std::hint::spin_loop(),
-                            other => panic!("echo lost: {other:?}"),
-                        }
-                    };
-                    black_box(back.seq);
+        bench_round_trips(&mut group, v.label, |seq| {
+            if let Err(e) = ping.send(DetectionMsg {
+                seq,
+                ..DetectionMsg::default()
+            }) {
+                panic!("send: {e}");
+            }
+            let back = loop {
+                let m = match v.wake {
+                    Wake::Event => pong.recv_timeout(WAIT),
+                    Wake::Poll => pong.try_recv(),
+                };
+                match m {
+                    Ok(Some(m)) => break m,
+                    Ok(None) if matches!(v.wake, Wake::Poll) => std::hint::spin_loop(),
+                    other => panic!("echo lost: {other:?}"),
                 }
-                start.elapsed() / 2
-            })
+            };
+            black_box(back.seq);
         });
         echo.stop();
     }
