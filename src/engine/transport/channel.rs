@@ -99,12 +99,10 @@ struct TopicPort<M: Send + 'static> {
     topic: Arc<Topic<M>>,
 }
 
-impl<M: Send + 'static> TopicPort<M> {
-    fn open(
-        service: &str,
-        label: &'static str,
-        opts: &PortOptions,
-    ) -> Result<Self, TransportError> {
+impl<M: Stamped> TopicPort<M> {
+    /// Registers a port of `service`, creating the topic if it is the first.
+    fn open(service: &str, opts: &PortOptions) -> Result<Self, TransportError> {
+        let label = M::LABEL;
         let mut reg = lock(registry());
         let topic = match reg.get(service) {
             Some(entry) => {
@@ -153,7 +151,9 @@ impl<M: Send + 'static> TopicPort<M> {
         lock(&topic.state).ports += 1;
         Ok(TopicPort { topic })
     }
+}
 
+impl<M: Send + 'static> TopicPort<M> {
     fn service(&self) -> &str {
         &self.topic.service
     }
@@ -171,20 +171,18 @@ impl<M: Send + 'static> Drop for TopicPort<M> {
     }
 }
 
-/// The sending end: a cached copy of the subscriber list and the fan-out.
+/// The sending end: a cached copy of the subscriber list, the fan-out and
+/// the hop counter.
 pub(crate) struct Fanout<M: Send + 'static> {
     port: TopicPort<M>,
     cache: Vec<SubEnd<M>>,
     seen: u64,
+    hop: u64,
 }
 
-impl<M: Send + 'static> Fanout<M> {
-    fn open(
-        service: &str,
-        label: &'static str,
-        opts: &PortOptions,
-    ) -> Result<Self, TransportError> {
-        let port = TopicPort::open(service, label, opts)?;
+impl<M: Stamped> Fanout<M> {
+    fn open(service: &str, opts: &PortOptions) -> Result<Self, TransportError> {
+        let port = TopicPort::open(service, opts)?;
         {
             let mut state = lock(&port.topic.state);
             if state.has_publisher {
@@ -197,8 +195,33 @@ impl<M: Send + 'static> Fanout<M> {
         Ok(Fanout {
             cache: Vec::with_capacity(opts.max_subscribers),
             seen: u64::MAX,
+            hop: 0,
             port,
         })
+    }
+
+    pub fn service(&self) -> &str {
+        self.port.service()
+    }
+
+    /// Sends so far, counting any that failed.
+    pub fn sent(&self) -> u64 {
+        self.hop
+    }
+
+    /// Always 0: a channel delivers to every subscriber it has.
+    pub fn undelivered(&self) -> u64 {
+        0
+    }
+
+    pub fn wait_for_subscribers(&self, n: usize, timeout: Duration) -> bool {
+        poll_until(timeout, || lock(&self.port.topic.state).subs.len() >= n)
+    }
+
+    /// The hop number of the next send.
+    fn next_hop(&mut self) -> u64 {
+        self.hop += 1;
+        self.hop
     }
 
     fn refresh(&mut self) {
@@ -262,12 +285,6 @@ impl<M: Send + 'static> Fanout<M> {
     }
 }
 
-impl<M: Send + 'static> Fanout<M> {
-    fn wait_for_subscribers(&self, n: usize, timeout: Duration) -> bool {
-        poll_until(timeout, || lock(&self.port.topic.state).subs.len() >= n)
-    }
-}
-
 impl<M: Send + 'static> Drop for Fanout<M> {
     fn drop(&mut self) {
         lock(&self.port.topic.state).has_publisher = false;
@@ -282,13 +299,9 @@ pub(crate) struct Inlet<M: Send + 'static> {
     pub seq: SeqTracker,
 }
 
-impl<M: Send + 'static> Inlet<M> {
-    fn open(
-        service: &str,
-        label: &'static str,
-        opts: &PortOptions,
-    ) -> Result<Self, TransportError> {
-        let port = TopicPort::open(service, label, opts)?;
+impl<M: Stamped> Inlet<M> {
+    fn open(service: &str, opts: &PortOptions) -> Result<Self, TransportError> {
+        let port = TopicPort::open(service, opts)?;
         let (tx, rx) = bounded(opts.policy.depth());
         let id = {
             let mut state = lock(&port.topic.state);
@@ -345,65 +358,104 @@ impl<M: Send + 'static> Drop for Inlet<M> {
     }
 }
 
+// ------------------------------------------------------------- subscribers
+
+/// What a service's channels carry: a value stamped with its hop number.
+pub(crate) trait Stamped: Send + 'static {
+    /// The registry label: the message type or the frame representation.
+    const LABEL: &'static str;
+    /// What a subscriber hands out.
+    type Out;
+    fn unstamp(self) -> (u64, Self::Out);
+}
+
+/// A subscriber of any of the three kinds of channel: messages, shared
+/// frames, copied frames.
+pub(crate) struct Subscriber<M: Stamped> {
+    pub inlet: Inlet<M>,
+}
+
+pub(crate) type MsgSubscriber<T> = Subscriber<(u64, T)>;
+pub(crate) type SharedFrameSubscriber = Subscriber<Arc<SharedFrame>>;
+pub(crate) type CopyFrameSubscriber = Subscriber<CopiedFrame>;
+
+impl<M: Stamped> Subscriber<M> {
+    pub fn create(service: &str, opts: &PortOptions) -> Result<Self, TransportError> {
+        Ok(Subscriber {
+            inlet: Inlet::open(service, opts)?,
+        })
+    }
+
+    fn take(&mut self, item: Option<M>) -> Option<M::Out> {
+        let (hop, out) = item?.unstamp();
+        self.inlet.seq.observe(hop);
+        Some(out)
+    }
+
+    pub fn try_recv(&mut self) -> Option<M::Out> {
+        let item = self.inlet.try_recv();
+        self.take(item)
+    }
+
+    pub fn recv_timeout(&mut self, timeout: Duration) -> Option<M::Out> {
+        let item = self.inlet.recv_timeout(timeout);
+        self.take(item)
+    }
+
+    pub fn service(&self) -> &str {
+        self.inlet.service()
+    }
+
+    pub fn tracker(&self) -> &SeqTracker {
+        &self.inlet.seq
+    }
+
+    /// Waits until the service has a publisher (see [`Inlet::connect`]).
+    pub fn connect(&mut self, timeout: Duration) -> Result<bool, TransportError> {
+        Ok(self.inlet.connect(timeout))
+    }
+}
+
+impl<T: Message> Stamped for (u64, T) {
+    const LABEL: &'static str = T::TYPE.name();
+    type Out = T;
+    fn unstamp(self) -> (u64, T) {
+        self
+    }
+}
+
+impl Stamped for Arc<SharedFrame> {
+    const LABEL: &'static str = SHARED_FRAME;
+    type Out = Self;
+    fn unstamp(self) -> (u64, Self) {
+        (self.hop, self)
+    }
+}
+
+impl Stamped for CopiedFrame {
+    const LABEL: &'static str = COPIED_FRAME;
+    type Out = Self;
+    fn unstamp(self) -> (u64, Self) {
+        (self.hop, self)
+    }
+}
+
 // ---------------------------------------------------------------- messages
 
 pub(crate) struct MsgPublisher<T: Message> {
-    out: Fanout<(u64, T)>,
-    hop: u64,
+    pub out: Fanout<(u64, T)>,
 }
 
 impl<T: Message> MsgPublisher<T> {
     pub fn create(service: &str, opts: &PortOptions) -> Result<Self, TransportError> {
         Ok(MsgPublisher {
-            out: Fanout::open(service, T::TYPE.name(), opts)?,
-            hop: 0,
+            out: Fanout::open(service, opts)?,
         })
-    }
-
-    pub fn service(&self) -> &str {
-        self.out.port.service()
-    }
-
-    pub fn sent(&self) -> u64 {
-        self.hop
-    }
-
-    pub fn wait_for_subscribers(&self, n: usize, timeout: Duration) -> bool {
-        self.out.wait_for_subscribers(n, timeout)
     }
 
     pub fn send(&mut self, msg: T) -> Result<(), TransportError> {
-        self.hop += 1;
-        let hop = self.hop;
+        let hop = self.out.next_hop();
         self.out.deliver(|| Ok((hop, msg)))
-    }
-}
-
-pub(crate) struct MsgSubscriber<T: Message> {
-    pub inlet: Inlet<(u64, T)>,
-}
-
-impl<T: Message> MsgSubscriber<T> {
-    pub fn create(service: &str, opts: &PortOptions) -> Result<Self, TransportError> {
-        Ok(MsgSubscriber {
-            inlet: Inlet::open(service, T::TYPE.name(), opts)?,
-        })
-    }
-
-    fn take(&mut self, item: Option<(u64, T)>) -> Option<T> {
-        let (hop, msg) = item?;
-        self.inlet.seq.observe(hop);
-        Some(msg)
-    }
-
-    pub fn try_recv(&mut self) -> Option<T> {
-        let item = self.inlet.try_recv();
-        self.take(item)
-    }
-
-    pub fn recv_timeout(&mut self, timeout: Duration) -> Option<T> {
-        let item = self.inlet.recv_timeout(timeout);
-        self.take(item)
     }
 }
 
@@ -427,10 +479,46 @@ impl Drop for Live {
     }
 }
 
-/// Buffers a frame publisher may have in existence: every subscriber's queue
-/// and borrowed samples, plus one being written and one spare.
-fn buffer_limit(opts: &PortOptions) -> usize {
-    opts.max_subscribers * (opts.policy.depth() + opts.max_borrowed) + 2
+/// The frame buffers of one publisher, each of `max_len` bytes, and how many
+/// may be in existence: every subscriber's queue and borrowed samples, plus
+/// one being written and one spare.
+struct Buffers {
+    live: Arc<AtomicUsize>,
+    limit: usize,
+    max_len: usize,
+}
+
+impl Buffers {
+    fn new(opts: &PortOptions, max_len: usize) -> Self {
+        Buffers {
+            live: Arc::new(AtomicUsize::new(0)),
+            limit: opts.max_subscribers * (opts.policy.depth() + opts.max_borrowed) + 2,
+            max_len,
+        }
+    }
+
+    /// Refuses a frame longer than the buffers.
+    fn check_len(&self, service: &str, len: usize) -> Result<(), TransportError> {
+        if len > self.max_len {
+            return Err(TransportError::FrameTooLarge {
+                service: service.to_owned(),
+                len,
+                max_len: self.max_len,
+            });
+        }
+        Ok(())
+    }
+
+    /// Refuses another buffer when `limit` of them exist.
+    fn check_room(&self, service: &str) -> Result<(), TransportError> {
+        if self.live.load(Ordering::Acquire) >= self.limit {
+            return Err(TransportError::OutOfBuffers {
+                service: service.to_owned(),
+                limit: self.limit,
+            });
+        }
+        Ok(())
+    }
 }
 
 // ------------------------------------------------------ frames: shared Arc
@@ -458,13 +546,10 @@ impl SharedFrame {
 }
 
 pub(crate) struct SharedFramePublisher {
-    out: Fanout<Arc<SharedFrame>>,
+    pub out: Fanout<Arc<SharedFrame>>,
     /// Buffers not loaned out; some may still be held by subscribers.
     pool: Vec<Arc<SharedFrame>>,
-    live: Arc<AtomicUsize>,
-    limit: usize,
-    max_len: usize,
-    hop: u64,
+    buffers: Buffers,
 }
 
 impl SharedFramePublisher {
@@ -473,58 +558,32 @@ impl SharedFramePublisher {
         opts: &PortOptions,
         max_len: usize,
     ) -> Result<Self, TransportError> {
-        let limit = buffer_limit(opts);
+        let buffers = Buffers::new(opts, max_len);
         Ok(SharedFramePublisher {
-            out: Fanout::open(service, SHARED_FRAME, opts)?,
-            pool: Vec::with_capacity(limit),
-            live: Arc::new(AtomicUsize::new(0)),
-            limit,
-            max_len,
-            hop: 0,
+            out: Fanout::open(service, opts)?,
+            pool: Vec::with_capacity(buffers.limit),
+            buffers,
         })
     }
 
-    pub fn service(&self) -> &str {
-        self.out.port.service()
-    }
-
-    pub fn sent(&self) -> u64 {
-        self.hop
-    }
-
-    pub fn wait_for_subscribers(&self, n: usize, timeout: Duration) -> bool {
-        self.out.wait_for_subscribers(n, timeout)
-    }
-
     pub fn max_len(&self) -> usize {
-        self.max_len
+        self.buffers.max_len
     }
 
     /// A buffer no subscriber holds, of `len` bytes.
     pub fn loan(&mut self, len: usize) -> Result<Arc<SharedFrame>, TransportError> {
-        if len > self.max_len {
-            return Err(TransportError::FrameTooLarge {
-                service: self.service().to_owned(),
-                len,
-                max_len: self.max_len,
-            });
-        }
+        self.buffers.check_len(self.out.service(), len)?;
         let mut frame = match self.pool.iter_mut().position(|f| Arc::get_mut(f).is_some()) {
             Some(i) => self.pool.swap_remove(i),
             None => {
-                if self.live.load(Ordering::Acquire) >= self.limit {
-                    return Err(TransportError::OutOfBuffers {
-                        service: self.service().to_owned(),
-                        limit: self.limit,
-                    });
-                }
+                self.buffers.check_room(self.out.service())?;
                 // Warm-up (or after a loan was dropped unsent): a new buffer.
                 Arc::new(SharedFrame {
                     hop: 0,
                     header: FrameHeader::default(),
                     len,
-                    data: vec![0; self.max_len].into_boxed_slice(),
-                    _live: Live::new(&self.live),
+                    data: vec![0; self.buffers.max_len].into_boxed_slice(),
+                    _live: Live::new(&self.buffers.live),
                 })
             }
         };
@@ -541,52 +600,24 @@ impl SharedFramePublisher {
         mut frame: Arc<SharedFrame>,
         header: FrameHeader,
     ) -> Result<(), TransportError> {
-        self.hop += 1;
+        let hop = self.out.next_hop();
         match Arc::get_mut(&mut frame) {
             Some(f) => {
-                f.hop = self.hop;
+                f.hop = hop;
                 f.header = header;
             }
             // Only a loan of another publisher can be shared already.
             None => {
                 return Err(TransportError::ForeignLoan {
-                    service: self.service().to_owned(),
+                    service: self.out.service().to_owned(),
                 })
             }
         }
         let result = self.out.deliver(|| Ok(Arc::clone(&frame)));
-        if self.pool.len() < self.limit {
+        if self.pool.len() < self.buffers.limit {
             self.pool.push(frame);
         }
         result
-    }
-}
-
-pub(crate) struct SharedFrameSubscriber {
-    pub inlet: Inlet<Arc<SharedFrame>>,
-}
-
-impl SharedFrameSubscriber {
-    pub fn create(service: &str, opts: &PortOptions) -> Result<Self, TransportError> {
-        Ok(SharedFrameSubscriber {
-            inlet: Inlet::open(service, SHARED_FRAME, opts)?,
-        })
-    }
-
-    fn take(&mut self, item: Option<Arc<SharedFrame>>) -> Option<Arc<SharedFrame>> {
-        let frame = item?;
-        self.inlet.seq.observe(frame.hop);
-        Some(frame)
-    }
-
-    pub fn try_recv(&mut self) -> Option<Arc<SharedFrame>> {
-        let item = self.inlet.try_recv();
-        self.take(item)
-    }
-
-    pub fn recv_timeout(&mut self, timeout: Duration) -> Option<Arc<SharedFrame>> {
-        let item = self.inlet.recv_timeout(timeout);
-        self.take(item)
     }
 }
 
@@ -621,16 +652,13 @@ pub(crate) struct Staged {
 }
 
 pub(crate) struct CopyFramePublisher {
-    out: Fanout<CopiedFrame>,
+    pub out: Fanout<CopiedFrame>,
     service: String,
     /// Where the publisher writes; `None` while loaned.
     staging: Option<Vec<u8>>,
     free_tx: Sender<Vec<u8>>,
     free_rx: Receiver<Vec<u8>>,
-    live: Arc<AtomicUsize>,
-    limit: usize,
-    max_len: usize,
-    hop: u64,
+    buffers: Buffers,
     copies: u64,
 }
 
@@ -640,32 +668,17 @@ impl CopyFramePublisher {
         opts: &PortOptions,
         max_len: usize,
     ) -> Result<Self, TransportError> {
-        let limit = buffer_limit(opts);
-        let (free_tx, free_rx) = bounded(limit);
+        let buffers = Buffers::new(opts, max_len);
+        let (free_tx, free_rx) = bounded(buffers.limit);
         Ok(CopyFramePublisher {
-            out: Fanout::open(service, COPIED_FRAME, opts)?,
+            out: Fanout::open(service, opts)?,
             service: service.to_owned(),
             staging: Some(vec![0; max_len]),
             free_tx,
             free_rx,
-            live: Arc::new(AtomicUsize::new(0)),
-            limit,
-            max_len,
-            hop: 0,
+            buffers,
             copies: 0,
         })
-    }
-
-    pub fn service(&self) -> &str {
-        self.out.port.service()
-    }
-
-    pub fn sent(&self) -> u64 {
-        self.hop
-    }
-
-    pub fn wait_for_subscribers(&self, n: usize, timeout: Duration) -> bool {
-        self.out.wait_for_subscribers(n, timeout)
     }
 
     pub fn copies(&self) -> u64 {
@@ -673,50 +686,37 @@ impl CopyFramePublisher {
     }
 
     pub fn max_len(&self) -> usize {
-        self.max_len
+        self.buffers.max_len
     }
 
     pub fn loan(&mut self, header: FrameHeader, len: usize) -> Result<Staged, TransportError> {
-        if len > self.max_len {
-            return Err(TransportError::FrameTooLarge {
-                service: self.service().to_owned(),
-                len,
-                max_len: self.max_len,
-            });
-        }
+        self.buffers.check_len(self.out.service(), len)?;
         // After a loan that was dropped unsent the staging buffer is gone.
-        let buf = self.staging.take().unwrap_or_else(|| vec![0; self.max_len]);
+        let buf = self
+            .staging
+            .take()
+            .unwrap_or_else(|| vec![0; self.buffers.max_len]);
         Ok(Staged { buf, header, len })
     }
 
     pub fn send(&mut self, staged: Staged) -> Result<(), TransportError> {
-        if staged.buf.len() != self.max_len {
+        if staged.buf.len() != self.buffers.max_len {
             return Err(TransportError::ForeignLoan {
-                service: self.service().to_owned(),
+                service: self.out.service().to_owned(),
             });
         }
-        self.hop += 1;
-        let hop = self.hop;
+        let hop = self.out.next_hop();
         let pixels = &staged.buf[..staged.len];
-        let (free_rx, free_tx, live, limit, max_len) = (
-            &self.free_rx,
-            &self.free_tx,
-            &self.live,
-            self.limit,
-            self.max_len,
-        );
+        let (free_rx, free_tx, buffers) = (&self.free_rx, &self.free_tx, &self.buffers);
         let copies = &mut self.copies;
         let service = &self.service;
         let result = self.out.deliver(|| {
             let mut data = match free_rx.try_recv() {
                 Ok(v) => v,
-                Err(_) if live.load(Ordering::Acquire) >= limit => {
-                    return Err(TransportError::OutOfBuffers {
-                        service: service.clone(),
-                        limit,
-                    })
+                Err(_) => {
+                    buffers.check_room(service)?;
+                    Vec::with_capacity(buffers.max_len)
                 }
-                Err(_) => Vec::with_capacity(max_len),
             };
             data.clear();
             data.extend_from_slice(pixels);
@@ -726,38 +726,10 @@ impl CopyFramePublisher {
                 header: staged.header,
                 data,
                 recycle: free_tx.clone(),
-                _live: Live::new(live),
+                _live: Live::new(&buffers.live),
             })
         });
         self.staging = Some(staged.buf);
         result
-    }
-}
-
-pub(crate) struct CopyFrameSubscriber {
-    pub inlet: Inlet<CopiedFrame>,
-}
-
-impl CopyFrameSubscriber {
-    pub fn create(service: &str, opts: &PortOptions) -> Result<Self, TransportError> {
-        Ok(CopyFrameSubscriber {
-            inlet: Inlet::open(service, COPIED_FRAME, opts)?,
-        })
-    }
-
-    fn take(&mut self, item: Option<CopiedFrame>) -> Option<CopiedFrame> {
-        let frame = item?;
-        self.inlet.seq.observe(frame.hop);
-        Some(frame)
-    }
-
-    pub fn try_recv(&mut self) -> Option<CopiedFrame> {
-        let item = self.inlet.try_recv();
-        self.take(item)
-    }
-
-    pub fn recv_timeout(&mut self, timeout: Duration) -> Option<CopiedFrame> {
-        let item = self.inlet.recv_timeout(timeout);
-        self.take(item)
     }
 }

@@ -28,7 +28,9 @@ use iceoryx2::sample_mut::SampleMut;
 use iceoryx2::service::builder::publish_subscribe::{
     Builder as PubSubBuilder, PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
 };
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 use iceoryx2::service::port_factory::publisher::PortFactoryPublisher;
+use iceoryx2::service::Service;
 
 use super::error::TransportError;
 use super::{poll_until, PortOptions, QueuePolicy, SeqTracker};
@@ -55,6 +57,53 @@ pub(crate) struct Hop {
 pub(crate) struct FrameWire {
     pub hop: u64,
     pub header: FrameHeader,
+}
+
+/// The two payloads of mimic's services: a typed message (its hop number in
+/// the [`Hop`] header) and a frame's pixel bytes (the [`FrameWire`] header).
+pub(crate) trait Payload: Debug + IceoryxSend + 'static {
+    type Header: Debug + ZeroCopySend + 'static;
+    /// The payload as type-mismatch errors name it.
+    const NAME: &'static str;
+    /// `open_or_create`, which iceoryx2 has once for sized payloads and once
+    /// for slices.
+    fn open_or_create<S: Service>(
+        builder: PubSubBuilder<Self, Self::Header, S>,
+    ) -> Result<PubSubFactory<S, Self, Self::Header>, PublishSubscribeOpenOrCreateError>;
+}
+
+impl<T: Message> Payload for T {
+    type Header = Hop;
+    const NAME: &'static str = T::TYPE.name();
+    fn open_or_create<S: Service>(
+        builder: PubSubBuilder<T, Hop, S>,
+    ) -> Result<PubSubFactory<S, T, Hop>, PublishSubscribeOpenOrCreateError> {
+        builder.open_or_create()
+    }
+}
+
+impl Payload for [u8] {
+    type Header = FrameWire;
+    const NAME: &'static str = "frame";
+    fn open_or_create<S: Service>(
+        builder: PubSubBuilder<[u8], FrameWire, S>,
+    ) -> Result<PubSubFactory<S, [u8], FrameWire>, PublishSubscribeOpenOrCreateError> {
+        builder.open_or_create()
+    }
+}
+
+/// Opens (or creates) the publish-subscribe service of `P` with mimic's
+/// quality of service.
+fn open_service<S: Service, P: Payload + ?Sized>(
+    node: &Node<S>,
+    service: &str,
+    opts: &PortOptions,
+) -> Result<PubSubFactory<S, P, P::Header>, TransportError> {
+    let builder = node
+        .service_builder(&iox_name(service)?)
+        .publish_subscribe::<P>()
+        .user_header::<P::Header>();
+    P::open_or_create(qos(builder, opts)).map_err(|e| open_error(service, opts, P::NAME, e))
 }
 
 fn iox_name(service: &str) -> Result<ServiceName, TransportError> {
@@ -276,7 +325,7 @@ impl<S: iceoryx2::service::Service> Inbox<S> {
 }
 
 /// The publisher side shared by messages and frames.
-struct Outbox<S: iceoryx2::service::Service> {
+pub(crate) struct Outbox<S: iceoryx2::service::Service> {
     service: String,
     opts: PortOptions,
     subscribers: PortCount,
@@ -342,9 +391,46 @@ impl<S: iceoryx2::service::Service> Outbox<S> {
         self.notify()
     }
 
-    fn wait_for_subscribers(&self, n: usize, timeout: Duration) -> bool {
+    pub fn wait_for_subscribers(&self, n: usize, timeout: Duration) -> bool {
         poll_until(timeout, || (self.subscribers)() >= n)
     }
+
+    pub fn service(&self) -> &str {
+        &self.service
+    }
+
+    /// Sends so far, counting any that failed.
+    pub fn sent(&self) -> u64 {
+        self.hop
+    }
+
+    pub fn undelivered(&self) -> u64 {
+        self.undelivered
+    }
+}
+
+/// Opens `P`'s service and creates a publisher on it (the builder set up by
+/// `configure`, then with one loan at a time and the fifo back-pressure
+/// handler) with its outbox.
+fn publisher_port<S: Service, P: Payload + ?Sized>(
+    node: &Node<S>,
+    service: &str,
+    opts: &PortOptions,
+    configure: impl for<'f> FnOnce(
+        PortFactoryPublisher<'f, S, P, P::Header>,
+    ) -> PortFactoryPublisher<'f, S, P, P::Header>,
+) -> Result<(IoxPublisherPort<S, P, P::Header>, Outbox<S>), TransportError>
+where
+    Listener<S>: Send + Sync + 'static,
+    PubSubFactory<S, P, P::Header>: Send + Sync,
+{
+    let factory = open_service::<S, P>(node, service, opts)?;
+    let builder = configure(factory.publisher_builder()).max_loaned_samples(1);
+    let port = fifo_publisher(builder, node, service, opts)?
+        .create()
+        .map_err(|e| publisher_error(service, e))?;
+    let subscribers: PortCount = Box::new(move || factory.dynamic_config().number_of_subscribers());
+    Ok((port, Outbox::create(node, service, opts, subscribers)?))
 }
 
 fn publisher_error(
@@ -379,52 +465,17 @@ fn subscriber_error(
 
 pub(crate) struct MsgPublisher<S: iceoryx2::service::Service, T: Message> {
     port: IoxPublisherPort<S, T, Hop>,
-    out: Outbox<S>,
+    pub out: Outbox<S>,
 }
 
 impl<S: iceoryx2::service::Service, T: Message> MsgPublisher<S, T> {
     pub fn create(node: &Node<S>, service: &str, opts: &PortOptions) -> Result<Self, TransportError>
     where
         Listener<S>: Send + Sync + 'static,
+        PubSubFactory<S, T, Hop>: Send + Sync,
     {
-        let factory = qos(
-            node.service_builder(&iox_name(service)?)
-                .publish_subscribe::<T>()
-                .user_header::<Hop>(),
-            opts,
-        )
-        .open_or_create()
-        .map_err(|e| open_error(service, opts, T::TYPE.name(), e))?;
-        let port = fifo_publisher(
-            factory.publisher_builder().max_loaned_samples(1),
-            node,
-            service,
-            opts,
-        )?
-        .create()
-        .map_err(|e| publisher_error(service, e))?;
-        let subscribers: PortCount =
-            Box::new(move || factory.dynamic_config().number_of_subscribers());
-        Ok(MsgPublisher {
-            port,
-            out: Outbox::create(node, service, opts, subscribers)?,
-        })
-    }
-
-    pub fn undelivered(&self) -> u64 {
-        self.out.undelivered
-    }
-
-    pub fn wait_for_subscribers(&self, n: usize, timeout: Duration) -> bool {
-        self.out.wait_for_subscribers(n, timeout)
-    }
-
-    pub fn service(&self) -> &str {
-        &self.out.service
-    }
-
-    pub fn sent(&self) -> u64 {
-        self.out.hop
+        let (port, out) = publisher_port::<S, T>(node, service, opts, |b| b)?;
+        Ok(MsgPublisher { port, out })
     }
 
     pub fn send(&mut self, msg: T) -> Result<(), TransportError> {
@@ -442,24 +493,22 @@ impl<S: iceoryx2::service::Service, T: Message> MsgPublisher<S, T> {
     }
 }
 
-pub(crate) struct MsgSubscriber<S: iceoryx2::service::Service, T: Message> {
-    port: IoxSubscriberPort<S, T, Hop>,
+/// A subscriber port of either payload, and its inbox.
+pub(crate) struct SubPort<S: iceoryx2::service::Service, P: Payload + ?Sized> {
+    port: IoxSubscriberPort<S, P, P::Header>,
     pub inbox: Inbox<S>,
 }
 
-impl<S: iceoryx2::service::Service, T: Message> MsgSubscriber<S, T> {
+pub(crate) type MsgSubscriber<S, T> = SubPort<S, T>;
+pub(crate) type FrameSubscriber<S> = SubPort<S, [u8]>;
+
+impl<S: iceoryx2::service::Service, P: Payload + ?Sized> SubPort<S, P> {
     pub fn create(node: &Node<S>, service: &str, opts: &PortOptions) -> Result<Self, TransportError>
     where
         S: 'static,
+        PubSubFactory<S, P, P::Header>: Send + Sync,
     {
-        let factory = qos(
-            node.service_builder(&iox_name(service)?)
-                .publish_subscribe::<T>()
-                .user_header::<Hop>(),
-            opts,
-        )
-        .open_or_create()
-        .map_err(|e| open_error(service, opts, T::TYPE.name(), e))?;
+        let factory = open_service::<S, P>(node, service, opts)?;
         let port = factory
             .subscriber_builder()
             .buffer_size(opts.policy.depth())
@@ -467,7 +516,7 @@ impl<S: iceoryx2::service::Service, T: Message> MsgSubscriber<S, T> {
             .map_err(|e| subscriber_error(service, opts, e))?;
         let publishers: PortCount =
             Box::new(move || factory.dynamic_config().number_of_publishers());
-        Ok(MsgSubscriber {
+        Ok(SubPort {
             port,
             inbox: Inbox::create(node, service, opts, publishers)?,
         })
@@ -483,19 +532,12 @@ impl<S: iceoryx2::service::Service, T: Message> MsgSubscriber<S, T> {
         Ok(true)
     }
 
-    pub fn try_recv(&mut self) -> Result<Option<T>, TransportError> {
-        match self.port.receive() {
-            Ok(Some(sample)) => {
-                let msg = *sample.payload();
-                let hop = sample.user_header().seq;
-                // Release the shared-memory slot before anything else.
-                drop(sample);
-                self.inbox.taken(hop);
-                Ok(Some(msg))
-            }
-            Ok(None) => Ok(None),
-            Err(e) => Err(receive_error(&self.inbox.service, &self.inbox.opts, e)),
-        }
+    pub fn service(&self) -> &str {
+        &self.inbox.service
+    }
+
+    pub fn tracker(&self) -> &SeqTracker {
+        &self.inbox.seq
     }
 }
 
@@ -506,7 +548,7 @@ pub(crate) type FrameSampleRef<S> = Sample<S, [u8], FrameWire>;
 
 pub(crate) struct FramePublisher<S: iceoryx2::service::Service> {
     port: IoxPublisherPort<S, [u8], FrameWire>,
-    out: Outbox<S>,
+    pub out: Outbox<S>,
     max_len: usize,
     /// Shared-memory chunks this publisher has handed out, by payload
     /// address, and how many of their leading bytes are initialised. A chunk
@@ -525,51 +567,22 @@ impl<S: iceoryx2::service::Service> FramePublisher<S> {
     ) -> Result<Self, TransportError>
     where
         Listener<S>: Send + Sync + 'static,
+        PubSubFactory<S, [u8], FrameWire>: Send + Sync,
     {
-        let factory = qos(
-            node.service_builder(&iox_name(service)?)
-                .publish_subscribe::<[u8]>()
-                .user_header::<FrameWire>(),
-            opts,
-        )
-        .open_or_create()
-        .map_err(|e| open_error(service, opts, "frame", e))?;
-        let builder = factory
-            .publisher_builder()
-            .initial_max_slice_len(max_len)
-            .allocation_strategy(AllocationStrategy::Static)
-            .max_loaned_samples(1);
-        let port = fifo_publisher(builder, node, service, opts)?
-            .create()
-            .map_err(|e| publisher_error(service, e))?;
-        let subscribers: PortCount =
-            Box::new(move || factory.dynamic_config().number_of_subscribers());
+        let (port, out) = publisher_port::<S, [u8]>(node, service, opts, |b| {
+            b.initial_max_slice_len(max_len)
+                .allocation_strategy(AllocationStrategy::Static)
+        })?;
         Ok(FramePublisher {
             port,
-            out: Outbox::create(node, service, opts, subscribers)?,
+            out,
             max_len,
             initialised: Vec::with_capacity(64),
         })
     }
 
-    pub fn service(&self) -> &str {
-        &self.out.service
-    }
-
-    pub fn sent(&self) -> u64 {
-        self.out.hop
-    }
-
     pub fn max_len(&self) -> usize {
         self.max_len
-    }
-
-    pub fn undelivered(&self) -> u64 {
-        self.out.undelivered
-    }
-
-    pub fn wait_for_subscribers(&self, n: usize, timeout: Duration) -> bool {
-        self.out.wait_for_subscribers(n, timeout)
     }
 
     pub fn loan(
@@ -632,48 +645,36 @@ impl<S: iceoryx2::service::Service> FramePublisher<S> {
     }
 }
 
-pub(crate) struct FrameSubscriber<S: iceoryx2::service::Service> {
-    port: IoxSubscriberPort<S, [u8], FrameWire>,
-    pub inbox: Inbox<S>,
+// ----------------------------------------------------------------- waiting
+
+/// A subscriber that can be polled: the part that differs between messages
+/// (copied out of the sample) and frames (the sample itself).
+pub(crate) trait Receive {
+    type Item;
+    fn try_recv(&mut self) -> Result<Option<Self::Item>, TransportError>;
 }
 
-impl<S: iceoryx2::service::Service> FrameSubscriber<S> {
-    pub fn create(node: &Node<S>, service: &str, opts: &PortOptions) -> Result<Self, TransportError>
-    where
-        S: 'static,
-    {
-        let factory = qos(
-            node.service_builder(&iox_name(service)?)
-                .publish_subscribe::<[u8]>()
-                .user_header::<FrameWire>(),
-            opts,
-        )
-        .open_or_create()
-        .map_err(|e| open_error(service, opts, "frame", e))?;
-        let port = factory
-            .subscriber_builder()
-            .buffer_size(opts.policy.depth())
-            .create()
-            .map_err(|e| subscriber_error(service, opts, e))?;
-        let publishers: PortCount =
-            Box::new(move || factory.dynamic_config().number_of_publishers());
-        Ok(FrameSubscriber {
-            port,
-            inbox: Inbox::create(node, service, opts, publishers)?,
-        })
-    }
-
-    pub fn connect(&mut self, timeout: Duration) -> Result<bool, TransportError> {
-        if !self.inbox.wait_for_publisher(timeout) {
-            return Ok(false);
+impl<S: iceoryx2::service::Service, T: Message> Receive for MsgSubscriber<S, T> {
+    type Item = T;
+    fn try_recv(&mut self) -> Result<Option<T>, TransportError> {
+        match self.port.receive() {
+            Ok(Some(sample)) => {
+                let msg = *sample.payload();
+                let hop = sample.user_header().seq;
+                // Release the shared-memory slot before anything else.
+                drop(sample);
+                self.inbox.taken(hop);
+                Ok(Some(msg))
+            }
+            Ok(None) => Ok(None),
+            Err(e) => Err(receive_error(&self.inbox.service, &self.inbox.opts, e)),
         }
-        self.port
-            .update_connections()
-            .map_err(|e| TransportError::iox(&self.inbox.service, "connecting", e))?;
-        Ok(true)
     }
+}
 
-    pub fn try_recv(&mut self) -> Result<Option<FrameSampleRef<S>>, TransportError> {
+impl<S: iceoryx2::service::Service> Receive for FrameSubscriber<S> {
+    type Item = FrameSampleRef<S>;
+    fn try_recv(&mut self) -> Result<Option<Self::Item>, TransportError> {
         match self.port.receive() {
             Ok(Some(sample)) => {
                 self.inbox.taken(sample.user_header().hop);
@@ -685,43 +686,17 @@ impl<S: iceoryx2::service::Service> FrameSubscriber<S> {
     }
 }
 
-// ----------------------------------------------------------------- waiting
-
-/// A subscriber that can be polled and whose inbox can be slept on.
-pub(crate) trait Receive {
-    type Item;
-    fn try_recv(&mut self) -> Result<Option<Self::Item>, TransportError>;
-    fn wait(&self, timeout: Duration) -> Result<(), TransportError>;
-}
-
-impl<S: iceoryx2::service::Service, T: Message> Receive for MsgSubscriber<S, T> {
-    type Item = T;
-    fn try_recv(&mut self) -> Result<Option<T>, TransportError> {
-        MsgSubscriber::try_recv(self)
-    }
-    fn wait(&self, timeout: Duration) -> Result<(), TransportError> {
-        self.inbox.wait(timeout)
-    }
-}
-
-impl<S: iceoryx2::service::Service> Receive for FrameSubscriber<S> {
-    type Item = FrameSampleRef<S>;
-    fn try_recv(&mut self) -> Result<Option<Self::Item>, TransportError> {
-        FrameSubscriber::try_recv(self)
-    }
-    fn wait(&self, timeout: Duration) -> Result<(), TransportError> {
-        self.inbox.wait(timeout)
-    }
-}
-
 /// Receives, sleeping on the event listener between attempts, until
 /// `timeout` has passed. A notification that arrived while the subscriber
 /// was busy is still pending in the listener, so the first wait after it
 /// returns at once and the loop looks again: no sample is slept through.
-pub(crate) fn recv_timeout<R: Receive>(
-    port: &mut R,
+pub(crate) fn recv_timeout<S: iceoryx2::service::Service, P: Payload + ?Sized>(
+    port: &mut SubPort<S, P>,
     timeout: Duration,
-) -> Result<Option<R::Item>, TransportError> {
+) -> Result<Option<<SubPort<S, P> as Receive>::Item>, TransportError>
+where
+    SubPort<S, P>: Receive,
+{
     if let Some(item) = port.try_recv()? {
         return Ok(Some(item));
     }
@@ -738,7 +713,7 @@ pub(crate) fn recv_timeout<R: Receive>(
         if left.is_zero() {
             return Ok(None);
         }
-        port.wait(left)?;
+        port.inbox.wait(left)?;
         if let Some(item) = port.try_recv()? {
             return Ok(Some(item));
         }

@@ -89,6 +89,7 @@ pub use domain::{
 pub use error::{IoxError, TransportError};
 
 use crate::msg::{FrameHeader, Message};
+use iox::Receive as _;
 
 type IpcService = ipc_threadsafe::Service;
 type LocalService = local_threadsafe::Service;
@@ -504,6 +505,86 @@ impl Context {
     }
 }
 
+// ---------------------------------------------------- shared port methods
+
+/// The book-keeping methods `Publisher<T>` and `FramePublisher` share,
+/// written once for the backend enum `$Inner` with variants `$V`: each is a
+/// `match` whose arms make the same call on that backend's outbox, every arm
+/// compiled for its own type (static dispatch, as if written out by hand).
+/// `$what` names what is sent, for the docs.
+macro_rules! publisher_bookkeeping {
+    ($Inner:ident [$($V:ident),+], $what:literal) => {
+        pub fn service(&self) -> &str {
+            match &self.inner {
+                $($Inner::$V(p) => p.out.service(),)+
+            }
+        }
+
+        #[doc = concat!($what, " sent so far (including any that failed to be delivered).")]
+        pub fn sent(&self) -> u64 {
+            match &self.inner {
+                $($Inner::$V(p) => p.out.sent(),)+
+            }
+        }
+
+        /// Waits up to `timeout` until the service has at least `n` subscribers;
+        /// `false` if it has not. A subscriber that exists has not necessarily
+        /// connected yet: for a lossless fifo start, wait for the stages' own
+        /// "connected" signal (see "Start-up" in the module docs).
+        pub fn wait_for_subscribers(&self, n: usize, timeout: Duration) -> bool {
+            match &self.inner {
+                $($Inner::$V(p) => p.out.wait_for_subscribers(n, timeout),)+
+            }
+        }
+
+        /// Fifo sends that did not reach every subscriber because one had not
+        /// connected yet (iceoryx2 only; see "Start-up" in the module docs).
+        pub fn undelivered(&self) -> u64 {
+            match &self.inner {
+                $($Inner::$V(p) => p.out.undelivered(),)+
+            }
+        }
+    };
+}
+
+/// The methods `Subscriber<T>` and `FrameSubscriber` share, written once for
+/// the backend enum `$Inner` with variants `$V` (as `publisher_bookkeeping`
+/// does for publishers). `$what` names what is received, for the docs.
+macro_rules! subscriber_bookkeeping {
+    ($Inner:ident [$($V:ident),+], $what:literal) => {
+        /// Waits up to `timeout` for the service's publisher to exist and
+        /// connects to it; `Ok(false)` if there is none yet. See "Start-up" in
+        /// the module docs.
+        pub fn connect(&mut self, timeout: Duration) -> Result<bool, TransportError> {
+            match &mut self.inner {
+                $($Inner::$V(s) => s.connect(timeout),)+
+            }
+        }
+
+        #[doc = concat!($what, " missed on this connection so far (see the module docs).")]
+        pub fn dropped(&self) -> u64 {
+            self.tracker().dropped
+        }
+
+        #[doc = concat!($what, " received so far.")]
+        pub fn received(&self) -> u64 {
+            self.tracker().received
+        }
+
+        pub fn service(&self) -> &str {
+            match &self.inner {
+                $($Inner::$V(s) => s.service(),)+
+            }
+        }
+
+        fn tracker(&self) -> &SeqTracker {
+            match &self.inner {
+                $($Inner::$V(s) => s.tracker(),)+
+            }
+        }
+    };
+}
+
 // ------------------------------------------------------------- messages
 
 enum PubInner<T: Message> {
@@ -527,44 +608,7 @@ impl<T: Message> Publisher<T> {
         }
     }
 
-    pub fn service(&self) -> &str {
-        match &self.inner {
-            PubInner::Ipc(p) => p.service(),
-            PubInner::Local(p) => p.service(),
-            PubInner::Channel(p) => p.service(),
-        }
-    }
-
-    /// Messages sent so far (including any that failed to be delivered).
-    pub fn sent(&self) -> u64 {
-        match &self.inner {
-            PubInner::Ipc(p) => p.sent(),
-            PubInner::Local(p) => p.sent(),
-            PubInner::Channel(p) => p.sent(),
-        }
-    }
-
-    /// Waits up to `timeout` until the service has at least `n` subscribers;
-    /// `false` if it has not. A subscriber that exists has not necessarily
-    /// connected yet: for a lossless fifo start, wait for the stages' own
-    /// "connected" signal (see "Start-up" in the module docs).
-    pub fn wait_for_subscribers(&self, n: usize, timeout: Duration) -> bool {
-        match &self.inner {
-            PubInner::Ipc(p) => p.wait_for_subscribers(n, timeout),
-            PubInner::Local(p) => p.wait_for_subscribers(n, timeout),
-            PubInner::Channel(p) => p.wait_for_subscribers(n, timeout),
-        }
-    }
-
-    /// Fifo sends that did not reach every subscriber because one had not
-    /// connected yet (iceoryx2 only; see "Start-up" in the module docs).
-    pub fn undelivered(&self) -> u64 {
-        match &self.inner {
-            PubInner::Ipc(p) => p.undelivered(),
-            PubInner::Local(p) => p.undelivered(),
-            PubInner::Channel(_) => 0,
-        }
-    }
+    publisher_bookkeeping!(PubInner[Ipc, Local, Channel], "Messages");
 }
 
 impl<T: Message> fmt::Debug for Publisher<T> {
@@ -608,42 +652,7 @@ impl<T: Message> Subscriber<T> {
         }
     }
 
-    /// Waits up to `timeout` for the service's publisher to exist and
-    /// connects to it; `Ok(false)` if there is none yet. See "Start-up" in
-    /// the module docs.
-    pub fn connect(&mut self, timeout: Duration) -> Result<bool, TransportError> {
-        match &mut self.inner {
-            SubInner::Ipc(s) => s.connect(timeout),
-            SubInner::Local(s) => s.connect(timeout),
-            SubInner::Channel(s) => Ok(s.inlet.connect(timeout)),
-        }
-    }
-
-    /// Messages missed on this connection so far (see the module docs).
-    pub fn dropped(&self) -> u64 {
-        self.tracker().dropped
-    }
-
-    /// Messages received so far.
-    pub fn received(&self) -> u64 {
-        self.tracker().received
-    }
-
-    pub fn service(&self) -> &str {
-        match &self.inner {
-            SubInner::Ipc(s) => &s.inbox.service,
-            SubInner::Local(s) => &s.inbox.service,
-            SubInner::Channel(s) => s.inlet.service(),
-        }
-    }
-
-    fn tracker(&self) -> &SeqTracker {
-        match &self.inner {
-            SubInner::Ipc(s) => &s.inbox.seq,
-            SubInner::Local(s) => &s.inbox.seq,
-            SubInner::Channel(s) => &s.inlet.seq,
-        }
-    }
+    subscriber_bookkeeping!(SubInner[Ipc, Local, Channel], "Messages");
 }
 
 impl<T: Message> fmt::Debug for Subscriber<T> {
@@ -708,25 +717,6 @@ impl FramePublisher {
         self.send(loan)
     }
 
-    pub fn service(&self) -> &str {
-        match &self.inner {
-            FramePubInner::Ipc(p) => p.service(),
-            FramePubInner::Local(p) => p.service(),
-            FramePubInner::Shared(p) => p.service(),
-            FramePubInner::Copy(p) => p.service(),
-        }
-    }
-
-    /// Frames sent so far.
-    pub fn sent(&self) -> u64 {
-        match &self.inner {
-            FramePubInner::Ipc(p) => p.sent(),
-            FramePubInner::Local(p) => p.sent(),
-            FramePubInner::Shared(p) => p.sent(),
-            FramePubInner::Copy(p) => p.sent(),
-        }
-    }
-
     /// Largest frame (pixel bytes) this publisher can loan.
     pub fn max_len(&self) -> usize {
         match &self.inner {
@@ -734,26 +724,6 @@ impl FramePublisher {
             FramePubInner::Local(p) => p.max_len(),
             FramePubInner::Shared(p) => p.max_len(),
             FramePubInner::Copy(p) => p.max_len(),
-        }
-    }
-
-    /// Waits up to `timeout` until the service has at least `n` subscribers.
-    pub fn wait_for_subscribers(&self, n: usize, timeout: Duration) -> bool {
-        match &self.inner {
-            FramePubInner::Ipc(p) => p.wait_for_subscribers(n, timeout),
-            FramePubInner::Local(p) => p.wait_for_subscribers(n, timeout),
-            FramePubInner::Shared(p) => p.wait_for_subscribers(n, timeout),
-            FramePubInner::Copy(p) => p.wait_for_subscribers(n, timeout),
-        }
-    }
-
-    /// Fifo frames that did not reach every subscriber (see
-    /// [`Publisher::undelivered`]).
-    pub fn undelivered(&self) -> u64 {
-        match &self.inner {
-            FramePubInner::Ipc(p) => p.undelivered(),
-            FramePubInner::Local(p) => p.undelivered(),
-            _ => 0,
         }
     }
 
@@ -766,6 +736,8 @@ impl FramePublisher {
             _ => 0,
         }
     }
+
+    publisher_bookkeeping!(FramePubInner[Ipc, Local, Shared, Copy], "Frames");
 }
 
 impl fmt::Debug for FramePublisher {
@@ -905,44 +877,7 @@ impl FrameSubscriber {
         Ok(inner.map(|inner| FrameSample { inner }))
     }
 
-    /// Waits up to `timeout` for the service's publisher to exist and
-    /// connects to it (see [`Subscriber::connect`]).
-    pub fn connect(&mut self, timeout: Duration) -> Result<bool, TransportError> {
-        match &mut self.inner {
-            FrameSubInner::Ipc(s) => s.connect(timeout),
-            FrameSubInner::Local(s) => s.connect(timeout),
-            FrameSubInner::Shared(s) => Ok(s.inlet.connect(timeout)),
-            FrameSubInner::Copy(s) => Ok(s.inlet.connect(timeout)),
-        }
-    }
-
-    /// Frames missed on this connection so far (see the module docs).
-    pub fn dropped(&self) -> u64 {
-        self.tracker().dropped
-    }
-
-    /// Frames received so far.
-    pub fn received(&self) -> u64 {
-        self.tracker().received
-    }
-
-    pub fn service(&self) -> &str {
-        match &self.inner {
-            FrameSubInner::Ipc(s) => &s.inbox.service,
-            FrameSubInner::Local(s) => &s.inbox.service,
-            FrameSubInner::Shared(s) => s.inlet.service(),
-            FrameSubInner::Copy(s) => s.inlet.service(),
-        }
-    }
-
-    fn tracker(&self) -> &SeqTracker {
-        match &self.inner {
-            FrameSubInner::Ipc(s) => &s.inbox.seq,
-            FrameSubInner::Local(s) => &s.inbox.seq,
-            FrameSubInner::Shared(s) => &s.inlet.seq,
-            FrameSubInner::Copy(s) => &s.inlet.seq,
-        }
-    }
+    subscriber_bookkeeping!(FrameSubInner[Ipc, Local, Shared, Copy], "Frames");
 }
 
 impl fmt::Debug for FrameSubscriber {
