@@ -112,9 +112,7 @@ pub enum JobError {
 /// nothing written (the previous result in `job.out` stays).
 pub fn replay(job: &ReplayJob, progress: Option<ProgressFn>) -> Result<Summary, JobError> {
     let p = job.pipeline()?;
-    static RUNS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
-    let run = RUNS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    let mut opts = RunOptions::new(&format!("mimicreplay{}x{run}", std::process::id()));
+    let mut opts = RunOptions::fresh("mimicreplay");
     opts.progress = progress;
     let (_, sink) = run_threads(&p, &opts)?;
     match sink.and_then(|o| o.downcast::<crate::plan::sink::BatchOutcome>()) {

@@ -1,20 +1,20 @@
 //! The streaming engine's commands: `run`, `node` (a child of `run
 //! --mode processes`), `mirror` and `record`.
 
-use std::io::Write as _;
 use std::path::PathBuf;
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::Duration;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, Result};
 use clap::Args;
 
 use super::detector::DetectorArgs;
+pub use mimic::app::run::Tuning;
+use mimic::app::run::{self, Ran, RunJobError};
 use mimic::engine::affinity::CoreList;
-use mimic::engine::runtime::{self, LiveStatus, RunOptions};
-use mimic::engine::supervisor::{self, NodeSummary, Supervision};
-use mimic::engine::{Mode, Override, Pipeline, TransportKind};
+use mimic::engine::runtime::{self, LiveStatus};
+use mimic::engine::{Mode, Override, Pipeline};
 use mimic::stages::source::paced::SourceSpec;
 
 /// Loads `builtin:NAME` or a pipeline file.
@@ -23,9 +23,7 @@ pub fn load_pipeline(spec: &str, sets: &[Override]) -> Result<Pipeline> {
 }
 
 fn parse_sets(sets: &[String]) -> Result<Vec<Override>> {
-    sets.iter()
-        .map(|s| s.parse::<Override>().map_err(anyhow::Error::new))
-        .collect()
+    Ok(run::parse_sets(sets)?)
 }
 
 /// `sets` followed by the `--set` lines that give the pipeline's detect
@@ -84,39 +82,16 @@ pub struct NodeArgs {
     pub restart: u32,
 }
 
-/// The outcome of a run, for the fronts.
-pub struct Ran {
-    pub nodes: Vec<NodeSummary>,
-    pub wall_s: f64,
+/// Runs a pipeline in its mode (`app::run`), the run's own error kept
+/// as a [`runtime::RunError`] for the fronts to put in the user's terms.
+pub fn run_tuned(spec: &str, sets: &[String], tuning: &Tuning) -> Result<Ran> {
+    run::run(spec, sets, tuning).map_err(|e| match e {
+        RunJobError::Run(r) => anyhow::Error::new(r),
+        other => other.into(),
+    })
 }
 
-impl Ran {
-    /// Why a source's stream broke off (an unplugged camera), if it did:
-    /// the run's outputs hold what came before, and the run failed.
-    pub fn failure(&self) -> Option<&str> {
-        self.nodes.iter().find_map(|n| n.failure.as_deref())
-    }
-}
-
-/// How a run is set up beyond its pipeline file (benchmarks).
-#[derive(Clone, Debug, Default)]
-pub struct Tuning {
-    /// Run every node as a thread or as a process (overrides the file).
-    pub mode: Option<Mode>,
-    /// The in-process transport (threads mode; overrides the file).
-    pub transport: Option<TransportKind>,
-    /// Force the copying crossbeam transport (the baseline).
-    pub copy: bool,
-    /// Call the stages one after another in this thread (the floor).
-    pub floor: bool,
-    pub warmup: u64,
-    pub cores: CoreList,
-    /// Kept up to date by the run's nodes (threads mode) and start-up.
-    pub status: Option<Arc<LiveStatus>>,
-}
-
-/// Runs a pipeline in its mode; service names unique to the run keep it
-/// apart from any other in the shared iceoryx2 domain.
+/// [`run_tuned`] in the pipeline's mode (or `mode`), with a live status.
 pub fn run_pipeline(
     spec: &str,
     sets: &[String],
@@ -132,89 +107,6 @@ pub fn run_pipeline(
             ..Tuning::default()
         },
     )
-}
-
-/// Runs a pipeline as `tuning` says.
-pub fn run_tuned(spec: &str, sets: &[String], tuning: &Tuning) -> Result<Ran> {
-    let overrides = parse_sets(sets)?;
-    let mut p = load_pipeline(spec, &overrides)?;
-    if let Some(m) = tuning.mode {
-        p.set_mode(m);
-    }
-    if let Some(t) = tuning.transport {
-        p.transport = t;
-    }
-    // Runs in one process one after another must not meet on old services.
-    static RUNS: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
-    let run_id = format!(
-        "r{}-{}",
-        std::process::id(),
-        RUNS.fetch_add(1, Ordering::Relaxed)
-    );
-    let mut opts = RunOptions::new(&run_id);
-    opts.warmup = tuning.warmup;
-    opts.cores = tuning.cores.clone();
-    opts.status = tuning.status.clone();
-    if tuning.copy {
-        opts.transport = Some(mimic::engine::transport::Transport::CrossbeamCopy);
-    }
-    let clock = std::time::Instant::now();
-    let in_processes =
-        p.mode == Mode::Processes || p.nodes.iter().any(|n| n.mode == Mode::Processes);
-    let nodes = if in_processes && !tuning.floor && !tuning.copy {
-        let exe = std::env::current_exe().context("locating the mimic executable")?;
-        let mut pipeline_args = vec![spec.to_string()];
-        for s in sets {
-            pipeline_args.push("--set".into());
-            pipeline_args.push(s.clone());
-        }
-        let report_dir = std::env::temp_dir().join(format!("mimic-run-{}", std::process::id()));
-        let mut node_args = vec!["--warmup".to_string(), tuning.warmup.to_string()];
-        if !tuning.cores.is_empty() {
-            node_args.push("--cores".into());
-            node_args.push(tuning.cores.to_string());
-        }
-        let sup = Supervision {
-            exe,
-            pipeline_args,
-            node_args,
-            max_restarts: 5,
-            first_backoff: Duration::from_millis(100),
-            grace: Duration::from_secs(3),
-            report_dir: report_dir.clone(),
-        };
-        let r = supervisor::run_processes(&p, &opts, &sup);
-        let _ = std::fs::remove_dir_all(&report_dir);
-        r?
-    } else {
-        runtime::cleanup_stale(mimic::engine::transport::DEFAULT_DOMAIN);
-        let result = if tuning.floor {
-            // Its own thread: the floor pins the thread it runs on.
-            std::thread::scope(|s| {
-                s.spawn(|| mimic::engine::sequential::run_sequential(&p, &opts))
-                    .join()
-                    .unwrap_or_else(|_| Err(runtime::RunError::Panic("floor".into())))
-            })
-        } else {
-            runtime::run_threads(&p, &opts)
-        };
-        let (reports, sink) = result?;
-        reports
-            .iter()
-            .map(|r| {
-                let s = if r.kind.ends_run() {
-                    sink.as_deref()
-                } else {
-                    None
-                };
-                NodeSummary::from_report(r, s)
-            })
-            .collect()
-    };
-    Ok(Ran {
-        nodes,
-        wall_s: clock.elapsed().as_secs_f64(),
-    })
 }
 
 /// Prints the per-node table and the sink's latency.
@@ -295,51 +187,16 @@ pub fn cmd_run(a: RunArgs) -> Result<()> {
 
 /// One node of a processes-mode pipeline (started by the supervisor).
 pub fn cmd_node(a: NodeArgs) -> Result<()> {
-    let overrides = parse_sets(&a.sets)?;
-    let p = load_pipeline(&a.pipeline, &overrides)?;
-    let node = p
-        .node(&a.node)
-        .with_context(|| format!("pipeline has no node {:?}", a.node))?
-        .clone();
-    let mut opts = RunOptions::new(&a.run);
-    opts.warmup = a.warmup;
-    opts.cores = a.cores.clone().unwrap_or_default();
-    opts.restart = a.restart;
-    let ready = std::sync::atomic::AtomicBool::new(false);
-    let announce = std::thread::scope(|s| {
-        let h = s.spawn(|| {
-            mimic::engine::node::run_node(
-                &p,
-                &node,
-                mimic::engine::transport::Transport::Ipc,
-                &opts,
-                Some(&ready),
-            )
-        });
-        while !ready.load(Ordering::Acquire) && !h.is_finished() {
-            std::thread::sleep(Duration::from_millis(2));
-        }
-        if ready.load(Ordering::Acquire) {
-            println!("ready");
-            let _ = std::io::stdout().flush();
-        }
-        h.join()
-    });
-    let outcome = match announce {
-        Ok(r) => r?,
-        Err(_) => bail!("node {:?} panicked", a.node),
-    };
-    let summary = NodeSummary::from_report(&outcome.report, outcome.sink.as_deref());
-    if let Some(b) = outcome
-        .sink
-        .as_ref()
-        .and_then(|o| o.downcast_ref::<mimic::plan::sink::BatchOutcome>())
-    {
-        tracing::info!(frames = b.0.frames, "batch plan written");
-    }
-    summary
-        .write(&a.report)
-        .with_context(|| format!("writing {}", a.report.display()))?;
+    run::child(&run::ChildJob {
+        pipeline: a.pipeline,
+        sets: a.sets,
+        node: a.node,
+        run: a.run,
+        report: a.report,
+        warmup: a.warmup,
+        cores: a.cores.unwrap_or_default(),
+        restart: a.restart,
+    })?;
     Ok(())
 }
 
@@ -633,14 +490,8 @@ fn record_with_view(a: &RecordArgs, view: &str) -> Result<()> {
     sets.push(format!("record.countdown_s={:?}", f64::from(a.countdown)));
     sets.extend(view_set(Some(view))?);
     let p = load_pipeline("builtin:record", &parse_sets(&sets)?)?;
-    static RUNS: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
-    let run_id = format!(
-        "rec{}-{}",
-        std::process::id(),
-        RUNS.fetch_add(1, Ordering::Relaxed)
-    );
     let status = Arc::new(LiveStatus::default());
-    let mut opts = RunOptions::new(&run_id);
+    let mut opts = runtime::RunOptions::fresh("rec");
     opts.status = Some(status.clone());
     runtime::cleanup_stale(mimic::engine::transport::DEFAULT_DOMAIN);
     let result = {

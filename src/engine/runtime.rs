@@ -189,6 +189,14 @@ impl std::fmt::Debug for RunOptions {
 }
 
 impl RunOptions {
+    /// Options of a new run of this process, `PREFIX<pid>-<n>`: runs one
+    /// after another (or side by side) never meet on each other's services.
+    pub fn fresh(prefix: &str) -> Self {
+        static RUNS: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+        let n = RUNS.fetch_add(1, Ordering::Relaxed);
+        Self::new(&format!("{prefix}{}-{n}", std::process::id()))
+    }
+
     pub fn new(run_id: &str) -> Self {
         Self {
             run_id: run_id.to_string(),

@@ -129,7 +129,12 @@ impl BatchPlanSink {
         let plan = plan::plan(&self.obs, &arm, &cfg)?;
         // A video that moves into the output with it (the demo's) is named
         // by where it will be, not by the scratch file it is read from now.
-        let recorded = match self.cfg.video.as_deref().and_then(|v| Some((v, v.file_name()?))) {
+        let recorded = match self
+            .cfg
+            .video
+            .as_deref()
+            .and_then(|v| Some((v, v.file_name()?)))
+        {
             Some((v, name)) if self.cfg.adopt.iter().any(|a| a == v) => VideoInfo {
                 path: self.out.join(name),
                 ..video.clone()
@@ -147,18 +152,18 @@ impl BatchPlanSink {
         )?;
         let plan_s = self.started.elapsed().as_secs_f64() - detect_s;
         let mut render_s = None;
-        if let Some(v) = self.cfg.video.as_deref().filter(|_| self.cfg.render && !stopped()) {
+        if let Some(v) = self
+            .cfg
+            .video
+            .as_deref()
+            .filter(|_| self.cfg.render && !stopped())
+        {
             let t0 = std::time::Instant::now();
             let total = video.frame_count;
             tell(Progress::Rendering { done: 0, total });
-            plan::render(
-                &staged,
-                &plan,
-                v,
-                trim,
-                &arm,
-                &mut |done| tell(Progress::Rendering { done, total }),
-            )?;
+            plan::render(&staged, &plan, v, trim, &arm, &mut |done| {
+                tell(Progress::Rendering { done, total })
+            })?;
             render_s = Some(t0.elapsed().as_secs_f64());
         }
         if stopped() {
@@ -207,9 +212,8 @@ fn figure_inputs(cfg: &BatchPlanConfig, trim: Trim) -> Result<plan::FigureInputs
     };
     let truth = match &cfg.truth {
         None => Vec::new(),
-        Some(t) => crate::synth::read_truth_csv(t).map_err(|e| {
-            SinkError::Other(format!("ground truth {}: {e}", t.display()))
-        })?,
+        Some(t) => crate::synth::read_truth_csv(t)
+            .map_err(|e| SinkError::Other(format!("ground truth {}: {e}", t.display())))?,
     };
     Ok(plan::FigureInputs { first_frame, truth })
 }
