@@ -10,6 +10,7 @@ use anyhow::{bail, Result};
 use clap::Args;
 
 use super::detector::DetectorArgs;
+use mimic::app::mirror::{self, MirrorError, MirrorJob, MirrorSource};
 pub use mimic::app::run::Tuning;
 use mimic::app::run::{self, Ran, RunJobError};
 use mimic::engine::affinity::CoreList;
@@ -30,10 +31,14 @@ fn parse_sets(sets: &[String]) -> Result<Vec<Override>> {
 /// nodes the detector `d` asks for (or the default, resolved once here so
 /// that no node has to, and the fallback warning appears once).
 pub fn with_detector(spec: &str, mut sets: Vec<String>, d: &DetectorArgs) -> Result<Vec<String>> {
-    let p = load_pipeline(spec, &parse_sets(&sets)?)?;
-    let extra = d.sets(&p)?;
+    let extra = detector_sets(spec, &sets, d)?;
     sets.extend(extra);
     Ok(sets)
+}
+
+/// The `--set` lines alone that [`with_detector`] adds.
+pub fn detector_sets(spec: &str, sets: &[String], d: &DetectorArgs) -> Result<Vec<String>> {
+    d.sets(&load_pipeline(spec, &parse_sets(sets)?)?)
 }
 
 #[derive(Args)]
@@ -239,91 +244,60 @@ pub struct MirrorArgs {
 }
 
 pub fn cmd_mirror(a: MirrorArgs) -> Result<()> {
-    let mut sets = Vec::new();
-    if let Some(src) = &a.source {
-        if !src.exists() {
-            bail!("video file not found: {}", src.display());
-        }
-        // The same pipeline with the camera swapped for the paced file source.
-        sets.push("source.stage=file".to_string());
-        sets.push(format!(
-            "source.path={}",
-            mimic::app::replay::path_text(src, "video")?
-        ));
-        sets.push("source.realtime=true".to_string());
-        // The first `--seconds` of the file (it plays in real time).
-        if let Some(s) = a.seconds {
-            sets.push(format!("source.to_s={s:?}"));
-        }
-    } else {
-        sets.push(format!("source.device={}", toml_str(&a.device)));
-        if let Some(s) = a.seconds {
-            sets.push(format!("source.seconds={s}"));
-        }
-    }
     if let Some(port) = &a.serial {
         mimic::arm::serial::check_port(port)?;
     }
-    mirror_with("builtin:mirror", sets, &a)
-}
-
-fn mirror_with(spec: &str, mut sets: Vec<String>, a: &MirrorArgs) -> Result<()> {
-    sets.extend(arm_set(a.arm.as_deref())?);
-    sets.extend(view_set(a.view.as_deref())?);
-    if let Some(port) = &a.serial {
-        sets.push(format!("serial.port={}", toml_str(port)));
-        sets.push(format!("serial.baud={}", a.baud));
+    if let Some(f) = &a.arm {
+        // Read it now: a bad arm file is an error before anything starts.
+        mimic::arm::Arm::load(f)?;
     }
-    if let Some(out) = &a.out {
-        sets.push(format!(
-            "serial.out={}",
-            mimic::app::replay::path_text(out, "output directory")?
-        ));
-        if a.force {
-            sets.push("serial.force=true".into());
-        }
-    }
-    sets.extend(a.sets.iter().cloned());
-    let sets = with_detector(spec, sets, &a.detector)?;
+    let mut job = MirrorJob {
+        source: match &a.source {
+            Some(f) => MirrorSource::File(f.clone()),
+            None => MirrorSource::Camera(a.device.clone()),
+        },
+        seconds: a.seconds,
+        serial: a.serial.clone().map(|p| (p, a.baud)),
+        out: a.out.clone(),
+        force: a.force,
+        arm: a.arm.clone(),
+        sets: Vec::new(),
+    };
+    job.sets.extend(view_set(a.view.as_deref())?);
+    job.sets.extend(a.sets.iter().cloned());
+    let detector = detector_sets("builtin:mirror", &job.sets()?, &a.detector)?;
+    job.sets.extend(detector);
     let status = Arc::new(LiveStatus::default());
     let r = {
         let _line = live_status_line("mirror", status.clone());
-        run_pipeline(spec, &sets, a.mode, Some(status)).map_err(|e| user_terms(e, a))?
+        let tuning = Tuning {
+            mode: a.mode,
+            status: Some(status),
+            ..Tuning::default()
+        };
+        mirror::mirror(&job, &tuning).map_err(|e| user_terms(e, &a))?
     };
     print_run(&r);
-    if let Some(f) = r.failure() {
-        match &a.out {
-            Some(out) => bail!("{f} (what came before is in {})", out.display()),
-            None => bail!("{f}"),
+    match job.verdict(&r) {
+        Err(e @ MirrorError::NoCommand { .. }) => {
+            bail!("{e}; {}", super::errors::NO_HAND_HINT)
         }
+        other => Ok(other?),
     }
-    let commands: u64 = r.nodes.iter().filter_map(|n| n.commands).sum();
-    if commands == 0 && !mimic::engine::signals::requested() {
-        let from = match &a.source {
-            Some(f) => f.display().to_string(),
-            None => format!("camera {}", a.device),
-        };
-        let frames = r.nodes.first().map_or(0, |n| n.sent);
-        bail!(
-            "no command for the arm: no hand detected in {frames} frames of {from}; {}",
-            super::errors::NO_HAND_HINT
-        );
-    }
-    Ok(())
 }
 
 /// A mirror's error without the pipeline's node ids (the messages name the
 /// camera, the file or the port themselves).
-fn user_terms(e: anyhow::Error, a: &MirrorArgs) -> anyhow::Error {
-    match e.downcast::<runtime::RunError>() {
-        Ok(r) => {
+fn user_terms(e: MirrorError, a: &MirrorArgs) -> anyhow::Error {
+    match e {
+        MirrorError::Run(RunJobError::Run(r)) => {
             let source = a.source.as_ref().map(|f| f.display().to_string());
             super::errors::run(r, &|node| match node {
                 "source" => source.clone(),
                 _ => None,
             })
         }
-        Err(e) => e,
+        other => other.into(),
     }
 }
 

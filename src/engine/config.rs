@@ -233,7 +233,12 @@ impl Override {
             node: ARM_OVERRIDE.0.into(),
             key: ARM_OVERRIDE.1.into(),
             value: toml::Value::String(file.into()),
-            text: format!("{}.{}={file:?}", ARM_OVERRIDE.0, ARM_OVERRIDE.1),
+            text: format!(
+                "{}.{}={}",
+                ARM_OVERRIDE.0,
+                ARM_OVERRIDE.1,
+                toml::Value::String(file.into())
+            ),
         }
     }
 }
