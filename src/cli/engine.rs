@@ -6,7 +6,7 @@ use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::Duration;
 
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use clap::Args;
 
 use super::detector::DetectorArgs;
@@ -434,59 +434,33 @@ pub struct RecordArgs {
 /// source → record sink, with the view node on the same frames and the
 /// recorder's status. The countdown runs on the live frames: they are
 /// shown, not written.
-fn record_with_view(a: &RecordArgs, view: &str) -> Result<()> {
-    use mimic::app::replay::path_text;
-    let mut sets = Vec::new();
-    match &a.source {
-        Some(src) => {
-            if !src.exists() {
-                bail!("video file not found: {}", src.display());
-            }
-            sets.push("source.stage=file".to_string());
-            sets.push(format!("source.path={}", path_text(src, "video")?));
-            sets.push("source.realtime=true".to_string());
-        }
-        None => {
-            sets.push(format!("source.device={}", toml_str(&a.device)));
-            sets.push(format!("source.width={}", a.size.width));
-            sets.push(format!("source.height={}", a.size.height));
-            sets.push(format!("source.fps={}", a.fps));
-            let format = match a.format {
-                PixelFormat::Auto => "auto",
-                PixelFormat::Yuyv => "yuyv",
-                PixelFormat::Mjpeg => "mjpeg",
-            };
-            sets.push(format!("source.format={}", toml_str(format)));
-        }
+fn record_with_view(a: &RecordArgs, source: SourceSpec, view: &str) -> Result<()> {
+    if let Some(src) = a.source.as_ref().filter(|s| !s.exists()) {
+        bail!("video file not found: {}", src.display());
     }
-    sets.push(format!("record.out={}", path_text(&a.out, "video")?));
-    sets.push(format!("record.seconds={:?}", a.seconds));
-    sets.push(format!("record.countdown_s={:?}", f64::from(a.countdown)));
-    sets.extend(view_set(Some(view))?);
-    let p = load_pipeline("builtin:record", &parse_sets(&sets)?)?;
+    let view = view_set(Some(view))?.context("the view's address")?;
+    let job = mimic::app::record::RecordJob {
+        source,
+        out: a.out.clone(),
+        seconds: a.seconds,
+        countdown_s: f64::from(a.countdown),
+        view: view.parse()?,
+    };
     let status = Arc::new(LiveStatus::default());
-    let mut opts = runtime::RunOptions::fresh("rec");
-    opts.status = Some(status.clone());
-    runtime::cleanup_stale(mimic::engine::transport::DEFAULT_DOMAIN);
     let result = {
-        let _line = live_status_line("record", status);
-        runtime::run_threads(&p, &opts)
+        let _line = live_status_line("record", status.clone());
+        mimic::app::record::record(&job, Some(status))
     };
     let source = a.source.as_ref().map(|f| f.display().to_string());
     let out = a.out.display().to_string();
-    let (reports, sink) = result.map_err(|e| {
-        super::errors::run(e, &|node| match node {
+    let (reports, r) = result.map_err(|e| match e {
+        mimic::app::record::RecordError::Run(e) => super::errors::run(e, &|node| match node {
             "source" => source.clone(),
             "record" => Some(out.clone()),
             _ => None,
-        })
+        }),
+        other => other.into(),
     })?;
-    let Some(r) = sink
-        .and_then(|o| o.downcast::<mimic::stages::source::record_node::RecordOutcome>())
-        .map(|o| o.0)
-    else {
-        bail!("the recording ended without a video");
-    };
     if let Some(note) = reports.iter().find_map(|n| n.note.as_ref()) {
         println!("{note}");
     }
@@ -530,9 +504,6 @@ fn print_recorded(r: &mimic::stages::source::record::Recorded) {
 }
 
 pub fn cmd_record(a: RecordArgs) -> Result<()> {
-    if let Some(view) = &a.view {
-        return record_with_view(&a, view);
-    }
     let spec = match &a.source {
         Some(p) => SourceSpec::File {
             path: p.clone(),
@@ -553,6 +524,9 @@ pub fn cmd_record(a: RecordArgs) -> Result<()> {
             .into(),
         }),
     };
+    if let Some(view) = &a.view {
+        return record_with_view(&a, spec, view);
+    }
     for k in (1..=a.countdown).rev() {
         eprint!("recording in {k}... ");
         for _ in 0..20 {

@@ -25,6 +25,27 @@ pub enum StageConfig {
     Record(RecordConfig),
 }
 
+impl StageConfig {
+    /// The kind this is the configuration of.
+    pub fn kind(&self) -> super::StageKind {
+        use super::StageKind as K;
+        match self {
+            StageConfig::Camera(_) => K::Camera,
+            StageConfig::File(_) => K::File,
+            StageConfig::Synthetic(_) => K::Synthetic,
+            StageConfig::Detect(_) => K::Detect,
+            StageConfig::OutlierOnline(_) => K::OutlierOnline,
+            StageConfig::SplineOnline(_) => K::SplineOnline,
+            StageConfig::WorkspaceMap(_) => K::WorkspaceMap,
+            StageConfig::Ik(_) => K::Ik,
+            StageConfig::Commands(_) => K::Commands,
+            StageConfig::BatchPlan(_) => K::BatchPlan,
+            StageConfig::View(_) => K::View,
+            StageConfig::Record(_) => K::Record,
+        }
+    }
+}
+
 /// Checks that `value` of setting `key` lies in `lo..=hi` (finite).
 fn within<T: PartialOrd + std::fmt::Debug + Copy>(
     key: &str,

@@ -305,6 +305,35 @@ pub fn configure<T: KindConfig>(
         .map_err(|e| err(format!("config: {e}")))
 }
 
+/// Replaces node `id`'s stage by `config`'s kind, with the same ports
+/// (e.g. a pipeline's camera by a file source), and checks it: the typed
+/// `--set source.stage=file`.
+pub fn swap(p: &mut Pipeline, id: &str, config: StageConfig) -> Result<(), ConfigError> {
+    let path = p.path.display().to_string();
+    let err = |reason: String| ConfigError::Node {
+        path: path.clone(),
+        node: id.to_string(),
+        reason,
+    };
+    let node = p
+        .nodes
+        .iter_mut()
+        .find(|n| n.id == id)
+        .ok_or_else(|| err("there is no such node".into()))?;
+    let kind = config.kind().kind();
+    if kind.output() != node.kind.output() || kind.inputs() != node.kind.inputs() {
+        return Err(err(format!(
+            "stage {} has other ports than {}",
+            kind.name(),
+            node.kind.name()
+        )));
+    }
+    config.validate().map_err(|e| err(format!("config: {e}")))?;
+    node.kind = kind;
+    node.config = Box::new(config);
+    Ok(())
+}
+
 /// A node read with another catalog than mimic's.
 #[derive(Debug, thiserror::Error)]
 #[error("node {0:?} is not one of mimic's stages")]
