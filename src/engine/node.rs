@@ -316,16 +316,7 @@ pub fn run_node(
             reason: e.to_string(),
         })?;
     }
-    let stop = || opts.stopped();
-    let ctx = RunCtx {
-        node: &node.id,
-        warmup: opts.warmup,
-        status: opts.status.as_deref(),
-        progress: opts.progress.as_ref(),
-        stop: &stop,
-        stop_flag: &opts.stop,
-        ended: std::cell::Cell::new(false),
-    };
+    let ctx = RunCtx::new(&node.id, opts);
     // Built first: a sink that cannot start (a view's port in use, an
     // unwritable output) fails before any frame flows.
     let built = p

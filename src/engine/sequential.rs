@@ -86,19 +86,7 @@ pub fn run_sequential(
     };
     let mut reports: Vec<NodeReport> = nodes.iter().map(|n| NodeReport::new(n)).collect();
     reports[0].note = src.describe();
-    let stop = || opts.stopped();
-    let ctxs: Vec<RunCtx> = nodes
-        .iter()
-        .map(|n| RunCtx {
-            node: &n.id,
-            warmup: opts.warmup,
-            status: opts.status.as_deref(),
-            progress: opts.progress.as_ref(),
-            stop: &stop,
-            stop_flag: &opts.stop,
-            ended: std::cell::Cell::new(false),
-        })
-        .collect();
+    let ctxs: Vec<RunCtx> = nodes.iter().map(|n| RunCtx::new(&n.id, opts)).collect();
     let mut pixels = vec![0u8; src.frame_len()];
     let limit = src.limit();
     let started = Instant::now();

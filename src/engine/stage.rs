@@ -18,7 +18,7 @@ use std::any::Any;
 use std::fmt;
 use std::time::Duration;
 
-use crate::engine::runtime::{LiveStatus, ProgressFn};
+use crate::engine::runtime::{LiveStatus, ProgressFn, RunOptions};
 use crate::engine::supervisor::NodeSummary;
 use crate::engine::transport::FrameSample;
 use crate::msg::{FrameHeader, Message, MessageType};
@@ -42,16 +42,27 @@ pub struct RunCtx<'a> {
     pub status: Option<&'a LiveStatus>,
     /// Told how a batch sink gets on.
     pub progress: Option<&'a ProgressFn>,
-    pub(crate) stop: &'a (dyn Fn() -> bool + Sync),
-    /// Asks the whole run to stop ([`RunCtx::end_run`]).
-    pub(crate) stop_flag: &'a std::sync::atomic::AtomicBool,
-    pub(crate) ended: std::cell::Cell<bool>,
+    /// The run's options: its stop flag.
+    opts: &'a RunOptions,
+    ended: std::cell::Cell<bool>,
 }
 
-impl RunCtx<'_> {
+impl<'a> RunCtx<'a> {
+    /// What node `node` of a run with `opts` is told.
+    pub(crate) fn new(node: &'a str, opts: &'a RunOptions) -> Self {
+        Self {
+            node,
+            warmup: opts.warmup,
+            status: opts.status.as_deref(),
+            progress: opts.progress.as_ref(),
+            opts,
+            ended: std::cell::Cell::new(false),
+        }
+    }
+
     /// Whether the run was asked to stop (Ctrl-C, another node failed).
     pub fn stopped(&self) -> bool {
-        (self.stop)()
+        self.opts.stopped()
     }
 
     /// Ends the run from this stage (a recording that has its frames): the
@@ -59,7 +70,8 @@ impl RunCtx<'_> {
     /// its way for a moment without processing it, then ends.
     pub fn end_run(&self) {
         self.ended.set(true);
-        self.stop_flag
+        self.opts
+            .stop
             .store(true, std::sync::atomic::Ordering::Release);
     }
 
