@@ -169,7 +169,7 @@ macro_rules! transport_enums {
 
         impl Outlets {
             fn open(ctx: &Context, p: &Pipeline, run_id: &str, node: &str, ty: MessageType) -> Result<Self, RunError> {
-                let tr = |source| RunError::Transport { node: node.to_string(), source };
+                let tr = transport_err(node);
                 Ok(match ty {
                     $(MessageType::$v => Outlets::$v(Fanout::open(ctx, p, run_id, node).map_err(tr)?),)*
                     MessageType::Frame => {
@@ -266,6 +266,14 @@ impl FrameFanout {
     }
 }
 
+/// The transport error of `node`, as the run reports it.
+fn transport_err(node: &str) -> impl Fn(TransportError) -> RunError + Copy + '_ {
+    move |source| RunError::Transport {
+        node: node.to_string(),
+        source,
+    }
+}
+
 /// The stage error of `node`, or the stop it means.
 pub(crate) fn stage_err(node: &str, e: StageError) -> RunError {
     if e.is::<Stopped>() {
@@ -291,6 +299,28 @@ struct Env<'a> {
     signal_ready: &'a dyn Fn(),
 }
 
+impl Env<'_> {
+    /// The node's connection from `input`.
+    fn inlet(&self, input: &Input) -> Result<Inlet, RunError> {
+        Inlet::open(self.io, self.p, &self.opts.run_id, input).map_err(transport_err(&self.node.id))
+    }
+
+    /// The node's output, of type `ty`.
+    fn outlets(&self, ty: MessageType) -> Result<Outlets, RunError> {
+        Outlets::open(self.io, self.p, &self.opts.run_id, &self.node.id, ty)
+    }
+}
+
+/// Counts message `m` from `inlet` in: one more received, and what the
+/// inlet lost so far if `m` is still in the warm-up. Its `seq`, and the
+/// instant its handling starts.
+fn count_in(report: &mut NodeReport, warmup: u64, m: &Got, inlet: &Inlet) -> (u64, Instant) {
+    report.received += 1;
+    let seq = m.seq();
+    report.note_warmup_drops(warmup, seq, inlet.dropped());
+    (seq, Instant::now())
+}
+
 /// Runs one node until its input ends or `opts.stop` is set. `ready` is set
 /// once its ports exist.
 pub fn run_node(
@@ -300,10 +330,7 @@ pub fn run_node(
     opts: &RunOptions,
     ready: Option<&AtomicBool>,
 ) -> Result<NodeOutcome, RunError> {
-    let tr = |source| RunError::Transport {
-        node: node.id.clone(),
-        source,
-    };
+    let tr = transport_err(&node.id);
     let mut report = NodeReport::new(node);
     if let Some(core) = p
         .nodes
@@ -354,10 +381,7 @@ fn run_source(env: Env, mut src: Box<dyn Source>, report: &mut NodeReport) -> Re
         signal_ready,
         ..
     } = env;
-    let tr = |source| RunError::Transport {
-        node: node.id.clone(),
-        source,
-    };
+    let tr = transport_err(&node.id);
     report.note = src.describe();
     let len = src.frame_len();
     let mut publisher = FrameFanout::open(io, p, &opts.run_id, &node.id, len).map_err(tr)?;
@@ -415,25 +439,21 @@ fn run_stage(
     report: &mut NodeReport,
 ) -> Result<Option<Box<dyn Outcome>>, RunError> {
     let Env {
-        p,
         node,
-        io,
         opts,
         ctx,
         signal_ready,
+        ..
     } = env;
-    let tr = |source| RunError::Transport {
-        node: node.id.clone(),
-        source,
-    };
+    let tr = transport_err(&node.id);
     let input = node
         .input_of(stage.input())
         .ok_or_else(|| RunError::Other {
             node: node.id.clone(),
             reason: format!("no {} input", stage.input()),
         })?;
-    let mut inlet = Inlet::open(io, p, &opts.run_id, input).map_err(tr)?;
-    let mut out = Outlets::open(io, p, &opts.run_id, &node.id, stage.output())?;
+    let mut inlet = env.inlet(input)?;
+    let mut out = env.outlets(stage.output())?;
     signal_ready();
     let mut complete = false;
     loop {
@@ -463,10 +483,7 @@ fn run_stage(
             complete = true;
             break;
         }
-        report.received += 1;
-        let seq = m.seq();
-        report.note_warmup_drops(opts.warmup, seq, inlet.dropped());
-        let t0 = Instant::now();
+        let (seq, t0) = count_in(report, opts.warmup, &m, &inlet);
         let made = stage
             .step(m.received(), ctx)
             .map_err(|e| stage_err(&node.id, e))?;
@@ -499,24 +516,19 @@ fn run_sink(
     report: &mut NodeReport,
 ) -> Result<Option<Box<dyn Outcome>>, RunError> {
     let Env {
-        p,
         node,
-        io,
         opts,
         ctx,
         signal_ready,
+        ..
     } = env;
-    let tr = |source| RunError::Transport {
-        node: node.id.clone(),
-        source,
-    };
+    let tr = transport_err(&node.id);
     let se = |e| stage_err(&node.id, e);
     let mut inlets = node
         .inputs
         .iter()
-        .map(|i| Inlet::open(io, p, &opts.run_id, i))
-        .collect::<Result<Vec<_>, _>>()
-        .map_err(tr)?;
+        .map(|i| env.inlet(i))
+        .collect::<Result<Vec<_>, _>>()?;
     let types: Vec<MessageType> = node.inputs.iter().map(|i| i.ty).collect();
     let wake = sink.connect(&types).min(inlets.len().saturating_sub(1));
     let poll = if inlets.len() > 1 { SINK_POLL } else { POLL };
@@ -556,10 +568,7 @@ fn run_sink(
                     ended[i] = true;
                     break;
                 }
-                report.received += 1;
-                let seq = m.seq();
-                report.note_warmup_drops(opts.warmup, seq, inlets[i].dropped());
-                let t0 = Instant::now();
+                let (seq, t0) = count_in(report, opts.warmup, &m, &inlets[i]);
                 sink.take(m.received(), ctx).map_err(se)?;
                 drop(m);
                 report.sent += 1;
