@@ -114,6 +114,15 @@ impl FrameHeader {
     pub fn payload_len(&self) -> Option<usize> {
         (self.stride as usize).checked_mul(self.height as usize)
     }
+
+    /// This header's geometry beside the `len` bytes its pixels came in, for
+    /// the error of a buffer that does not hold them: `N bytes for WxH stride S`.
+    pub fn buffer_mismatch(&self, len: usize) -> String {
+        format!(
+            "{len} bytes for {}x{} stride {}",
+            self.width, self.height, self.stride
+        )
+    }
 }
 
 /// The fused hand detection of one frame (stage 2's output).

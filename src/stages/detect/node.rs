@@ -70,13 +70,7 @@ impl DetectNode {
             || h.width == 0
             || h.height == 0
         {
-            return Err(bad(format!(
-                "{} bytes for {}x{} stride {}",
-                pixels.len(),
-                h.width,
-                h.height,
-                h.stride
-            )));
+            return Err(bad(h.buffer_mismatch(pixels.len())));
         }
         // SAFETY: `pixels` holds `stride * height` bytes (checked above) and outlives
         // `frame`, which only lives for this call. The detector reads the frame and

@@ -316,13 +316,7 @@ impl ViewNode {
         let row = 3 * h.width as usize;
         let stride = h.stride as usize;
         if stride < row || pixels.len() < stride * (h.height as usize - 1) + row {
-            return Err(bad(format!(
-                "{} bytes for {}x{} stride {}",
-                pixels.len(),
-                h.width,
-                h.height,
-                h.stride
-            )));
+            return Err(bad(h.buffer_mismatch(pixels.len())));
         }
         // The oldest waiting frame makes room (its command is very late).
         if self.pending.len() >= MAX_PENDING {
