@@ -7,50 +7,48 @@ use crate::engine::config::*;
 use crate::msg::MessageType;
 use crate::stages::registry::*;
 
-const GOOD: &str = r#"
-name = "t"
-[[node]]
-id = "source"
-stage = "synthetic"
-[node.config]
-seconds = 1.0
-[[node]]
-id = "detect"
-stage = "detect"
-inputs = ["source.frames"]
-queue = "latest"
-[[node]]
-id = "outliers"
-stage = "outlier_online"
-inputs = ["detect.detections"]
-[[node]]
-id = "smooth"
-stage = "spline_online"
-inputs = ["outliers.detections"]
-[[node]]
-id = "map"
-stage = "workspace_map"
-inputs = ["smooth.points"]
-[[node]]
-id = "ik"
-stage = "ik"
-inputs = ["map.targets"]
-[[node]]
-id = "sink"
-stage = "commands"
-inputs = ["ik.commands"]
-"#;
+/// A `[[node]]` table: `id` running `stage`, reading `input` unless it is empty.
+fn node(id: &str, stage: &str, input: &str) -> String {
+    let mut t = format!("[[node]]\nid = \"{id}\"\nstage = \"{stage}\"\n");
+    if !input.is_empty() {
+        t += &format!("inputs = [\"{input}\"]\n");
+    }
+    t
+}
+
+/// A pipeline file: its name, then its nodes.
+fn file(name: &str, nodes: &[String]) -> String {
+    format!("\nname = \"{name}\"\n{}", nodes.concat())
+}
+
+/// The whole chain, from a synthetic source to the commands sink.
+fn good() -> String {
+    file(
+        "t",
+        &[
+            node("source", "synthetic", "") + "[node.config]\nseconds = 1.0\n",
+            node("detect", "detect", "source.frames") + "queue = \"latest\"\n",
+            node("outliers", "outlier_online", "detect.detections"),
+            node("smooth", "spline_online", "outliers.detections"),
+            node("map", "workspace_map", "smooth.points"),
+            node("ik", "ik", "map.targets"),
+            node("sink", "commands", "ik.commands"),
+        ],
+    )
+}
+
+/// `text` as the pipeline file `p.toml` with `sets`; its error as it reads.
+fn parse(text: &str, sets: &[Override]) -> Result<Pipeline, String> {
+    Pipeline::parse(&CATALOG, text, Path::new("p.toml"), sets).map_err(|e| e.to_string())
+}
 
 fn err(text: &str) -> String {
-    Pipeline::parse(&CATALOG, text, Path::new("p.toml"), &[])
-        .err()
-        .map(|e| e.to_string())
-        .unwrap_or_default()
+    parse(text, &[]).err().unwrap_or_default()
 }
 
 #[test]
 fn a_good_pipeline_is_ordered_sources_first() {
-    let p = Pipeline::parse(&CATALOG, GOOD, Path::new("p.toml"), &[]).unwrap();
+    let p = parse(&good(), &[]).unwrap();
     let ids: Vec<&str> = p.nodes.iter().map(|n| n.id.as_str()).collect();
     assert_eq!(
         ids,
@@ -72,8 +70,8 @@ queue = "latest"
 
 #[test]
 fn a_node_reads_several_inputs_each_with_its_own_queue() {
-    let text = format!("{GOOD}{VIEW}");
-    let p = Pipeline::parse(&CATALOG, &text, Path::new("p.toml"), &[]).unwrap();
+    let text = format!("{}{VIEW}", good());
+    let p = parse(&text, &[]).unwrap();
     let view = p.node("view").unwrap();
     assert_eq!(p.nodes.last().unwrap().id, "view", "after all it reads");
     let got: Vec<(&str, MessageType, Queue)> = view
@@ -108,7 +106,8 @@ fn a_node_reads_several_inputs_each_with_its_own_queue() {
 fn bad_multi_input_files_name_node_and_reason() {
     let with = |inputs: &str| {
         err(&format!(
-            "{GOOD}{}",
+            "{}{}",
+            good(),
             VIEW.replace(
                 "inputs = [\"source.frames\", { from = \"ik.commands\", queue = \"latest\" }]",
                 inputs,
@@ -136,14 +135,14 @@ fn bad_multi_input_files_name_node_and_reason() {
     );
     let e = with("inputs = [3]");
     assert!(e.contains("node \"view\": input 3 must be"), "{e}");
-    let e = err(&format!("{GOOD}{VIEW}").replace("[[node]]\nid = \"view\"\nstage = \"view\"", "[[node]]\nid = \"view\"\nstage = \"view\"\n[node.config]\naddr = \"here\"\n[[node]]\nid = \"v2\"\nstage = \"view\""));
+    let e = err(&format!("{}{VIEW}", good()).replace("[[node]]\nid = \"view\"\nstage = \"view\"", "[[node]]\nid = \"view\"\nstage = \"view\"\n[node.config]\naddr = \"here\"\n[[node]]\nid = \"v2\"\nstage = \"view\""));
     assert!(e.contains("node \"view\": config: addr = \"here\""), "{e}");
 }
 
 #[test]
 fn set_view_attaches_a_latest_only_view() {
     let set: Override = "view.addr=127.0.0.1:9000".parse().unwrap();
-    let p = Pipeline::parse(&CATALOG, GOOD, Path::new("p.toml"), &[set]).unwrap();
+    let p = parse(&good(), &[set]).unwrap();
     let view = p.node("view").unwrap();
     assert_eq!(view.kind, StageKind::View.kind());
     let got: Vec<String> = view
@@ -167,15 +166,13 @@ fn set_view_attaches_a_latest_only_view() {
     // The other connections are as the file says.
     assert_eq!(p.node("sink").unwrap().inputs[0].queue, Queue::Fifo);
     let bad: Override = "view.addr=nowhere".parse().unwrap();
-    let e = Pipeline::parse(&CATALOG, GOOD, Path::new("p.toml"), &[bad])
-        .unwrap_err()
-        .to_string();
+    let e = parse(&good(), &[bad]).unwrap_err();
     assert!(
         e.contains("node \"view\": config: addr = \"nowhere\""),
         "{e}"
     );
     let bad: Override = "view.stage=ik".parse().unwrap();
-    assert!(Pipeline::parse(&CATALOG, GOOD, Path::new("p.toml"), &[bad]).is_err());
+    assert!(parse(&good(), &[bad]).is_err());
 }
 
 #[test]
@@ -185,27 +182,29 @@ fn each_bad_file_names_file_node_and_reason() {
         e.starts_with("p.toml: ") && e.contains("unknown field `bogus`"),
         "{e}"
     );
-    assert!(err(&GOOD.replace("stage = \"ik\"", "stage = \"teleport\""))
-        .contains("node \"ik\": unknown stage \"teleport\""));
     assert!(
-        err(&GOOD.replace("inputs = [\"map.targets\"]", "inputs = [\"mapp.targets\"]"))
+        err(&good().replace("stage = \"ik\"", "stage = \"teleport\""))
+            .contains("node \"ik\": unknown stage \"teleport\"")
+    );
+    assert!(
+        err(&good().replace("inputs = [\"map.targets\"]", "inputs = [\"mapp.targets\"]"))
             .contains("node \"ik\": input \"mapp.targets\": there is no node \"mapp\"")
     );
     assert!(
-        err(&GOOD.replace("inputs = [\"map.targets\"]", "inputs = [\"map.frames\"]"))
+        err(&good().replace("inputs = [\"map.targets\"]", "inputs = [\"map.frames\"]"))
             .contains("has no output \"frames\"")
     );
-    assert!(err(&GOOD.replace(
+    assert!(err(&good().replace(
         "inputs = [\"map.targets\"]",
         "inputs = [\"source.frames\"]\nqueue=\"fifo\""
     ))
     .contains("node \"ik\""));
-    let e = err(&GOOD.replace(
+    let e = err(&good().replace(
         "inputs = [\"ik.commands\"]",
         "inputs = [\"detect.detections\"]",
     ));
     assert!(e.contains("node \"sink\": input \"detect.detections\" carries detection but stage commands reads command"), "{e}");
-    let e = err(&GOOD.replace(
+    let e = err(&good().replace(
         "[node.config]\nseconds = 1.0",
         "[node.config]\nsecondz = 1.0",
     ));
@@ -213,12 +212,14 @@ fn each_bad_file_names_file_node_and_reason() {
         e.contains("node \"source\": config:") && e.contains("secondz"),
         "{e}"
     );
-    let e = err(&GOOD.replace(
+    let e = err(&good().replace(
         "inputs = [\"outliers.detections\"]",
         "inputs = [\"sink.nothing\"]",
     ));
     assert!(e.contains("node \"smooth\""), "{e}");
-    assert!(err(&GOOD.replace("id = \"map\"", "id = \"ik\"")).contains("node \"ik\": duplicate id"));
+    assert!(
+        err(&good().replace("id = \"map\"", "id = \"ik\"")).contains("node \"ik\": duplicate id")
+    );
     assert!(err("name = \"t\"\n").contains("no [[node]] entries"));
 }
 
@@ -232,27 +233,25 @@ fn one_arm_for_the_whole_pipeline() {
             .collect()
     };
     // `[arm] file` reaches the map, the IK and the sink.
-    let with_arm = GOOD.replacen(
+    let with_arm = good().replacen(
         "name = \"t\"\n",
         "name = \"t\"\n[arm]\nfile = \"my.toml\"\n",
         1,
     );
-    let p = Pipeline::parse(&CATALOG, &with_arm, Path::new("p.toml"), &[]).unwrap();
+    let p = parse(&with_arm, &[]).unwrap();
     assert_eq!(p.arm.as_deref(), Some("my.toml"));
     assert_eq!(arms(&p), vec![Some("my.toml".to_string()); 3]);
     // So does `--set arm.file=F` (what `--arm F` passes), over the file's.
     let set: Override = "arm.file=other.toml".parse().unwrap();
-    let p = Pipeline::parse(&CATALOG, &with_arm, Path::new("p.toml"), &[set]).unwrap();
+    let p = parse(&with_arm, &[set]).unwrap();
     assert_eq!(arms(&p), vec![Some("other.toml".to_string()); 3]);
     // Without one, all use the built-in arm.
-    let p = Pipeline::parse(&CATALOG, GOOD, Path::new("p.toml"), &[]).unwrap();
+    let p = parse(&good(), &[]).unwrap();
     assert_eq!(arms(&p), vec![None; 3]);
     // One node naming its own arm: an error before anything starts,
     // naming both nodes and both arms.
     let set: Override = "sink.arm=serial.toml".parse().unwrap();
-    let e = Pipeline::parse(&CATALOG, GOOD, Path::new("p.toml"), &[set])
-        .unwrap_err()
-        .to_string();
+    let e = parse(&good(), &[set]).unwrap_err();
     assert!(
         e.contains("different arms")
             && e.contains("\"map\" uses the built-in arm")
@@ -265,29 +264,23 @@ fn one_arm_for_the_whole_pipeline() {
     ));
     assert!(e.contains("node \"ik\"") && e.contains("differs"), "{e}");
     let set: Override = "arm.path=x.toml".parse().unwrap();
-    let e = Pipeline::parse(&CATALOG, GOOD, Path::new("p.toml"), &[set])
-        .unwrap_err()
-        .to_string();
+    let e = parse(&good(), &[set]).unwrap_err();
     assert!(e.contains("arm.file=PATH"), "{e}");
 }
 
 #[test]
 fn a_cycle_is_found() {
-    let cyc = r#"
-name = "c"
-[[node]]
-id = "a"
-stage = "outlier_online"
-inputs = ["b.detections"]
-[[node]]
-id = "b"
-stage = "outlier_online"
-inputs = ["a.detections"]
-"#;
+    let cyc = file(
+        "c",
+        &[
+            node("a", "outlier_online", "b.detections"),
+            node("b", "outlier_online", "a.detections"),
+        ],
+    );
     assert!(
-        err(cyc).contains("p.toml: cycle through nodes a, b"),
+        err(&cyc).contains("p.toml: cycle through nodes a, b"),
         "{}",
-        err(cyc)
+        err(&cyc)
     );
 }
 
@@ -297,7 +290,7 @@ fn overrides_apply_and_are_checked() {
     assert_eq!(o.value, toml::Value::Float(2.5));
     let s: Override = "sink.out=runs/x".parse().unwrap();
     assert_eq!(s.value, toml::Value::String("runs/x".into()));
-    let p = Pipeline::parse(&CATALOG, GOOD, Path::new("p.toml"), &[o]).unwrap();
+    let p = parse(&good(), &[o]).unwrap();
     match config_of(p.node("source").unwrap()).unwrap() {
         StageConfig::Synthetic(c) => assert_eq!(c.seconds, 2.5),
         other => panic!("{other:?}"),
@@ -307,19 +300,14 @@ fn overrides_apply_and_are_checked() {
         .iter()
         .map(|s| s.parse().unwrap())
         .collect();
-    let p = Pipeline::parse(&CATALOG, GOOD, Path::new("p.toml"), &swap).unwrap();
+    let p = parse(&good(), &swap).unwrap();
     assert_eq!(p.node("source").unwrap().kind, StageKind::File.kind());
     let bad: Override = "nobody.x=1".parse().unwrap();
-    let e = Pipeline::parse(&CATALOG, GOOD, Path::new("p.toml"), &[bad])
-        .unwrap_err()
-        .to_string();
+    let e = parse(&good(), &[bad]).unwrap_err();
     assert!(e.contains("has no node \"nobody\""), "{e}");
     assert!("justtext".parse::<Override>().is_err());
     let wrong: Override = "source.seconds=\"long\"".parse().unwrap();
-    assert!(
-        Pipeline::parse(&CATALOG, GOOD, Path::new("p.toml"), &[wrong])
-            .unwrap_err()
-            .to_string()
-            .contains("node \"source\": config:")
-    );
+    assert!(parse(&good(), &[wrong])
+        .unwrap_err()
+        .contains("node \"source\": config:"));
 }
