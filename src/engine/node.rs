@@ -504,7 +504,7 @@ fn run_stage(
         report.sent = n;
     }
     stage
-        .finish(complete && !(opts.stopped() && !ctx.ended_run()), ctx)
+        .finish(complete && (ctx.ended_run() || !opts.stopped()), ctx)
         .map_err(|e| stage_err(&node.id, e))
 }
 

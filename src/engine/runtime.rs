@@ -39,6 +39,11 @@ pub enum RunError {
     NoSuchNode(String),
 }
 
+/// What a run ends with: every node's report, and the outcome of the
+/// sink whose result the run is for (the batch plan, the command sink's
+/// trajectory, the recording).
+pub type Finished = (Vec<NodeReport>, Option<Box<dyn Outcome>>);
+
 /// What one node did.
 #[derive(Clone, Debug)]
 pub struct NodeReport {
@@ -228,10 +233,7 @@ pub fn transport_for(p: &Pipeline) -> Transport {
 }
 
 /// Runs every node of `p` as a thread of this process and waits for the end.
-pub fn run_threads(
-    p: &Pipeline,
-    opts: &RunOptions,
-) -> Result<(Vec<NodeReport>, Option<Box<dyn Outcome>>), RunError> {
+pub fn run_threads(p: &Pipeline, opts: &RunOptions) -> Result<Finished, RunError> {
     let transport = opts.transport.unwrap_or_else(|| transport_for(p));
     let failed = AtomicBool::new(false);
     let failed = &failed;

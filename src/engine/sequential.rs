@@ -12,8 +12,8 @@ use std::time::Instant;
 
 use crate::engine::config::{Node, Pipeline};
 use crate::engine::node::stage_err;
-use crate::engine::runtime::{NodeReport, RunError, RunOptions};
-use crate::engine::stage::{AnyStage, Built, FrameRef, Made, Outcome, Received, RunCtx, Sink};
+use crate::engine::runtime::{Finished, NodeReport, RunError, RunOptions};
+use crate::engine::stage::{AnyStage, Built, FrameRef, Made, Received, RunCtx, Sink};
 
 /// The nodes of `p` from its source to its sink, if `p` is one chain.
 fn chain(p: &Pipeline) -> Result<Vec<&Node>, RunError> {
@@ -50,10 +50,7 @@ pub fn check_linear(p: &Pipeline) -> Result<(), RunError> {
 }
 
 /// Runs `p` in this thread and reports per node as [`super::runtime::run_threads`] does.
-pub fn run_sequential(
-    p: &Pipeline,
-    opts: &RunOptions,
-) -> Result<(Vec<NodeReport>, Option<Box<dyn Outcome>>), RunError> {
+pub fn run_sequential(p: &Pipeline, opts: &RunOptions) -> Result<Finished, RunError> {
     let nodes = chain(p)?;
     let other = |node: &Node, reason: String| RunError::Other {
         node: node.id.clone(),

@@ -176,7 +176,8 @@ impl RowWriter {
                 let mut line = String::with_capacity(2048);
                 let mut last_flush = std::time::Instant::now();
                 let (mut size, mut detector, mut rows) = ((0, 0), 0u8, 0u64);
-                let (mut first, mut last): (Option<(u64, f64)>, Option<(u64, f64)>) = (None, None);
+                let mut first: Option<(u64, f64)> = None;
+                let mut last = None;
                 for (c, emit_ns) in rx {
                     let t = c.track;
                     size = (t.width, t.height);

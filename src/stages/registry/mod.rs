@@ -282,17 +282,7 @@ pub fn configure<T: KindConfig>(
     id: &str,
     change: impl FnOnce(&mut T),
 ) -> Result<(), ConfigError> {
-    let path = p.path.display().to_string();
-    let err = |reason: String| ConfigError::Node {
-        path: path.clone(),
-        node: id.to_string(),
-        reason,
-    };
-    let node = p
-        .nodes
-        .iter_mut()
-        .find(|n| n.id == id)
-        .ok_or_else(|| err("there is no such node".into()))?;
+    let (node, err) = node_mut(p, id)?;
     let config = node
         .config
         .get_mut::<StageConfig>()
@@ -305,21 +295,29 @@ pub fn configure<T: KindConfig>(
         .map_err(|e| err(format!("config: {e}")))
 }
 
+/// Node `id` of `p`, and how to say what is wrong with it.
+fn node_mut<'a>(
+    p: &'a mut Pipeline,
+    id: &str,
+) -> Result<(&'a mut Node, impl Fn(String) -> ConfigError), ConfigError> {
+    let path = p.path.display().to_string();
+    let node = id.to_string();
+    let err = move |reason: String| ConfigError::Node {
+        path: path.clone(),
+        node: node.clone(),
+        reason,
+    };
+    match p.nodes.iter_mut().find(|n| n.id == id) {
+        Some(n) => Ok((n, err)),
+        None => Err(err("there is no such node".into())),
+    }
+}
+
 /// Replaces node `id`'s stage by `config`'s kind, with the same ports
 /// (e.g. a pipeline's camera by a file source), and checks it: the typed
 /// `--set source.stage=file`.
 pub fn swap(p: &mut Pipeline, id: &str, config: StageConfig) -> Result<(), ConfigError> {
-    let path = p.path.display().to_string();
-    let err = |reason: String| ConfigError::Node {
-        path: path.clone(),
-        node: id.to_string(),
-        reason,
-    };
-    let node = p
-        .nodes
-        .iter_mut()
-        .find(|n| n.id == id)
-        .ok_or_else(|| err("there is no such node".into()))?;
+    let (node, err) = node_mut(p, id)?;
     let kind = config.kind().kind();
     if kind.output() != node.kind.output() || kind.inputs() != node.kind.inputs() {
         return Err(err(format!(
