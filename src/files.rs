@@ -125,6 +125,19 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     })
 }
 
+/// A path setting: absent or `""` (what older pipeline files wrote for
+/// "unset") is `None`.
+pub fn path_or_none<'de, D: serde::Deserializer<'de>>(
+    d: D,
+) -> Result<Option<std::path::PathBuf>, D::Error> {
+    Ok(text_or_none(d)?.map(std::path::PathBuf::from))
+}
+
+/// A text setting: absent or `""` is `None`.
+pub fn text_or_none<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<String>, D::Error> {
+    Ok(<Option<String> as serde::Deserialize>::deserialize(d)?.filter(|s| !s.is_empty()))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

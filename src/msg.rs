@@ -18,7 +18,7 @@
 //!
 //! A frame is not a single message type: its pixels are a `[u8]` slice payload
 //! and [`FrameHeader`] travels beside them as the slice's user header (see
-//! `crate::engine::transport`).
+//! the engine's transport).
 
 use core::fmt;
 use core::str::FromStr;

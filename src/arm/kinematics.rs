@@ -12,7 +12,7 @@
 //!   live): the branch inside the limits, and when both are, the one nearest
 //!   the previous frame's joints. That can still flip the elbow when the
 //!   branch in use leaves the limits for a while; a whole recorded movement
-//!   is planned with [`crate::plan::branch::choose`] instead, from every frame's
+//!   is planned with `plan::branch::choose` instead, from every frame's
 //!   in-limit solutions ([`TwoLink::solutions`]);
 //! * failures (out of reach, on the shoulder axis, outside the joint limits)
 //!   are error values carrying the numbers, never panics, and nothing here
@@ -383,7 +383,7 @@ impl TwoLink {
     /// `None` for a branch outside the limits, and at least one `Some` (else
     /// the error [`ik`](Self::ik) would give). The angles are the in-limit
     /// representatives, as from [`ik`](Self::ik). This is what a planner that
-    /// chooses the branch for a whole path ([`crate::plan::branch`]) starts from.
+    /// chooses the branch for a whole path (`plan::branch`) starts from.
     pub fn solutions(&self, p: [f64; 2]) -> Result<[Option<Joints>; 2], KinematicsError> {
         let [up, down] = self.ik_both(p)?;
         match (self.fit(up), self.fit(down)) {

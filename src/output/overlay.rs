@@ -400,7 +400,7 @@ fn mark(canvas: &mut Mat, at: Point, kept: bool, size: i32, thick: i32) -> openc
 }
 
 /// What the overlay shows on one camera frame: the overlay video's left
-/// half, and the live view's image (`crate::stages::view`), drawn by
+/// half, and the live view's image (the `view` stage), drawn by
 /// [`draw_frame_overlay`].
 pub struct FrameOverlay<'a> {
     /// The smooth path of the last [`TRAIL_S`] seconds, `(t_s, pixel)`,

@@ -2,6 +2,7 @@
 //! pipeline and, at the end of the stream, runs [`crate::plan::plan`] over
 //! them and writes the outputs (all files or none).
 
+use serde::Deserialize;
 use std::path::PathBuf;
 
 use crate::engine::runtime::{Progress, ProgressFn};
@@ -11,7 +12,7 @@ use crate::msg::DetectionMsg;
 use crate::output::staged::Staged;
 use crate::plan::{self, Observation, PlanConfig, ReplayError, Summary};
 use crate::stages::detect::{Detection, Source as DetSource};
-use crate::stages::registry::BatchPlanConfig;
+use crate::stages::outlier::Statistic;
 use crate::stages::smooth::spline::Lambda;
 use crate::stages::source::file::{FrameMeta, Trim, VideoInfo, VideoSource};
 use crate::stages::{load_arm, SinkError};
@@ -263,6 +264,48 @@ impl Sink for BatchPlanSink {
             Ok(s) => Ok(Some(Box::new(BatchOutcome(s)))),
             Err(SinkError::Stopped) => Err(Box::new(Stopped)),
             Err(e) => Err(Box::new(e)),
+        }
+    }
+}
+
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct BatchPlanConfig {
+    /// The output directory (required).
+    #[serde(deserialize_with = "crate::files::path_or_none")]
+    pub out: Option<PathBuf>,
+    pub arm: Option<String>,
+    pub outliers: Statistic,
+    pub k: f64,
+    pub lambda: Option<f64>,
+    /// Also write overlay.mp4 (re-reads `video`).
+    pub render: bool,
+    /// The video, for the overlay and the summary (normally the file source's path).
+    #[serde(deserialize_with = "crate::files::path_or_none")]
+    pub video: Option<PathBuf>,
+    /// Replace `out` even if mimic did not write it.
+    pub force: bool,
+    /// Files moved into the output with the results (the demo's clip and truth).
+    pub adopt: Vec<PathBuf>,
+    /// A synthetic clip's ground truth (`mimic synth`'s `.truth.csv`), drawn
+    /// in `detections.png`.
+    #[serde(deserialize_with = "crate::files::path_or_none")]
+    pub truth: Option<PathBuf>,
+}
+
+impl Default for BatchPlanConfig {
+    fn default() -> Self {
+        Self {
+            out: None,
+            arm: None,
+            outliers: Statistic::MeanStd,
+            k: 2.0,
+            lambda: None,
+            render: false,
+            video: None,
+            force: false,
+            adopt: Vec::new(),
+            truth: None,
         }
     }
 }

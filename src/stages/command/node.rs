@@ -2,6 +2,7 @@
 //! the serial arm (or nobody, in a dry run), stamps the hand-off time,
 //! records the end-to-end latency and writes `trajectory.csv` as it goes.
 
+use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
 use hdrhistogram::Histogram;
@@ -11,7 +12,6 @@ use crate::engine::stage::{Outcome, RunCtx, Stage, StageError};
 use crate::engine::supervisor::{spectrum, NodeSummary, Quantiles};
 use crate::msg::{AckMsg, CommandMsg, DetectionMsg};
 use crate::output::trajectory::{self, Row};
-use crate::stages::registry::CommandsConfig;
 use crate::stages::{load_arm, SinkError};
 
 /// Latency and throughput of a live run.
@@ -430,5 +430,35 @@ impl Stage for CommandSink {
             lag_frames: self.lag,
             trajectory,
         })))
+    }
+}
+
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct CommandsConfig {
+    /// Serial port of the arm; none: a dry run.
+    #[serde(deserialize_with = "crate::files::text_or_none")]
+    pub port: Option<String>,
+    pub baud: u32,
+    pub arm: Option<String>,
+    /// Directory for `trajectory.csv` (and `latency.csv`); none: not written.
+    #[serde(deserialize_with = "crate::files::path_or_none")]
+    pub out: Option<PathBuf>,
+    /// Record end-to-end latency in a histogram (bench sinks).
+    pub latency: bool,
+    /// Replace `out` even if mimic did not write it.
+    pub force: bool,
+}
+
+impl Default for CommandsConfig {
+    fn default() -> Self {
+        Self {
+            port: None,
+            baud: 115_200,
+            arm: None,
+            out: None,
+            latency: true,
+            force: false,
+        }
     }
 }

@@ -13,8 +13,8 @@ use crate::arm::playback::{approach_step_us, playing_step_us, rest_pulses};
 use crate::arm::serial::{LinkEvent, LinkReport, SerialArm, SerialConfig};
 use crate::arm::Arm;
 use crate::msg::CommandMsg;
+use crate::stages::command::node::CommandsConfig;
 use crate::stages::load_arm;
-use crate::stages::registry::CommandsConfig;
 use crate::stages::SinkError;
 
 /// An open, configured arm.

@@ -1,5 +1,7 @@
 //! Stage 2 as a pipeline node: the hand detector on frames read in place.
 
+use serde::Deserialize;
+use std::path::PathBuf;
 use std::time::Duration;
 
 use opencv::core::Mat;
@@ -9,7 +11,6 @@ use crate::msg::{DetectionMsg, FrameHeader, PixelFormat};
 use crate::stages::detect::landmarks::LandmarkConfig;
 use crate::stages::detect::Source as DetSource;
 use crate::stages::detect::{DetectConfig as DetectorConfig, Detector, HandDetector};
-use crate::stages::registry;
 use crate::stages::NodeError;
 
 /// Stage 2 on frame messages.
@@ -20,7 +21,7 @@ pub struct DetectNode {
 }
 
 impl DetectNode {
-    pub fn new(cfg: &registry::DetectConfig) -> Result<Self, NodeError> {
+    pub fn new(cfg: &DetectConfig) -> Result<Self, NodeError> {
         let kind = match (cfg.detector, &cfg.cascade) {
             (Some(d), _) => d,
             (None, Some(_)) => Detector::Cascade,
@@ -142,5 +143,34 @@ impl Stage for DetectNode {
             }
         }
         Ok(Some(d))
+    }
+}
+
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct DetectConfig {
+    pub work_size: i32,
+    #[serde(deserialize_with = "crate::files::path_or_none")]
+    pub cascade: Option<PathBuf>,
+    /// "landmarks", "skin" or "cascade"; absent: landmarks when installed, else skin.
+    pub detector: Option<crate::stages::detect::Detector>,
+    /// Size of the landmark networks: "full" or "lite".
+    pub model: crate::stages::detect::landmarks::Variant,
+    /// onnxruntime threads per landmark network.
+    pub threads: usize,
+    /// Extra time per frame, for tests of a slow stage (ms).
+    pub extra_delay_ms: f64,
+}
+
+impl Default for DetectConfig {
+    fn default() -> Self {
+        Self {
+            work_size: 320,
+            cascade: None,
+            detector: None,
+            model: crate::stages::detect::landmarks::Variant::Full,
+            threads: 1,
+            extra_delay_ms: 0.0,
+        }
     }
 }

@@ -6,8 +6,8 @@ use crate::arm::Arm;
 use crate::engine::stage::{RunCtx, Stage, StageError};
 use crate::msg::{ArmPointMsg, CommandMsg};
 use crate::stages::ik::limiter::JointLimiter;
-use crate::stages::registry;
 use crate::stages::{load_arm, NodeError};
+use serde::Deserialize;
 
 /// Stages 6–7 live: IK with branch continuity, the arm file's joint speed
 /// and acceleration limits, pulses.
@@ -19,7 +19,7 @@ pub struct IkNode {
 }
 
 impl IkNode {
-    pub fn new(cfg: &registry::IkConfig) -> Result<Self, NodeError> {
+    pub fn new(cfg: &IkConfig) -> Result<Self, NodeError> {
         let arm = load_arm(cfg.arm.as_deref())?;
         let mut limits = arm.joint_motion;
         // The setting can only make the arm slower than its file allows.
@@ -79,4 +79,14 @@ impl Stage for IkNode {
     fn process(&mut self, m: &ArmPointMsg, _: &RunCtx) -> Result<Option<CommandMsg>, StageError> {
         Ok(IkNode::process(self, *m))
     }
+}
+
+#[derive(Clone, Debug, Deserialize, PartialEq, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct IkConfig {
+    pub arm: Option<String>,
+    /// A cap on every joint's speed below the arm file's `max_speed_deg_s`
+    /// (deg/s); absent: the arm file's limits alone (speed and acceleration
+    /// per joint).
+    pub max_joint_speed_deg_s: Option<f64>,
 }

@@ -2,9 +2,9 @@
 
 use crate::engine::stage::{RunCtx, Stage, StageError};
 use crate::msg::DetectionMsg;
-use crate::stages::outlier::{Decision, OnlineLinkFilter};
-use crate::stages::registry;
+use crate::stages::outlier::{Decision, OnlineLinkFilter, Statistic};
 use crate::stages::NodeError;
+use serde::Deserialize;
 
 /// Stage 3 live: the sliding-window link-distance rule.
 pub struct OutlierNode {
@@ -12,7 +12,7 @@ pub struct OutlierNode {
 }
 
 impl OutlierNode {
-    pub fn new(cfg: &registry::OutlierConfig) -> Result<Self, NodeError> {
+    pub fn new(cfg: &OutlierConfig) -> Result<Self, NodeError> {
         Ok(Self {
             filter: OnlineLinkFilter::new(cfg.k, cfg.statistic, cfg.window)?,
         })
@@ -40,5 +40,27 @@ impl Stage for OutlierNode {
         _: &RunCtx,
     ) -> Result<Option<DetectionMsg>, StageError> {
         Ok(Some(OutlierNode::process(self, *m)))
+    }
+}
+
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct OutlierConfig {
+    pub k: f64,
+    pub statistic: Statistic,
+    pub window: usize,
+}
+
+impl Default for OutlierConfig {
+    fn default() -> Self {
+        Self {
+            // The window's statistic is local: in a slow stretch its σ is small
+            // and the fast stretch after it looks like outliers. k = 3 over 30
+            // links rejects what the batch rule (k = 2 over the whole clip)
+            // rejects, measured on the synthetic clips.
+            k: 3.0,
+            statistic: Statistic::MeanStd,
+            window: 30,
+        }
     }
 }

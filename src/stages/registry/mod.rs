@@ -332,6 +332,17 @@ pub fn swap(p: &mut Pipeline, id: &str, config: StageConfig) -> Result<(), Confi
     Ok(())
 }
 
+/// A source kind's configuration as the source node takes it.
+fn source_config(c: &StageConfig) -> Option<crate::stages::source::node::SourceConfig<'_>> {
+    use crate::stages::source::node::SourceConfig as S;
+    match c {
+        StageConfig::Camera(c) => Some(S::Camera(c)),
+        StageConfig::File(f) => Some(S::File(f)),
+        StageConfig::Synthetic(s) => Some(S::Synthetic(s)),
+        _ => None,
+    }
+}
+
 /// A node read with another catalog than mimic's.
 #[derive(Debug, thiserror::Error)]
 #[error("node {0:?} is not one of mimic's stages")]
@@ -359,9 +370,9 @@ pub fn build(p: &Pipeline, node: &Node, opts: &RunOptions) -> Result<Built, Stag
     use crate::stages::{command, detect, ik, outlier, smooth, source, workspace};
     let config = config_of(node)?;
     Ok(match config {
-        StageConfig::Camera(_) | StageConfig::File(_) | StageConfig::Synthetic(_) => {
-            Built::source(source::node::SourceNode::new(config)?)
-        }
+        StageConfig::Camera(_) | StageConfig::File(_) | StageConfig::Synthetic(_) => Built::source(
+            source::node::SourceNode::new(source_config(config).ok_or("not a source")?)?,
+        ),
         StageConfig::Detect(c) => Built::stage(detect::node::DetectNode::new(c)?),
         StageConfig::OutlierOnline(c) => Built::stage(outlier::node::OutlierNode::new(c)?),
         StageConfig::SplineOnline(c) => Built::stage(smooth::node::SplineNode::new(c)?),
@@ -394,7 +405,15 @@ pub fn build(p: &Pipeline, node: &Node, opts: &RunOptions) -> Result<Built, Stag
             Built::sink(crate::plan::sink::BatchPlanSink::new(c, trim)?)
         }
         StageConfig::View(c) => Built::sink(crate::stages::view::ViewNode::start(c)?),
-        StageConfig::Record(c) => Built::stage(source::record_node::RecordNode::new(p, node, c)?),
+        StageConfig::Record(c) => {
+            // The rate of the source it records.
+            let source = node
+                .input_of(MessageType::Frame)
+                .and_then(|i| p.node(&i.node))
+                .and_then(|n| config_of(n).ok())
+                .and_then(source_config);
+            Built::stage(source::record_node::RecordNode::new(c, source)?)
+        }
     })
 }
 

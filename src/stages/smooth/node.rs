@@ -2,9 +2,9 @@
 
 use crate::engine::stage::{RunCtx, Stage, StageError};
 use crate::msg::{DetectionMsg, PathPointMsg, Track};
-use crate::stages::registry;
 use crate::stages::smooth::fixed_lag::{FixedLagSmoother, SmootherConfig};
 use crate::stages::NodeError;
+use serde::Deserialize;
 
 /// Stage 4 live: the fixed-lag smoothing spline.
 pub struct SplineNode {
@@ -14,7 +14,7 @@ pub struct SplineNode {
 }
 
 impl SplineNode {
-    pub fn new(cfg: &registry::SplineConfig) -> Result<Self, NodeError> {
+    pub fn new(cfg: &SplineConfig) -> Result<Self, NodeError> {
         let smoother = FixedLagSmoother::new(SmootherConfig {
             window: cfg.window,
             lag: cfg.lag,
@@ -88,5 +88,27 @@ impl Stage for SplineNode {
         _: &RunCtx,
     ) -> Result<Option<PathPointMsg>, StageError> {
         Ok(SplineNode::process(self, *m)?)
+    }
+}
+
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct SplineConfig {
+    pub window: usize,
+    pub lag: usize,
+    pub lambda: f64,
+    /// Forecast past the newest frame, seconds.
+    pub lead_s: f64,
+}
+
+impl Default for SplineConfig {
+    fn default() -> Self {
+        let d = crate::stages::smooth::fixed_lag::SmootherConfig::default();
+        Self {
+            window: d.window,
+            lag: d.lag,
+            lambda: d.lambda,
+            lead_s: d.lead_s,
+        }
     }
 }

@@ -8,38 +8,14 @@
 
 use opencv::core::Mat;
 use opencv::prelude::*;
+use serde::Deserialize;
+use std::path::PathBuf;
 
-use crate::engine::config::{Node, Pipeline};
 use crate::engine::stage::{FrameView, Frames, Outcome, RunCtx, Stage, StageError};
 use crate::engine::supervisor::NodeSummary;
-use crate::msg::{MessageType, PixelFormat, RecordStatusMsg};
-use crate::stages::registry::{config_of, RecordConfig, StageConfig};
-use crate::stages::source::file::{Trim, VideoSource};
+use crate::msg::{PixelFormat, RecordStatusMsg};
+use crate::stages::source::node::SourceConfig;
 use crate::stages::source::record::{Recorded, Recorder};
-
-/// The rate a source node's frames come at: a camera's asked rate, a
-/// file's own (or the rate it is released at), a synthetic clip's.
-fn source_fps(p: &Pipeline, id: &str) -> Result<f64, String> {
-    match p.node(id).and_then(|n| config_of(n).ok()) {
-        Some(StageConfig::Camera(c)) => Ok(c.fps as f64),
-        Some(StageConfig::Synthetic(s)) => Ok(s.fps),
-        Some(StageConfig::File(f)) => match f.fps {
-            Some(r) => Ok(r),
-            None => VideoSource::open(
-                f.path.as_deref().ok_or("the file source has no path")?,
-                Trim {
-                    from_s: f.from_s,
-                    to_s: f.to_s,
-                },
-            )
-            .map(|v| v.info().fps)
-            .map_err(|e| e.to_string()),
-        },
-        _ => Err(format!(
-            "reads frames from {id:?}, which is not a source: set fps = F"
-        )),
-    }
-}
 
 /// The recording node.
 pub struct RecordNode {
@@ -57,16 +33,17 @@ pub struct RecordNode {
 }
 
 impl RecordNode {
-    pub fn new(p: &Pipeline, node: &Node, cfg: &RecordConfig) -> Result<Self, StageError> {
+    /// A recorder of the frames of `source` (`None`: its input is not a
+    /// source node, so `cfg.fps` must say the rate).
+    pub fn new(cfg: &RecordConfig, source: Option<SourceConfig>) -> Result<Self, StageError> {
         let out = cfg
             .out
             .clone()
             .ok_or("`out` is not set; use --set record.out=VIDEO")?;
-        let input = node.input_of(MessageType::Frame).ok_or("no frame input")?;
-        let fps = if cfg.fps > 0.0 {
-            cfg.fps
-        } else {
-            source_fps(p, &input.node)?
+        let fps = match source {
+            _ if cfg.fps > 0.0 => cfg.fps,
+            Some(s) => s.fps()?,
+            None => return Err("reads frames from a node that is not a source: set fps = F".into()),
         };
         if !(fps.is_finite() && fps > 0.0) {
             return Err(format!("the source's frame rate {fps} is not positive").into());
@@ -254,5 +231,32 @@ impl Outcome for RecordOutcome {
             r.repeated,
             r.path.display()
         ));
+    }
+}
+
+/// A recording (`mimic record`, as a pipeline: `record --view`).
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct RecordConfig {
+    /// The video file to write (written under a temporary name, renamed when
+    /// complete); required.
+    #[serde(deserialize_with = "crate::files::path_or_none")]
+    pub out: Option<PathBuf>,
+    /// Seconds to record, at the source's rate.
+    pub seconds: f64,
+    /// Seconds of frames passed on (to a view) but not written before recording starts.
+    pub countdown_s: f64,
+    /// The rate to write at; 0: the frame source's (a camera: the rate asked of it).
+    pub fps: f64,
+}
+
+impl Default for RecordConfig {
+    fn default() -> Self {
+        Self {
+            out: None,
+            seconds: 10.0,
+            countdown_s: 0.0,
+            fps: 0.0,
+        }
     }
 }

@@ -1,7 +1,7 @@
 //! The live view: a web page that shows what the camera sees, what was
 //! detected and what the arm is told, while `mirror`, `run` or `record` runs.
 //!
-//! A `view` node is a sink like any other ([`crate::stages::registry::ViewConfig`]):
+//! A `view` node is a sink like any other ([`ViewConfig`]):
 //! it reads frames, detections and commands on latest-only connections, so
 //! it can fall behind and skip, never hold the arm back. [`ViewNode`] pairs
 //! each command with the frame it was computed from (the frame arrives
@@ -33,7 +33,7 @@ use opencv::prelude::*;
 use crate::msg::{
     monotonic_ns, AckMsg, CommandMsg, DetectionMsg, FrameHeader, PixelFormat, RecordStatusMsg,
 };
-use crate::stages::registry::ViewConfig;
+pub use crate::stages::view::node::ViewConfig;
 pub use server::{Board, Post, ServeError, Server};
 
 /// How long a frame waits for its command before it is shown without it.

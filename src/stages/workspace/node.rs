@@ -2,9 +2,9 @@
 
 use crate::engine::stage::{RunCtx, Stage, StageError};
 use crate::msg::{ArmPointMsg, PathPointMsg};
-use crate::stages::registry;
 use crate::stages::workspace::{frame_map, ImageToArm, Workspace};
 use crate::stages::{load_arm, NodeError};
+use serde::Deserialize;
 
 /// Stage 5 live: one fixed image → workspace map, the largest frame-shaped
 /// rectangle inside the workspace, so every live point lands in reach.
@@ -14,7 +14,7 @@ pub struct MapNode {
 }
 
 impl MapNode {
-    pub fn new(cfg: &registry::MapConfig) -> Result<Self, NodeError> {
+    pub fn new(cfg: &MapConfig) -> Result<Self, NodeError> {
         let arm = load_arm(cfg.arm.as_deref())?;
         Ok(Self {
             workspace: Workspace::new(&arm.kin)?,
@@ -64,4 +64,11 @@ impl Stage for MapNode {
     fn process(&mut self, m: &PathPointMsg, _: &RunCtx) -> Result<Option<ArmPointMsg>, StageError> {
         Ok(Some(MapNode::process(self, *m)?))
     }
+}
+
+#[derive(Clone, Debug, Deserialize, PartialEq, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct MapConfig {
+    /// Arm file; the built-in default when absent.
+    pub arm: Option<String>,
 }
