@@ -433,7 +433,7 @@ pub struct RunInfo {
     pub detector: String,
     /// The batch plan's joint timing (absent for live runs and older files).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub joints: Option<crate::plan::JointTimingInfo>,
+    pub joints: Option<JointTimingInfo>,
 }
 
 impl RunInfo {
@@ -459,6 +459,29 @@ impl RunInfo {
     pub fn to_json(&self) -> String {
         serde_json::to_string_pretty(self).unwrap_or_default() + "\n"
     }
+}
+
+/// `summary.json`'s `joints` object: `plan::PlanTiming` as plain numbers, per
+/// joint `[shoulder, elbow]`.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct JointTimingInfo {
+    /// `"within limits"` or `"time-scaled x1.850"`.
+    pub timing: String,
+    /// The factor the time axis was stretched by (1 within limits).
+    pub time_scale: f64,
+    /// Intervals eased at the start and at the end (absent in summaries of
+    /// mimic before 0.1's easing: read as none).
+    #[serde(default)]
+    pub ramp_intervals: [usize; 2],
+    pub branch_changes: usize,
+    pub peak_speed_deg_s: [f64; 2],
+    pub peak_accel_deg_s2: [f64; 2],
+    pub demonstrated_peak_speed_deg_s: [f64; 2],
+    pub demonstrated_peak_accel_deg_s2: [f64; 2],
+    pub max_speed_deg_s: [f64; 2],
+    pub max_accel_deg_s2: [f64; 2],
+    /// The movement's length on the arm, s.
+    pub duration_s: f64,
 }
 
 #[cfg(test)]

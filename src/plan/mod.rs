@@ -135,8 +135,8 @@ impl PlanTiming {
     }
 
     /// The numbers as `summary.json` records them.
-    pub fn info(&self) -> JointTimingInfo {
-        JointTimingInfo {
+    pub fn info(&self) -> crate::eval::JointTimingInfo {
+        crate::eval::JointTimingInfo {
             timing: self.scaling.to_string(),
             time_scale: self.scaling.factor(),
             ramp_intervals: self.ramp_intervals,
@@ -150,29 +150,6 @@ impl PlanTiming {
             duration_s: self.duration_s,
         }
     }
-}
-
-/// `summary.json`'s `joints` object: [`PlanTiming`] as plain numbers, per
-/// joint `[shoulder, elbow]`.
-#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct JointTimingInfo {
-    /// `"within limits"` or `"time-scaled x1.850"`.
-    pub timing: String,
-    /// The factor the time axis was stretched by (1 within limits).
-    pub time_scale: f64,
-    /// Intervals eased at the start and at the end (absent in summaries of
-    /// mimic before 0.1's easing: read as none).
-    #[serde(default)]
-    pub ramp_intervals: [usize; 2],
-    pub branch_changes: usize,
-    pub peak_speed_deg_s: [f64; 2],
-    pub peak_accel_deg_s2: [f64; 2],
-    pub demonstrated_peak_speed_deg_s: [f64; 2],
-    pub demonstrated_peak_accel_deg_s2: [f64; 2],
-    pub max_speed_deg_s: [f64; 2],
-    pub max_accel_deg_s2: [f64; 2],
-    /// The movement's length on the arm, s.
-    pub duration_s: f64,
 }
 
 impl Plan {
