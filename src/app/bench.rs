@@ -451,21 +451,6 @@ impl BenchReport {
         text.push('\n');
         crate::files::write_atomic(path, text.as_bytes()).map_err(|e| werr(e.to_string()))
     }
-
-    /// The figure (`crate::output::figures::bench`): latency by percentile, each
-    /// second's p99 and each stage's service time, against the frame budget
-    /// and the live target; written as PNG, with the same figure as `.svg`
-    /// and its series as `.csv` beside it.
-    pub fn write_plot(&self, path: &Path) -> Result<(), BenchError> {
-        crate::output::figures::write(
-            &crate::output::figures::bench::BenchFig { report: self },
-            path,
-        )
-        .map_err(|e| BenchError::Write {
-            path: path.display().to_string(),
-            reason: e.to_string(),
-        })
-    }
 }
 
 #[cfg(test)]

@@ -615,7 +615,7 @@ pub fn cmd_bench(mut a: BenchArgs) -> Result<()> {
         }
     }
     if let Some(f) = &plot {
-        match report.write_plot(f) {
+        match mimic::output::figures::bench::write_plot(&report, f) {
             Ok(()) => println!("figure:  {}", f.display()),
             Err(e) => write_errors.push(e.to_string()),
         }

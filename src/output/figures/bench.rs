@@ -8,11 +8,13 @@
 //! left ones the live target, p99 ≤ [`TARGET_P99_MS`]. The legend sits in
 //! its own strip under the panels and hides nothing.
 
+use std::path::Path;
+
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
 use super::{c, csv_bytes, e, extent, legend, mesh, text, DrawResult, Figure, Key};
-use crate::app::bench::{BenchReport, RunResult};
+use crate::app::bench::{BenchError, BenchReport, RunResult};
 use crate::output::style::{self, Rgb};
 
 /// The live target for end-to-end p99 (README, *Latency*), ms.
@@ -21,6 +23,17 @@ pub const TARGET_P99_MS: f64 = 5.0;
 /// The bench figure of a report.
 pub struct BenchFig<'a> {
     pub report: &'a BenchReport,
+}
+
+/// Writes the figure of `report` (latency by percentile, each second's p99
+/// and each stage's service time, against the frame budget and the live
+/// target) as PNG at `path`, with the same figure as `.svg` and its series
+/// as `.csv` beside it.
+pub fn write_plot(report: &BenchReport, path: &Path) -> Result<(), BenchError> {
+    super::write(&BenchFig { report }, path).map_err(|e| BenchError::Write {
+        path: path.display().to_string(),
+        reason: e.to_string(),
+    })
 }
 
 /// One curve: a run or one of its baselines.
