@@ -6,8 +6,8 @@ use std::path::Path;
 
 use mimic::app::replay::JobError;
 use mimic::engine::runtime::RunError;
+use mimic::plan::sink::BatchSinkError;
 use mimic::plan::ReplayError;
-use mimic::stages::SinkError;
 
 use super::exit::Interrupted;
 
@@ -20,8 +20,8 @@ pub const NO_HAND_HINT: &str = "try more even light, a plain background behind t
 pub fn run(e: RunError, name: &dyn Fn(&str) -> Option<String>) -> anyhow::Error {
     let (node, text) = match &e {
         RunError::Stage { node, source } => {
-            let text = match source.downcast_ref::<SinkError>() {
-                Some(SinkError::Replay(ReplayError::NoHand { .. })) => {
+            let text = match source.downcast_ref::<BatchSinkError>() {
+                Some(BatchSinkError::Replay(ReplayError::NoHand { .. })) => {
                     format!("{source}; {NO_HAND_HINT}")
                 }
                 _ => source.to_string(),

@@ -14,7 +14,7 @@ use crate::stages::detect::{Detection, Source as DetSource};
 use crate::stages::registry::BatchPlanConfig;
 use crate::stages::smooth::spline::Lambda;
 use crate::stages::source::file::{FrameMeta, Trim, VideoInfo, VideoSource};
-use crate::stages::{load_arm, SinkError};
+use crate::stages::{load_arm, NodeError};
 
 fn source_of(code: u8) -> DetSource {
     match code {
@@ -23,6 +23,30 @@ fn source_of(code: u8) -> DetSource {
         DetectionMsg::SOURCE_LANDMARKS => DetSource::Landmarks,
         _ => DetSource::Skin,
     }
+}
+
+/// Why the batch sink failed.
+#[derive(Debug, thiserror::Error)]
+pub enum BatchSinkError {
+    #[error(transparent)]
+    Node(#[from] NodeError),
+    #[error(transparent)]
+    Replay(#[from] ReplayError),
+    #[error(transparent)]
+    Output(#[from] crate::output::staged::OutputError),
+    #[error(transparent)]
+    Write(#[from] plan::WriteError),
+    #[error("{what}: {source}")]
+    Io {
+        what: String,
+        source: std::io::Error,
+    },
+    #[error("{0}")]
+    Other(String),
+    /// Asked to stop (Ctrl-C) before the results were complete: nothing
+    /// is committed.
+    #[error("stopped before the results were complete")]
+    Stopped,
 }
 
 /// Collects a clip's detections and runs the batch stages at its end.
@@ -41,9 +65,9 @@ pub struct BatchPlanSink {
 }
 
 impl BatchPlanSink {
-    pub fn new(cfg: &BatchPlanConfig, trim: Trim) -> Result<Self, SinkError> {
+    pub fn new(cfg: &BatchPlanConfig, trim: Trim) -> Result<Self, BatchSinkError> {
         let Some(out) = cfg.out.clone() else {
-            return Err(SinkError::Other(
+            return Err(BatchSinkError::Other(
                 "batch_plan: `out` (the output directory) is not set; use --set sink.out=DIR"
                     .into(),
             ));
@@ -89,7 +113,7 @@ impl BatchPlanSink {
         self,
         progress: Option<&ProgressFn>,
         stopped: &dyn Fn() -> bool,
-    ) -> Result<Summary, SinkError> {
+    ) -> Result<Summary, BatchSinkError> {
         let tell = |p: Progress| {
             if let Some(f) = progress {
                 f(p)
@@ -100,7 +124,7 @@ impl BatchPlanSink {
         let arm = load_arm(self.cfg.arm.as_deref())?;
         let staged = self.staged;
         if self.obs.is_empty() {
-            return Err(SinkError::Replay(match &self.cfg.video {
+            return Err(BatchSinkError::Replay(match &self.cfg.video {
                 Some(v) if trim == Trim::default() => ReplayError::Source(
                     crate::stages::source::file::SourceError::ZeroFrames(v.clone()),
                 ),
@@ -168,16 +192,16 @@ impl BatchPlanSink {
         }
         if stopped() {
             // The staging directory goes with `staged`; the previous result stays.
-            return Err(SinkError::Stopped);
+            return Err(BatchSinkError::Stopped);
         }
         for from in &self.cfg.adopt {
             let Some(name) = from.file_name().and_then(|n| n.to_str()) else {
-                return Err(SinkError::Other(format!(
+                return Err(BatchSinkError::Other(format!(
                     "cannot adopt {}: no file name",
                     from.display()
                 )));
             };
-            std::fs::rename(from, staged.path(name)).map_err(|source| SinkError::Io {
+            std::fs::rename(from, staged.path(name)).map_err(|source| BatchSinkError::Io {
                 what: format!("moving {} into the output", from.display()),
                 source,
             })?;
@@ -199,7 +223,7 @@ impl BatchPlanSink {
 /// The first frame and the ground truth, for the figures. A first frame
 /// that cannot be read again only leaves the background out (the clip
 /// was just decoded); a truth file that cannot be read is an error.
-fn figure_inputs(cfg: &BatchPlanConfig, trim: Trim) -> Result<plan::FigureInputs, SinkError> {
+fn figure_inputs(cfg: &BatchPlanConfig, trim: Trim) -> Result<plan::FigureInputs, BatchSinkError> {
     let first_frame = match &cfg.video {
         None => None,
         Some(v) => match crate::output::figures::replay::Frame::first_of(v, trim) {
@@ -213,7 +237,7 @@ fn figure_inputs(cfg: &BatchPlanConfig, trim: Trim) -> Result<plan::FigureInputs
     let truth = match &cfg.truth {
         None => Vec::new(),
         Some(t) => crate::synth::read_truth_csv(t)
-            .map_err(|e| SinkError::Other(format!("ground truth {}: {e}", t.display())))?,
+            .map_err(|e| BatchSinkError::Other(format!("ground truth {}: {e}", t.display())))?,
     };
     Ok(plan::FigureInputs { first_frame, truth })
 }
@@ -261,7 +285,7 @@ impl Sink for BatchPlanSink {
         }
         match (*self).finish(ctx.progress, &|| ctx.stopped()) {
             Ok(s) => Ok(Some(Box::new(BatchOutcome(s)))),
-            Err(SinkError::Stopped) => Err(Box::new(Stopped)),
+            Err(BatchSinkError::Stopped) => Err(Box::new(Stopped)),
             Err(e) => Err(Box::new(e)),
         }
     }

@@ -62,11 +62,7 @@ pub enum SinkError {
     #[error(transparent)]
     Node(#[from] NodeError),
     #[error(transparent)]
-    Replay(#[from] crate::plan::ReplayError),
-    #[error(transparent)]
     Output(#[from] crate::output::staged::OutputError),
-    #[error(transparent)]
-    Write(#[from] crate::plan::WriteError),
     #[error("{what}: {source}")]
     Io {
         what: String,
