@@ -49,7 +49,7 @@ fn every_subcommand_runs() {
         assert!(s.path(&format!("r/{f}")).is_file(), "{f}");
     }
     // Every figure, as PNG, as SVG and its series as CSV: written, not empty.
-    for fig in mimic::plan::FIGURES {
+    for fig in mimic::output::replay::FIGURES {
         let png = s.path(&format!("r/{fig}"));
         let bytes = std::fs::read(&png).unwrap_or_else(|e| panic!("{fig}: {e}"));
         assert_eq!(&bytes[1..4], b"PNG", "{fig}");

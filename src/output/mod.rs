@@ -3,6 +3,7 @@
 
 pub mod figures;
 pub mod overlay;
+pub mod replay;
 pub mod staged;
 pub mod style;
 pub mod trajectory;

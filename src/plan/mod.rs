@@ -5,13 +5,14 @@
 //! threads, so decoding and detection overlap on two cores); its batch sink
 //! collects the detections and calls [`plan`], which runs stages 3–7
 //! (outliers, spline, workspace, IK, servo commands) as a pure function of
-//! them — tested without any video — and [`write_outputs`] writes the files.
+//! them — tested without any video — and `output::replay::write_outputs`
+//! writes the files.
 
 pub mod branch;
 pub mod sink;
 pub mod timing;
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use crate::arm::kinematics::{Joints, KinematicsError};
 use crate::arm::{Arm, JointMotion};
@@ -20,7 +21,7 @@ use crate::plan::timing::{TimeScaling, TimingError};
 use crate::stages::detect::{DetectError, Detection};
 use crate::stages::outlier::{LinkDistanceFilter, OutlierError, Statistic};
 use crate::stages::smooth::spline::{Lambda, PathSpline, SplineError};
-use crate::stages::source::file::{FrameMeta, SourceError, Trim, VideoInfo};
+use crate::stages::source::file::{FrameMeta, SourceError, VideoInfo};
 use crate::stages::workspace::{scale_path, PathScaling, Workspace, WorkspaceError};
 
 /// Why a replay failed.
@@ -327,118 +328,6 @@ pub fn bbox_diagonal(pts: &[[f64; 2]]) -> f64 {
     } else {
         ((x1 - x0).powi(2) + (y1 - y0).powi(2)).sqrt()
     }
-}
-
-/// Why writing a replay's results failed.
-#[derive(Debug, thiserror::Error)]
-pub enum WriteError {
-    #[error("writing {file}: {reason}")]
-    File { file: &'static str, reason: String },
-    #[error(transparent)]
-    Workspace(#[from] WorkspaceError),
-    #[error(transparent)]
-    Render(#[from] crate::output::overlay::RenderError),
-    #[error(transparent)]
-    Figure(#[from] crate::output::figures::FigureError),
-}
-
-/// What the figures draw beyond the plan itself.
-#[derive(Clone, Debug, Default)]
-pub struct FigureInputs {
-    /// The video's first frame, behind the detections.
-    pub first_frame: Option<crate::output::figures::replay::Frame>,
-    /// A synthetic demonstration's ground truth (the demo's).
-    pub truth: Vec<crate::synth::TruthRow>,
-}
-
-/// The figures a replay writes, each with its `.svg` and `.csv` beside it.
-pub const FIGURES: [&str; 4] = [
-    "detections.png",
-    "workspace.png",
-    "arm_path.png",
-    "joints.png",
-];
-
-/// Writes `trajectory.csv`, `summary.json` and the figures ([`FIGURES`])
-/// into a staged directory.
-pub fn write_outputs(
-    staged: &crate::output::staged::Staged,
-    plan: &Plan,
-    video: &VideoInfo,
-    arm: &Arm,
-    detector: &str,
-    extra: &FigureInputs,
-) -> Result<(), WriteError> {
-    let err = |file| {
-        move |e: &dyn std::fmt::Display| WriteError::File {
-            file,
-            reason: e.to_string(),
-        }
-    };
-    let csv = crate::output::trajectory::to_csv(&plan.rows);
-    std::fs::write(staged.path("trajectory.csv"), csv).map_err(|e| err("trajectory.csv")(&e))?;
-    let info = crate::eval::RunInfo {
-        video: video.path.display().to_string(),
-        width: video.width.max(0) as u32,
-        height: video.height.max(0) as u32,
-        fps: video.fps,
-        frames: plan.rows.len() as u64,
-        detector: detector.to_string(),
-        joints: Some(plan.timing.info()),
-    };
-    std::fs::write(staged.path(crate::eval::RunInfo::FILE), info.to_json())
-        .map_err(|e| err("summary.json")(&e))?;
-    let ws = Workspace::new(&arm.kin)?;
-    let [det, wsf, path, joints] = FIGURES;
-    let name = video
-        .path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "live source".into());
-    use crate::output::figures::{write, ArmPath, Detections, Joints, WorkspaceFig};
-    write(
-        &Detections {
-            plan,
-            width: video.width.max(1) as u32,
-            height: video.height.max(1) as u32,
-            background: extra.first_frame.as_ref(),
-            truth: &extra.truth,
-            title: name,
-        },
-        &staged.path(det),
-    )?;
-    write(
-        &WorkspaceFig {
-            plan,
-            workspace: &ws,
-        },
-        &staged.path(wsf),
-    )?;
-    write(&ArmPath { plan }, &staged.path(path))?;
-    write(&Joints { plan, arm }, &staged.path(joints))?;
-    Ok(())
-}
-
-/// Writes `overlay.mp4` into a staged directory (decodes the video again).
-pub fn render(
-    staged: &crate::output::staged::Staged,
-    plan: &Plan,
-    video: &Path,
-    trim: Trim,
-    arm: &Arm,
-    progress: &mut dyn FnMut(u64),
-) -> Result<(), WriteError> {
-    let ws = Workspace::new(&arm.kin)?;
-    crate::output::overlay::render_overlay(
-        video,
-        trim,
-        &plan.rows,
-        arm,
-        &ws,
-        &staged.path("overlay.mp4"),
-        progress,
-    )?;
-    Ok(())
 }
 
 /// What a replay produced, for the summary.

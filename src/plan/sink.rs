@@ -35,7 +35,7 @@ pub enum BatchSinkError {
     #[error(transparent)]
     Output(#[from] crate::output::staged::OutputError),
     #[error(transparent)]
-    Write(#[from] plan::WriteError),
+    Write(#[from] crate::output::replay::WriteError),
     #[error("{what}: {source}")]
     Io {
         what: String,
@@ -166,7 +166,7 @@ impl BatchPlanSink {
             _ => video.clone(),
         };
         let extra = figure_inputs(&self.cfg, trim)?;
-        plan::write_outputs(
+        crate::output::replay::write_outputs(
             &staged,
             &plan,
             &recorded,
@@ -185,7 +185,7 @@ impl BatchPlanSink {
             let t0 = std::time::Instant::now();
             let total = video.frame_count;
             tell(Progress::Rendering { done: 0, total });
-            plan::render(&staged, &plan, v, trim, &arm, &mut |done| {
+            crate::output::replay::render(&staged, &plan, v, trim, &arm, &mut |done| {
                 tell(Progress::Rendering { done, total })
             })?;
             render_s = Some(t0.elapsed().as_secs_f64());
@@ -223,7 +223,10 @@ impl BatchPlanSink {
 /// The first frame and the ground truth, for the figures. A first frame
 /// that cannot be read again only leaves the background out (the clip
 /// was just decoded); a truth file that cannot be read is an error.
-fn figure_inputs(cfg: &BatchPlanConfig, trim: Trim) -> Result<plan::FigureInputs, BatchSinkError> {
+fn figure_inputs(
+    cfg: &BatchPlanConfig,
+    trim: Trim,
+) -> Result<crate::output::replay::FigureInputs, BatchSinkError> {
     let first_frame = match &cfg.video {
         None => None,
         Some(v) => match crate::output::figures::replay::Frame::first_of(v, trim) {
@@ -239,7 +242,7 @@ fn figure_inputs(cfg: &BatchPlanConfig, trim: Trim) -> Result<plan::FigureInputs
         Some(t) => crate::synth::read_truth_csv(t)
             .map_err(|e| BatchSinkError::Other(format!("ground truth {}: {e}", t.display())))?,
     };
-    Ok(plan::FigureInputs { first_frame, truth })
+    Ok(crate::output::replay::FigureInputs { first_frame, truth })
 }
 
 fn estimate_fps(obs: &[Observation]) -> f64 {
