@@ -15,7 +15,7 @@ use crate::stages::detect::{Detection, Source as DetSource};
 use crate::stages::outlier::Statistic;
 use crate::stages::smooth::spline::Lambda;
 use crate::stages::source::file::{FrameMeta, Trim, VideoInfo, VideoSource};
-use crate::stages::{load_arm, NodeError};
+use crate::stages::{load_arm, NodeError, SinkError};
 
 fn source_of(code: u8) -> DetSource {
     match code {
@@ -26,28 +26,28 @@ fn source_of(code: u8) -> DetSource {
     }
 }
 
-/// Why the batch sink failed.
+/// Why the batch sink failed: what any sink may meet, or stages 3–7 and
+/// their outputs.
 #[derive(Debug, thiserror::Error)]
 pub enum BatchSinkError {
     #[error(transparent)]
-    Node(#[from] NodeError),
+    Sink(#[from] SinkError),
     #[error(transparent)]
     Replay(#[from] ReplayError),
     #[error(transparent)]
-    Output(#[from] crate::output::staged::OutputError),
-    #[error(transparent)]
     Write(#[from] crate::output::replay::WriteError),
-    #[error("{what}: {source}")]
-    Io {
-        what: String,
-        source: std::io::Error,
-    },
-    #[error("{0}")]
-    Other(String),
-    /// Asked to stop (Ctrl-C) before the results were complete: nothing
-    /// is committed.
-    #[error("stopped before the results were complete")]
-    Stopped,
+}
+
+impl From<NodeError> for BatchSinkError {
+    fn from(e: NodeError) -> Self {
+        Self::Sink(e.into())
+    }
+}
+
+impl From<crate::output::staged::OutputError> for BatchSinkError {
+    fn from(e: crate::output::staged::OutputError) -> Self {
+        Self::Sink(e.into())
+    }
 }
 
 /// Collects a clip's detections and runs the batch stages at its end.
@@ -68,10 +68,11 @@ pub struct BatchPlanSink {
 impl BatchPlanSink {
     pub fn new(cfg: &BatchPlanConfig, trim: Trim) -> Result<Self, BatchSinkError> {
         let Some(out) = cfg.out.clone() else {
-            return Err(BatchSinkError::Other(
+            return Err(SinkError::Other(
                 "batch_plan: `out` (the output directory) is not set; use --set sink.out=DIR"
                     .into(),
-            ));
+            )
+            .into());
         };
         // Load the arm now so a bad arm file fails before any frame is decoded.
         load_arm(cfg.arm.as_deref())?;
@@ -193,16 +194,17 @@ impl BatchPlanSink {
         }
         if stopped() {
             // The staging directory goes with `staged`; the previous result stays.
-            return Err(BatchSinkError::Stopped);
+            return Err(SinkError::Stopped.into());
         }
         for from in &self.cfg.adopt {
             let Some(name) = from.file_name().and_then(|n| n.to_str()) else {
-                return Err(BatchSinkError::Other(format!(
+                return Err(SinkError::Other(format!(
                     "cannot adopt {}: no file name",
                     from.display()
-                )));
+                ))
+                .into());
             };
-            std::fs::rename(from, staged.path(name)).map_err(|source| BatchSinkError::Io {
+            std::fs::rename(from, staged.path(name)).map_err(|source| SinkError::Io {
                 what: format!("moving {} into the output", from.display()),
                 source,
             })?;
@@ -241,7 +243,7 @@ fn figure_inputs(
     let truth = match &cfg.truth {
         None => Vec::new(),
         Some(t) => crate::synth::read_truth_csv(t)
-            .map_err(|e| BatchSinkError::Other(format!("ground truth {}: {e}", t.display())))?,
+            .map_err(|e| SinkError::Other(format!("ground truth {}: {e}", t.display())))?,
     };
     Ok(crate::output::replay::FigureInputs { first_frame, truth })
 }
@@ -289,7 +291,7 @@ impl Sink for BatchPlanSink {
         }
         match (*self).finish(ctx.progress, &|| ctx.stopped()) {
             Ok(s) => Ok(Some(Box::new(BatchOutcome(s)))),
-            Err(BatchSinkError::Stopped) => Err(Box::new(Stopped)),
+            Err(BatchSinkError::Sink(SinkError::Stopped)) => Err(Box::new(Stopped)),
             Err(e) => Err(Box::new(e)),
         }
     }
