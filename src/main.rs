@@ -207,16 +207,24 @@ struct ReplayArgs {
     plan: PlanArgs,
 }
 
+/// The synthetic clip `demo` and `synth` render.
 #[derive(Args)]
-struct DemoArgs {
-    /// Motion of the built-in demonstration
+struct ClipArgs {
+    /// Motion of the palm centre
     #[arg(long, value_enum, default_value = "wave")]
     motion: Motion,
-    /// Length of the demonstration (seconds)
+    /// Length of the clip (seconds)
     #[arg(long, default_value_t = 6.0, value_parser = cli::values::positive, allow_negative_numbers = true)]
     seconds: f64,
+    /// Seed of the rendering's noise and jitter
     #[arg(long, default_value_t = 1)]
     seed: u64,
+}
+
+#[derive(Args)]
+struct DemoArgs {
+    #[command(flatten)]
+    clip: ClipArgs,
     /// Output directory
     #[arg(long, default_value = "runs/demo")]
     out: PathBuf,
@@ -249,15 +257,8 @@ struct EvalArgs {
 
 #[derive(Args)]
 struct SynthArgs {
-    /// Motion of the palm centre
-    #[arg(long, value_enum, default_value = "wave")]
-    motion: Motion,
-    /// Length of the clip (seconds)
-    #[arg(long, default_value_t = 6.0, value_parser = cli::values::positive, allow_negative_numbers = true)]
-    seconds: f64,
-    /// Seed of the rendering's noise and jitter
-    #[arg(long, default_value_t = 1)]
-    seed: u64,
+    #[command(flatten)]
+    clip: ClipArgs,
     /// Frame rate
     #[arg(long, default_value_t = 30.0, value_parser = cli::values::positive, allow_negative_numbers = true)]
     fps: f64,
@@ -480,9 +481,9 @@ fn cmd_replay(a: ReplayArgs) -> Result<()> {
 
 fn cmd_demo(a: DemoArgs) -> Result<()> {
     let cfg = SynthConfig {
-        motion: a.motion,
-        seconds: a.seconds,
-        seed: a.seed,
+        motion: a.clip.motion,
+        seconds: a.clip.seconds,
+        seed: a.clip.seed,
         ..SynthConfig::default()
     };
     // The demonstration is rendered into a scratch directory beside the
@@ -504,9 +505,9 @@ fn cmd_demo(a: DemoArgs) -> Result<()> {
     let video = scratch.path("demo.mp4");
     println!(
         "rendering a {:.0} s {} demonstration (seed {}) ...",
-        a.seconds,
-        a.motion.name(),
-        a.seed
+        a.clip.seconds,
+        a.clip.motion.name(),
+        a.clip.seed
     );
     let truth = synth::write_demo(&cfg, &video)?;
     let summary = run_replay(
@@ -570,10 +571,10 @@ fn accuracy(plan: &plan::Plan, truth: &[synth::TruthRow], w: f64, h: f64) -> Acc
 fn cmd_synth(a: SynthArgs) -> Result<()> {
     let (width, height) = (a.size.width as i32, a.size.height as i32);
     let cfg = SynthConfig {
-        motion: a.motion,
-        seconds: a.seconds,
+        motion: a.clip.motion,
+        seconds: a.clip.seconds,
         fps: a.fps,
-        seed: a.seed,
+        seed: a.clip.seed,
         width,
         height,
         face: a.face,

@@ -41,14 +41,11 @@ pub fn detector_sets(spec: &str, sets: &[String], d: &DetectorArgs) -> Result<Ve
     d.sets(&load_pipeline(spec, &parse_sets(sets)?)?)
 }
 
+/// The options `run` and `mirror` share: how the nodes run, which arm, the
+/// live view and the detector.
 #[derive(Args)]
-pub struct RunArgs {
-    /// Pipeline file (or builtin:mirror, builtin:replay, builtin:bench)
-    pub pipeline: String,
-    /// Print the pipeline file (a built-in one: to copy and edit) instead of running it
-    #[arg(long, conflicts_with_all = ["mode", "arm", "sets"])]
-    pub print: bool,
-    /// Run every node as a thread or as a supervised child process (overrides the file)
+pub struct LiveArgs {
+    /// Run every node as a thread or as a supervised child process (default: the pipeline file's mode)
     #[arg(long, value_enum)]
     pub mode: Option<Mode>,
     /// Arm file for the whole pipeline: workspace map, IK and serial (default: the built-in arm)
@@ -59,6 +56,17 @@ pub struct RunArgs {
     pub view: Option<String>,
     #[command(flatten)]
     pub detector: DetectorArgs,
+}
+
+#[derive(Args)]
+pub struct RunArgs {
+    /// Pipeline file (or builtin:mirror, builtin:replay, builtin:bench)
+    pub pipeline: String,
+    /// Print the pipeline file (a built-in one: to copy and edit) instead of running it
+    #[arg(long, conflicts_with_all = ["mode", "arm", "sets"])]
+    pub print: bool,
+    #[command(flatten)]
+    pub live: LiveArgs,
     /// Override one node setting: NODE.KEY=VALUE (repeatable)
     #[arg(long = "set", value_name = "NODE.KEY=VALUE")]
     pub sets: Vec<String>,
@@ -166,21 +174,21 @@ pub fn cmd_run(a: RunArgs) -> Result<()> {
     if a.print {
         return super::pipeline_file::print(&a.pipeline);
     }
-    let mut sets: Vec<String> = arm_set(a.arm.as_deref())?.into_iter().collect();
-    sets.extend(view_set(a.view.as_deref())?);
+    let mut sets: Vec<String> = arm_set(a.live.arm.as_deref())?.into_iter().collect();
+    sets.extend(view_set(a.live.view.as_deref())?);
     sets.extend(a.sets.iter().cloned());
-    let sets = with_detector(&a.pipeline, sets, &a.detector)?;
+    let sets = with_detector(&a.pipeline, sets, &a.live.detector)?;
     let status = Arc::new(LiveStatus::default());
     let r = {
         let _line = live_status_line("run", status.clone());
-        run_pipeline(&a.pipeline, &sets, a.mode, Some(status)).map_err(|e| match e
-            .downcast::<runtime::RunError>()
-        {
-            Ok(runtime::RunError::Stopped(_)) => {
-                super::exit::Interrupted("stopped before the end".into()).into()
+        run_pipeline(&a.pipeline, &sets, a.live.mode, Some(status)).map_err(|e| {
+            match e.downcast::<runtime::RunError>() {
+                Ok(runtime::RunError::Stopped(_)) => {
+                    super::exit::Interrupted("stopped before the end".into()).into()
+                }
+                Ok(r) => r.into(),
+                Err(e) => e,
             }
-            Ok(r) => r.into(),
-            Err(e) => e,
         })?
     };
     print_run(&r);
@@ -227,17 +235,8 @@ pub struct MirrorArgs {
     /// Stop after this many seconds (default: until Ctrl-C, or the end of --source)
     #[arg(long, value_parser = super::values::positive, allow_negative_numbers = true)]
     pub seconds: Option<f64>,
-    /// Run every node as a thread or as a supervised child process
-    #[arg(long, value_enum)]
-    pub mode: Option<Mode>,
-    /// Arm file for the whole pipeline: workspace map, IK and serial (default: the built-in arm)
-    #[arg(long, env = "MIMIC_ARM")]
-    pub arm: Option<PathBuf>,
-    /// Serve a live view of the run as a web page on ADDR (default 127.0.0.1:8080)
-    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = DEFAULT_VIEW)]
-    pub view: Option<String>,
     #[command(flatten)]
-    pub detector: DetectorArgs,
+    pub live: LiveArgs,
     /// Override one node setting of pipelines/mirror.toml (repeatable)
     #[arg(long = "set", value_name = "NODE.KEY=VALUE")]
     pub sets: Vec<String>,
@@ -247,7 +246,7 @@ pub fn cmd_mirror(a: MirrorArgs) -> Result<()> {
     if let Some(port) = &a.serial {
         mimic::arm::serial::check_port(port)?;
     }
-    if let Some(f) = &a.arm {
+    if let Some(f) = &a.live.arm {
         // Read it now: a bad arm file is an error before anything starts.
         mimic::arm::Arm::load(f)?;
     }
@@ -260,18 +259,18 @@ pub fn cmd_mirror(a: MirrorArgs) -> Result<()> {
         serial: a.serial.clone().map(|p| (p, a.baud)),
         out: a.out.clone(),
         force: a.force,
-        arm: a.arm.clone(),
+        arm: a.live.arm.clone(),
         sets: Vec::new(),
     };
-    job.sets.extend(view_set(a.view.as_deref())?);
+    job.sets.extend(view_set(a.live.view.as_deref())?);
     job.sets.extend(a.sets.iter().cloned());
-    let detector = detector_sets("builtin:mirror", &job.sets()?, &a.detector)?;
+    let detector = detector_sets("builtin:mirror", &job.sets()?, &a.live.detector)?;
     job.sets.extend(detector);
     let status = Arc::new(LiveStatus::default());
     let r = {
         let _line = live_status_line("mirror", status.clone());
         let tuning = Tuning {
-            mode: a.mode,
+            mode: a.live.mode,
             status: Some(status),
             ..Tuning::default()
         };
@@ -461,24 +460,28 @@ fn record_with_view(a: &RecordArgs, source: SourceSpec, view: &str) -> Result<()
         }),
         other => other.into(),
     })?;
-    if let Some(note) = reports.iter().find_map(|n| n.note.as_ref()) {
+    let note = reports.iter().find_map(|n| n.note.as_deref());
+    let failure = reports.iter().find_map(|n| n.failure.as_deref());
+    end_recording(note, &r, failure)
+}
+
+/// Prints what the source said and what was recorded; an error if a node
+/// failed or Ctrl-C stopped it (the frames before stay in the file).
+fn end_recording(
+    note: Option<&str>,
+    r: &mimic::stages::source::record::Recorded,
+    failure: Option<&str>,
+) -> Result<()> {
+    if let Some(note) = note {
         println!("{note}");
     }
-    print_recorded(&r);
-    if let Some(f) = reports.iter().find_map(|n| n.failure.as_ref()) {
-        bail!(
-            "{f}; the {} frames before are in {}",
-            r.frames,
-            r.path.display()
-        );
+    print_recorded(r);
+    let kept = format!("the {} frames before are in {}", r.frames, r.path.display());
+    if let Some(f) = failure {
+        bail!("{f}; {kept}");
     }
     if mimic::engine::signals::requested() {
-        return Err(super::exit::Interrupted(format!(
-            "the {} frames before are in {}",
-            r.frames,
-            r.path.display()
-        ))
-        .into());
+        return Err(super::exit::Interrupted(kept).into());
     }
     Ok(())
 }
@@ -568,17 +571,5 @@ pub fn cmd_record(a: RecordArgs) -> Result<()> {
     let r = mimic::stages::source::record::record(&spec, a.seconds, &a.out, &mut on_frame);
     bar.finish_and_clear();
     let r = r?;
-    if let Some(s) = &r.source {
-        println!("{s}");
-    }
-    print_recorded(&r);
-    if mimic::engine::signals::requested() {
-        return Err(super::exit::Interrupted(format!(
-            "the {} frames before are in {}",
-            r.frames,
-            r.path.display()
-        ))
-        .into());
-    }
-    Ok(())
+    end_recording(r.source.as_deref(), &r, None)
 }
