@@ -373,19 +373,12 @@ pub fn run_node(
 }
 
 fn run_source(env: Env, mut src: Box<dyn Source>, report: &mut NodeReport) -> Result<(), RunError> {
-    let Env {
-        p,
-        node,
-        io,
-        opts,
-        signal_ready,
-        ..
-    } = env;
+    let (p, node, io, opts) = (env.p, env.node, env.io, env.opts);
     let tr = transport_err(&node.id);
     report.note = src.describe();
     let len = src.frame_len();
     let mut publisher = FrameFanout::open(io, p, &opts.run_id, &node.id, len).map_err(tr)?;
-    signal_ready();
+    (env.signal_ready)();
     // Readers are started first and poll every POLL; give each a couple of
     // periods to notice this publisher and connect (iceoryx2 holds a fifo
     // publisher back only for subscribers that have connected), so the
@@ -438,13 +431,7 @@ fn run_stage(
     mut stage: Box<dyn AnyStage>,
     report: &mut NodeReport,
 ) -> Result<Option<Box<dyn Outcome>>, RunError> {
-    let Env {
-        node,
-        opts,
-        ctx,
-        signal_ready,
-        ..
-    } = env;
+    let (node, opts, ctx) = (env.node, env.opts, env.ctx);
     let tr = transport_err(&node.id);
     let input = node
         .input_of(stage.input())
@@ -454,7 +441,7 @@ fn run_stage(
         })?;
     let mut inlet = env.inlet(input)?;
     let mut out = env.outlets(stage.output())?;
-    signal_ready();
+    (env.signal_ready)();
     let mut complete = false;
     loop {
         if ctx.ended_run() {
@@ -515,13 +502,7 @@ fn run_sink(
     mut sink: Box<dyn Sink>,
     report: &mut NodeReport,
 ) -> Result<Option<Box<dyn Outcome>>, RunError> {
-    let Env {
-        node,
-        opts,
-        ctx,
-        signal_ready,
-        ..
-    } = env;
+    let (node, opts, ctx) = (env.node, env.opts, env.ctx);
     let tr = transport_err(&node.id);
     let se = |e| stage_err(&node.id, e);
     let mut inlets = node
@@ -532,7 +513,7 @@ fn run_sink(
     let types: Vec<MessageType> = node.inputs.iter().map(|i| i.ty).collect();
     let wake = sink.connect(&types).min(inlets.len().saturating_sub(1));
     let poll = if inlets.len() > 1 { SINK_POLL } else { POLL };
-    signal_ready();
+    (env.signal_ready)();
     let mut ended = vec![false; inlets.len()];
     let mut dropped: Vec<(MessageType, u64)> = types.iter().map(|t| (*t, 0)).collect();
     // The input waited on: the wake input while it runs, else the first that does.

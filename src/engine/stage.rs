@@ -225,8 +225,15 @@ pub trait Source {
     }
     /// Writes frame `seq` into `pixels` (`frame_len` bytes, in place: a
     /// loaned shared-memory buffer in the engine); `None` at the end.
-    fn next(&mut self, seq: u64, pixels: &mut [u8]) -> Result<Option<Produced>, StageError>;
+    fn next(&mut self, seq: u64, pixels: &mut [u8]) -> Processed<Produced>;
 }
+
+/// One step of a stage: the message to publish (`None`: nothing this time).
+pub type Processed<M> = Result<Option<M>, StageError>;
+
+/// How a stage or sink ends: what the run produced, if its result comes
+/// from there.
+pub type Ending = Result<Option<Box<dyn Outcome>>, StageError>;
 
 /// A stage: one message in, at most one out.
 pub trait Stage {
@@ -236,7 +243,7 @@ pub trait Stage {
         &mut self,
         input: <Self::In as Inbound>::Ref<'_>,
         ctx: &RunCtx,
-    ) -> Result<Option<Self::Out>, StageError>;
+    ) -> Processed<Self::Out>;
     /// How many messages it handled, if that is what its report should say
     /// it sent (a command node: commands handed to the arm, whatever it
     /// puts out); `None`: the messages it put out.
@@ -245,11 +252,7 @@ pub trait Stage {
     }
     /// The stream ended (`complete`) or the run was stopped: what the run
     /// produced, if this stage is where its result comes from.
-    fn finish(
-        &mut self,
-        _complete: bool,
-        _ctx: &RunCtx,
-    ) -> Result<Option<Box<dyn Outcome>>, StageError> {
+    fn finish(&mut self, _complete: bool, _ctx: &RunCtx) -> Ending {
         Ok(None)
     }
 }
@@ -292,11 +295,7 @@ pub trait Sink {
         None
     }
     /// The stream ended (`complete`), or the run was stopped before it did.
-    fn finish(
-        self: Box<Self>,
-        complete: bool,
-        ctx: &RunCtx,
-    ) -> Result<Option<Box<dyn Outcome>>, StageError>;
+    fn finish(self: Box<Self>, complete: bool, ctx: &RunCtx) -> Ending;
 }
 
 /// The object-safe face of a [`Stage`], as the engine holds it.
@@ -304,15 +303,11 @@ pub trait AnyStage {
     fn input(&self) -> MessageType;
     fn output(&self) -> MessageType;
     /// Processes `m` (of [`AnyStage::input`]'s type).
-    fn step(&mut self, m: Received<'_>, ctx: &RunCtx) -> Result<Option<Made>, StageError>;
+    fn step(&mut self, m: Received<'_>, ctx: &RunCtx) -> Processed<Made>;
     /// See [`Stage::sent`].
     fn sent(&self) -> Option<u64>;
     /// See [`Stage::finish`].
-    fn finish(
-        &mut self,
-        complete: bool,
-        ctx: &RunCtx,
-    ) -> Result<Option<Box<dyn Outcome>>, StageError>;
+    fn finish(&mut self, complete: bool, ctx: &RunCtx) -> Ending;
 }
 
 struct Typed<S>(S);
@@ -324,7 +319,7 @@ impl<S: Stage> AnyStage for Typed<S> {
     fn output(&self) -> MessageType {
         <S::Out as Message>::TYPE
     }
-    fn step(&mut self, m: Received<'_>, ctx: &RunCtx) -> Result<Option<Made>, StageError> {
+    fn step(&mut self, m: Received<'_>, ctx: &RunCtx) -> Processed<Made> {
         let ty = m.ty();
         let Some(item) = <S::In as Inbound>::pick(m) else {
             return Err(format!("a {ty} message on a {} input", <S::In as Inbound>::TYPE).into());
@@ -334,11 +329,7 @@ impl<S: Stage> AnyStage for Typed<S> {
     fn sent(&self) -> Option<u64> {
         self.0.sent()
     }
-    fn finish(
-        &mut self,
-        complete: bool,
-        ctx: &RunCtx,
-    ) -> Result<Option<Box<dyn Outcome>>, StageError> {
+    fn finish(&mut self, complete: bool, ctx: &RunCtx) -> Ending {
         self.0.finish(complete, ctx)
     }
 }

@@ -6,7 +6,7 @@ use serde::Deserialize;
 use std::path::PathBuf;
 
 use crate::engine::runtime::{Progress, ProgressFn};
-use crate::engine::stage::{Outcome, Received, RunCtx, Sink, StageError, Stopped};
+use crate::engine::stage::{Ending, Outcome, Received, RunCtx, Sink, StageError, Stopped};
 use crate::engine::supervisor::NodeSummary;
 use crate::msg::DetectionMsg;
 use crate::output::staged::Staged;
@@ -279,11 +279,7 @@ impl Sink for BatchPlanSink {
         Ok(())
     }
 
-    fn finish(
-        self: Box<Self>,
-        complete: bool,
-        ctx: &RunCtx,
-    ) -> Result<Option<Box<dyn Outcome>>, StageError> {
+    fn finish(self: Box<Self>, complete: bool, ctx: &RunCtx) -> Ending {
         // A source stopped by Ctrl-C ends its stream early too: never write
         // a plan of half a clip.
         if !complete || ctx.stopped() {

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use hdrhistogram::Histogram;
 
 use crate::engine::clock::monotonic_ns;
-use crate::engine::stage::{Outcome, RunCtx, Stage, StageError};
+use crate::engine::stage::{Ending, Outcome, Processed, RunCtx, Stage};
 use crate::engine::supervisor::{spectrum, NodeSummary, Quantiles};
 use crate::msg::{AckMsg, CommandMsg, DetectionMsg};
 use crate::output::trajectory::{self, Row};
@@ -386,7 +386,7 @@ impl Stage for CommandSink {
     type In = CommandMsg;
     type Out = AckMsg;
 
-    fn process(&mut self, c: &CommandMsg, ctx: &RunCtx) -> Result<Option<AckMsg>, StageError> {
+    fn process(&mut self, c: &CommandMsg, ctx: &RunCtx) -> Processed<AckMsg> {
         self.lag = (c.frame - c.track.point_frame) as u32;
         if let Some(st) = ctx.status {
             use std::sync::atomic::Ordering::Relaxed;
@@ -417,11 +417,7 @@ impl Stage for CommandSink {
         Some(self.stats.commands)
     }
 
-    fn finish(
-        &mut self,
-        _complete: bool,
-        _ctx: &RunCtx,
-    ) -> Result<Option<Box<dyn Outcome>>, StageError> {
+    fn finish(&mut self, _complete: bool, _ctx: &RunCtx) -> Ending {
         let mut stats = self.stats.clone();
         stats.finish();
         let trajectory = CommandSink::finish(self)?;

@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use opencv::core::Mat;
 
-use crate::engine::stage::{FrameView, Frames, RunCtx, Stage, StageError};
+use crate::engine::stage::{FrameView, Frames, Processed, RunCtx, Stage};
 use crate::msg::{DetectionMsg, FrameHeader, PixelFormat};
 use crate::stages::detect::landmarks::LandmarkConfig;
 use crate::stages::detect::Source as DetSource;
@@ -126,11 +126,7 @@ impl DetectNode {
 impl Stage for DetectNode {
     type In = Frames;
     type Out = DetectionMsg;
-    fn process(
-        &mut self,
-        f: &dyn FrameView,
-        ctx: &RunCtx,
-    ) -> Result<Option<DetectionMsg>, StageError> {
+    fn process(&mut self, f: &dyn FrameView, ctx: &RunCtx) -> Processed<DetectionMsg> {
         let d = DetectNode::process(self, f.header(), f.pixels())?;
         if let Some(st) = ctx.status {
             use std::sync::atomic::Ordering::Relaxed;

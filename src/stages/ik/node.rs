@@ -3,7 +3,7 @@
 
 use crate::arm::kinematics::Joints;
 use crate::arm::Arm;
-use crate::engine::stage::{RunCtx, Stage, StageError};
+use crate::engine::stage::{Processed, RunCtx, Stage};
 use crate::msg::{ArmPointMsg, CommandMsg};
 use crate::stages::ik::limiter::JointLimiter;
 use crate::stages::{load_arm, NodeError};
@@ -76,7 +76,7 @@ impl IkNode {
 impl Stage for IkNode {
     type In = ArmPointMsg;
     type Out = CommandMsg;
-    fn process(&mut self, m: &ArmPointMsg, _: &RunCtx) -> Result<Option<CommandMsg>, StageError> {
+    fn process(&mut self, m: &ArmPointMsg, _: &RunCtx) -> Processed<CommandMsg> {
         Ok(IkNode::process(self, *m))
     }
 }

@@ -1,6 +1,6 @@
 //! Stage 3 as a pipeline node: the sliding-window link-distance rule.
 
-use crate::engine::stage::{RunCtx, Stage, StageError};
+use crate::engine::stage::{Processed, RunCtx, Stage};
 use crate::msg::DetectionMsg;
 use crate::stages::outlier::{Decision, OnlineLinkFilter, Statistic};
 use crate::stages::NodeError;
@@ -34,11 +34,7 @@ impl OutlierNode {
 impl Stage for OutlierNode {
     type In = DetectionMsg;
     type Out = DetectionMsg;
-    fn process(
-        &mut self,
-        m: &DetectionMsg,
-        _: &RunCtx,
-    ) -> Result<Option<DetectionMsg>, StageError> {
+    fn process(&mut self, m: &DetectionMsg, _: &RunCtx) -> Processed<DetectionMsg> {
         Ok(Some(OutlierNode::process(self, *m)))
     }
 }

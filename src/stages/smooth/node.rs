@@ -1,6 +1,6 @@
 //! Stage 4 as a pipeline node: the fixed-lag smoothing spline.
 
-use crate::engine::stage::{RunCtx, Stage, StageError};
+use crate::engine::stage::{Processed, RunCtx, Stage};
 use crate::msg::{DetectionMsg, PathPointMsg, Track};
 use crate::stages::smooth::fixed_lag::{FixedLagSmoother, SmootherConfig};
 use crate::stages::NodeError;
@@ -82,11 +82,7 @@ impl SplineNode {
 impl Stage for SplineNode {
     type In = DetectionMsg;
     type Out = PathPointMsg;
-    fn process(
-        &mut self,
-        m: &DetectionMsg,
-        _: &RunCtx,
-    ) -> Result<Option<PathPointMsg>, StageError> {
+    fn process(&mut self, m: &DetectionMsg, _: &RunCtx) -> Processed<PathPointMsg> {
         Ok(SplineNode::process(self, *m)?)
     }
 }

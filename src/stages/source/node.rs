@@ -8,7 +8,7 @@ use std::time::Duration;
 use opencv::core::Mat;
 use opencv::prelude::*;
 
-use crate::engine::stage::{Produced, Source, StageError};
+use crate::engine::stage::{Processed, Produced, Source, StageError};
 use crate::stages::source::file::Trim;
 use crate::stages::source::paced::{self, FrameSource, SourceInfo, SourceSpec};
 
@@ -125,7 +125,7 @@ impl Source for SourceNode {
         self.limit
     }
 
-    fn next(&mut self, seq: u64, pixels: &mut [u8]) -> Result<Option<Produced>, StageError> {
+    fn next(&mut self, seq: u64, pixels: &mut [u8]) -> Processed<Produced> {
         let info = self.info;
         if pixels.len() < self.frame_len() {
             return Err(format!(

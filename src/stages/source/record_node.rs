@@ -11,7 +11,9 @@ use opencv::prelude::*;
 use serde::Deserialize;
 use std::path::PathBuf;
 
-use crate::engine::stage::{FrameView, Frames, Outcome, RunCtx, Stage, StageError};
+use crate::engine::stage::{
+    Ending, FrameView, Frames, Outcome, Processed, RunCtx, Stage, StageError,
+};
 use crate::engine::supervisor::NodeSummary;
 use crate::msg::{PixelFormat, RecordStatusMsg};
 use crate::stages::source::node::SourceConfig;
@@ -124,11 +126,7 @@ impl Stage for RecordNode {
     type In = Frames;
     type Out = RecordStatusMsg;
 
-    fn process(
-        &mut self,
-        f: &dyn FrameView,
-        ctx: &RunCtx,
-    ) -> Result<Option<RecordStatusMsg>, StageError> {
+    fn process(&mut self, f: &dyn FrameView, ctx: &RunCtx) -> Processed<RecordStatusMsg> {
         if self.done {
             return Ok(None);
         }
@@ -189,11 +187,7 @@ impl Stage for RecordNode {
         Ok(Some(msg))
     }
 
-    fn finish(
-        &mut self,
-        _complete: bool,
-        ctx: &RunCtx,
-    ) -> Result<Option<Box<dyn Outcome>>, StageError> {
+    fn finish(&mut self, _complete: bool, ctx: &RunCtx) -> Ending {
         if let Some(st) = ctx.status {
             st.set_phase(None);
         }

@@ -2,7 +2,7 @@
 //! latest-only connections. The engine waits on the commands when the view
 //! has them (each one shows the frame it is for), else on the frames.
 
-use crate::engine::stage::{Outcome, Received, RunCtx, Sink, StageError};
+use crate::engine::stage::{Ending, Received, RunCtx, Sink, StageError};
 use crate::msg::MessageType;
 use crate::stages::view::ViewNode;
 use serde::Deserialize;
@@ -40,11 +40,7 @@ impl Sink for ViewNode {
         Some(self.frames_shown())
     }
 
-    fn finish(
-        self: Box<Self>,
-        _complete: bool,
-        _ctx: &RunCtx,
-    ) -> Result<Option<Box<dyn Outcome>>, StageError> {
+    fn finish(self: Box<Self>, _complete: bool, _ctx: &RunCtx) -> Ending {
         ViewNode::finish(*self);
         Ok(None)
     }

@@ -1,6 +1,6 @@
 //! Stage 5 as a pipeline node: one fixed image → workspace map.
 
-use crate::engine::stage::{RunCtx, Stage, StageError};
+use crate::engine::stage::{Processed, RunCtx, Stage};
 use crate::msg::{ArmPointMsg, PathPointMsg};
 use crate::stages::workspace::{frame_map, ImageToArm, Workspace};
 use crate::stages::{load_arm, NodeError};
@@ -61,7 +61,7 @@ impl MapNode {
 impl Stage for MapNode {
     type In = PathPointMsg;
     type Out = ArmPointMsg;
-    fn process(&mut self, m: &PathPointMsg, _: &RunCtx) -> Result<Option<ArmPointMsg>, StageError> {
+    fn process(&mut self, m: &PathPointMsg, _: &RunCtx) -> Processed<ArmPointMsg> {
         Ok(Some(MapNode::process(self, *m)?))
     }
 }
