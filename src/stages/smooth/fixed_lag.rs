@@ -82,7 +82,8 @@ pub struct FixedLagSmoother {
     /// Recent frames: (frame, t, kept point).
     frames: VecDeque<(u64, f64, Option<[f64; 2]>)>,
     ws: SplineWorkspace,
-    spline: Option<PathSpline>,
+    /// Refitted to the window at every frame (unfitted before the first).
+    spline: PathSpline,
     t: Vec<f64>,
     x: Vec<f64>,
     y: Vec<f64>,
@@ -110,7 +111,7 @@ impl FixedLagSmoother {
             cfg,
             frames: VecDeque::with_capacity(cfg.window + 1),
             ws: SplineWorkspace::new(),
-            spline: None,
+            spline: PathSpline::unfitted(),
             t: Vec::with_capacity(cfg.window),
             x: Vec::with_capacity(cfg.window),
             y: Vec::with_capacity(cfg.window),
@@ -164,23 +165,9 @@ impl FixedLagSmoother {
             }));
         }
         let lambda = Lambda::Fixed(self.cfg.lambda);
-        match &mut self.spline {
-            Some(s) => s.refit(&mut self.ws, &self.t, &self.x, &self.y, None, lambda)?,
-            None => {
-                self.spline = Some(PathSpline::fit_with(
-                    &mut self.ws,
-                    &self.t,
-                    &self.x,
-                    &self.y,
-                    None,
-                    lambda,
-                )?)
-            }
-        }
-        let (x, y) = match &self.spline {
-            Some(s) => forecast(s, target_t, self.cfg.lead_s),
-            None => return Ok(None),
-        };
+        self.spline
+            .refit(&mut self.ws, &self.t, &self.x, &self.y, None, lambda)?;
+        let (x, y) = forecast(&self.spline, target_t, self.cfg.lead_s);
         let p = SmoothPoint {
             frame: target_frame,
             t_s: target_t,

@@ -710,6 +710,7 @@ impl SmoothingSpline {
         }
         match self.piece(t) {
             Some((i, s, (b, c, d))) => self.values[i] + s * (b + s * (c + s * d)),
+            None if self.knots.is_empty() => f64::NAN,
             None if t < self.knots[0] => self.values[0],
             None => self.values[self.values.len() - 1],
         }
@@ -742,28 +743,23 @@ impl PathSpline {
     /// joint GCV score (RSS of x plus RSS of y over the same trace, since both
     /// share the same smoother matrix A(λ)).
     pub fn fit(t: &[f64], x: &[f64], y: &[f64], lambda: Lambda) -> Result<Self, SplineError> {
-        Self::fit_with(&mut SplineWorkspace::new(), t, x, y, None, lambda)
-    }
-
-    /// [`fit`](Self::fit) with optional weights shared by both coordinates,
-    /// reusing `ws` for scratch storage.
-    pub fn fit_with(
-        ws: &mut SplineWorkspace,
-        t: &[f64],
-        x: &[f64],
-        y: &[f64],
-        w: Option<&[f64]>,
-        lambda: Lambda,
-    ) -> Result<Self, SplineError> {
-        let mut out = Self {
-            x: SmoothingSpline::empty(),
-            y: SmoothingSpline::empty(),
-        };
-        out.refit(ws, t, x, y, w, lambda)?;
+        let mut out = Self::unfitted();
+        out.refit(&mut SplineWorkspace::new(), t, x, y, None, lambda)?;
         Ok(out)
     }
 
-    /// Refits in place, reusing buffers; on error `self` is left unchanged.
+    /// A path with no data yet, for [`refit`](Self::refit) to fill: it
+    /// evaluates to NaN until then.
+    pub fn unfitted() -> Self {
+        Self {
+            x: SmoothingSpline::empty(),
+            y: SmoothingSpline::empty(),
+        }
+    }
+
+    /// Fits in place (optional weights shared by both coordinates), reusing
+    /// the buffers of `self` and the scratch storage `ws`; on error `self`
+    /// is left unchanged.
     pub fn refit(
         &mut self,
         ws: &mut SplineWorkspace,
@@ -1314,7 +1310,10 @@ mod tests {
         let before = s.clone();
         assert!(s.refit(&mut ws, &t, &y[..3], None, Lambda::Gcv).is_err());
         assert_eq!(s, before);
-        let mut p = PathSpline::fit_with(&mut ws, &t, &y, &y, None, Lambda::Fixed(1e-3)).unwrap();
+        let mut p = PathSpline::unfitted();
+        assert!(p.eval(0.5).0.is_nan(), "no data: no value");
+        p.refit(&mut ws, &t, &y, &y, None, Lambda::Fixed(1e-3))
+            .unwrap();
         p.refit(&mut ws, &t[..2], &y[..2], &y[..2], None, Lambda::Gcv)
             .unwrap();
         assert_eq!(p.knots().len(), 2);
@@ -1388,7 +1387,9 @@ mod tests {
             }
             [x, y] => {
                 let mut ws = SplineWorkspace::new();
-                let p = PathSpline::fit_with(&mut ws, &c.t, x, y, c.w.as_deref(), lambda).unwrap();
+                let mut p = PathSpline::unfitted();
+                p.refit(&mut ws, &c.t, x, y, c.w.as_deref(), lambda)
+                    .unwrap();
                 let (fx, fy) = c.at.iter().map(|&a| p.eval(a)).unzip();
                 (p.lambda(), p.x.gcv_score(), vec![fx, fy])
             }
