@@ -938,6 +938,52 @@ fn frames(faults: &str, req: &CameraRequest, n: usize) -> (Vec<(FrameInfo, Mat)>
     (v, cam)
 }
 
+/// Frames the fake driver has lost in this child because the machine
+/// starved it (`lost … reason=late` in its log, when it keeps one): gaps in
+/// the sequence that no camera code made.
+fn lost_late() -> usize {
+    let Some(log) = std::env::var_os("MIMIC_FAKECAM_LOG") else {
+        return 0;
+    };
+    std::fs::read_to_string(log)
+        .unwrap_or_default()
+        .lines()
+        .filter(|l| l.starts_with("lost ") && field(l, "reason") == Some("late"))
+        .count()
+}
+
+/// Runs `capture` again while the fake driver lost frames late during it
+/// (a starved machine, as under the whole suite), three times at the most;
+/// the last try counts whatever happened.
+fn unstarved<R>(mut capture: impl FnMut() -> R) -> R {
+    for attempt in 1.. {
+        let before = lost_late();
+        let r = capture();
+        if lost_late() == before || attempt == 3 {
+            return r;
+        }
+        eprintln!("the fake driver lost frames late (a starved machine): capturing again");
+    }
+    unreachable!("the third attempt returns")
+}
+
+/// A log for the fake camera of a child, removed when dropped.
+struct ChildLog(PathBuf);
+
+impl ChildLog {
+    fn new(name: &str) -> ChildLog {
+        let p = std::env::temp_dir().join(format!("mimic-cam-{name}-{}.log", std::process::id()));
+        let _ = std::fs::remove_file(&p);
+        ChildLog(p)
+    }
+}
+
+impl Drop for ChildLog {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
+
 fn frame_of(v: &[(FrameInfo, Mat)], seq: u64) -> &Mat {
     &v.iter().find(|(f, _)| f.sequence == seq).expect("frame").1
 }
@@ -978,7 +1024,7 @@ fn frames_keep_the_drivers_sequence_and_timestamps() {
             ..Fake::default()
         },
         || {
-            let (v, cam) = frames("drop=5", &request("auto", 640, 480), 10);
+            let (v, cam) = unstarved(|| frames("drop=5", &request("auto", 640, 480), 10));
             drop(cam);
             let seqs: Vec<u64> = v.iter().map(|(f, _)| f.sequence).collect();
             // Frame 0 is kept (it used to be spent on checking the stream
@@ -1092,15 +1138,20 @@ fn a_size_changed_on_s_fmt_is_the_size_used() {
 
 #[test]
 fn buffers_dequeued_out_of_order() {
-    in_child("buffers_dequeued_out_of_order", Fake::default(), || {
+    let log = ChildLog::new("order");
+    let fake = Fake::default().logged(&log.0);
+    in_child("buffers_dequeued_out_of_order", fake, || {
         let req = request("yuyv", 640, 480);
-        let (plain, cam) = frames("", &req, 12);
-        drop(cam);
-        // The driver fills the newest queued buffer first, and hands frame 6
-        // over after frame 7: buffers come back in another order than they
-        // went in, and frame 6 is stale when it arrives.
-        let (mixed, cam) = frames("shuffle,reorder=6", &req, 11);
-        assert_eq!(cam.skipped().stale, 1);
+        let (plain, mixed, stale) = unstarved(|| {
+            let (plain, cam) = frames("", &req, 12);
+            drop(cam);
+            // The driver fills the newest queued buffer first, and hands
+            // frame 6 over after frame 7: buffers come back in another order
+            // than they went in, and frame 6 is stale when it arrives.
+            let (mixed, cam) = frames("shuffle,reorder=6", &req, 11);
+            (plain, mixed, cam.skipped().stale)
+        });
+        assert_eq!(stale, 1);
         let seqs: Vec<u64> = mixed.iter().map(|(f, _)| f.sequence).collect();
         assert_eq!(seqs, [0, 1, 2, 3, 4, 5, 7, 8, 9, 10, 11]);
         for (f, m) in &mixed {
@@ -1116,11 +1167,12 @@ fn buffers_dequeued_out_of_order() {
 
 #[test]
 fn frames_the_driver_marks_broken_are_skipped() {
+    let log = ChildLog::new("broken");
     in_child(
         "frames_the_driver_marks_broken_are_skipped",
-        Fake::default(),
+        Fake::default().logged(&log.0),
         || {
-            let (v, cam) = frames("error=3,error=4", &request("mjpeg", 640, 480), 5);
+            let (v, cam) = unstarved(|| frames("error=3,error=4", &request("mjpeg", 640, 480), 5));
             let seqs: Vec<u64> = v.iter().map(|(f, _)| f.sequence).collect();
             assert_eq!(seqs, [0, 1, 2, 5, 6]);
             assert_eq!(cam.skipped().flagged, 2);
