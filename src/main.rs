@@ -8,6 +8,7 @@ use std::process::ExitCode;
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
 
+use mimic::app::demo::{Demo, DemoError, DemoJob};
 use mimic::app::replay::{self, ReplayJob};
 use mimic::arm::Arm;
 use mimic::plan::{self, PlanConfig, Summary};
@@ -347,26 +348,16 @@ fn plan_config(a: &PlanArgs) -> PlanConfig {
     }
 }
 
-/// Where a replay's results go beyond the directory.
-#[derive(Default)]
-struct OutOptions {
-    force: bool,
-    /// Files moved into the output with the results.
-    adopt: Vec<PathBuf>,
-    /// Ground truth to draw in the figures (the demo's).
-    truth: Option<PathBuf>,
-}
-
-/// Runs the replay pipeline for `video` into `out`, with a progress bar.
-fn run_replay(
+/// The replay of `video` into `out` with the command line's settings.
+fn replay_job(
     video: &Path,
     trim: Trim,
     out: &Path,
     a: &PlanArgs,
-    o: OutOptions,
-) -> Result<Summary> {
+    force: bool,
+) -> Result<ReplayJob> {
     let cfg = plan_config(a);
-    let job = ReplayJob {
+    Ok(ReplayJob {
         video: video.to_path_buf(),
         trim,
         out: out.to_path_buf(),
@@ -379,17 +370,20 @@ fn run_replay(
         detector: Some(a.detector.resolve(a.cascade.is_some())?),
         model: a.detector.model,
         detector_threads: a.detector.detector_threads,
-        force: o.force,
-        adopt: o.adopt,
-        truth: o.truth,
-    };
-    let expected = mimic::stages::source::file::VideoSource::open(video, trim)
+        force,
+        ..ReplayJob::default()
+    })
+}
+
+/// Runs `job` with a progress bar.
+fn run_replay(job: &ReplayJob) -> Result<Summary> {
+    let expected = mimic::stages::source::file::VideoSource::open(&job.video, job.trim)
         .map(|s| s.info().frame_count)
         .unwrap_or(0);
     let (progress, bar) = cli::term::replay_progress(expected);
-    let summary = replay::replay(&job, Some(progress));
+    let summary = replay::replay(job, Some(progress));
     bar.finish_and_clear();
-    summary.map_err(|e| cli::errors::replay(e, video, out))
+    summary.map_err(|e| cli::errors::replay(e, &job.video, &job.out))
 }
 
 fn print_summary(s: &Summary) {
@@ -423,36 +417,11 @@ fn cmd_replay(a: ReplayArgs) -> Result<()> {
         Some(name) => Some((name.clone(), library.prepare(name, a.replace)?)),
         None => None,
     };
-    let summary = run_replay(
-        &a.video,
-        trim,
-        &out,
-        &a.plan,
-        OutOptions {
-            force: a.force,
-            ..OutOptions::default()
-        },
-    )?;
+    let summary = run_replay(&replay_job(&a.video, trim, &out, &a.plan, a.force)?)?;
     print_summary(&summary);
     if let Some((name, staged)) = saving {
         let arm = Arm::load_or_default(a.plan.arm.as_deref())?;
-        let commands = mimic::arm::playback::commands_of(&summary.plan.rows);
-        let duration_s = match (commands.first(), commands.last()) {
-            (Some(f), Some(l)) => l.t_s - f.t_s,
-            _ => 0.0,
-        };
-        let movement = mimic::library::Movement {
-            name: name.clone(),
-            source: a.video.display().to_string(),
-            from_s: a.from,
-            to_s: a.to,
-            arm: arm.name.clone(),
-            saved_unix_s: std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map_or(0, |d| d.as_secs()),
-            frames: summary.frames as u64,
-            duration_s,
-        };
+        let movement = replay::movement(&name, &a.video, trim, &arm, &summary);
         let e = library.save(staged, &summary.out_dir, &arm, &movement)?;
         println!(
             "saved as         {name} ({}; mimic play {name} --serial PORT)",
@@ -480,92 +449,38 @@ fn cmd_replay(a: ReplayArgs) -> Result<()> {
 }
 
 fn cmd_demo(a: DemoArgs) -> Result<()> {
-    let cfg = SynthConfig {
+    let clip = SynthConfig {
         motion: a.clip.motion,
         seconds: a.clip.seconds,
         seed: a.clip.seed,
         ..SynthConfig::default()
     };
-    // The demonstration is rendered into a scratch directory beside the
-    // output and moved into it with the results, so the output directory
-    // still appears all at once (and a crash leaves nothing the next run
-    // does not clean up).
-    let parent = a
-        .out
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    let name = a
-        .out
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "demo".into());
-    let scratch = mimic::output::staged::Scratch::new(parent, &name)
-        .with_context(|| format!("cannot write output directory {}", a.out.display()))?;
-    let video = scratch.path("demo.mp4");
+    let job = DemoJob {
+        clip,
+        replay: replay_job(Path::new(""), Trim::default(), &a.out, &a.plan, a.force)?,
+    };
+    let demo = Demo::new(job)?;
     println!(
         "rendering a {:.0} s {} demonstration (seed {}) ...",
         a.clip.seconds,
         a.clip.motion.name(),
         a.clip.seed
     );
-    let truth = synth::write_demo(&cfg, &video)?;
-    let summary = run_replay(
-        &video,
-        Trim::default(),
-        &a.out,
-        &a.plan,
-        OutOptions {
-            force: a.force,
-            adopt: vec![video.clone(), synth::truth_csv_path(&video)],
-            truth: Some(synth::truth_csv_path(&video)),
-        },
-    )?;
-    drop(scratch);
-
-    let acc = accuracy(&summary.plan, &truth, cfg.width as f64, cfg.height as f64);
-    print_summary(&summary);
+    demo.render()?;
+    let (progress, bar) = cli::term::replay_progress(demo.frames());
+    let run = demo.replay(Some(progress));
+    bar.finish_and_clear();
+    let run = run.map_err(|e| match e {
+        DemoError::Replay { source, video } => cli::errors::replay(source, &video, &a.out),
+        other => other.into(),
+    })?;
+    let acc = run.accuracy;
+    print_summary(&run.summary);
     println!(
         "accuracy         smooth path RMSE {:.2} px = {:.3} % of the frame diagonal (raw detections: {:.2} px)",
         acc.smooth_rmse_px, acc.smooth_rmse_pct, acc.raw_rmse_px
     );
     Ok(())
-}
-
-struct Accuracy {
-    smooth_rmse_px: f64,
-    smooth_rmse_pct: f64,
-    raw_rmse_px: f64,
-}
-
-fn accuracy(plan: &plan::Plan, truth: &[synth::TruthRow], w: f64, h: f64) -> Accuracy {
-    let (mut s2, mut ns, mut r2, mut nr) = (0.0, 0usize, 0.0, 0usize);
-    for row in &plan.rows {
-        let Some(t) = truth.iter().find(|t| t.frame == row.frame) else {
-            continue;
-        };
-        if let Some(s) = row.smooth {
-            s2 += (s[0] - t.x_px).powi(2) + (s[1] - t.y_px).powi(2);
-            ns += 1;
-        }
-        if let Some(r) = row.raw {
-            r2 += (r[0] - t.x_px).powi(2) + (r[1] - t.y_px).powi(2);
-            nr += 1;
-        }
-    }
-    let rmse = |s: f64, n: usize| {
-        if n > 0 {
-            (s / n as f64).sqrt()
-        } else {
-            f64::NAN
-        }
-    };
-    let smooth = rmse(s2, ns);
-    Accuracy {
-        smooth_rmse_px: smooth,
-        smooth_rmse_pct: 100.0 * smooth / (w * w + h * h).sqrt(),
-        raw_rmse_px: rmse(r2, nr),
-    }
 }
 
 fn cmd_synth(a: SynthArgs) -> Result<()> {

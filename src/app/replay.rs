@@ -94,6 +94,34 @@ impl ReplayJob {
     }
 }
 
+/// The library entry for the movement a replay of `video` (trimmed to
+/// `trim`) learned for `arm`, saved now.
+pub fn movement(
+    name: &str,
+    video: &Path,
+    trim: Trim,
+    arm: &crate::arm::Arm,
+    summary: &Summary,
+) -> crate::library::Movement {
+    let commands = crate::arm::playback::commands_of(&summary.plan.rows);
+    let duration_s = match (commands.first(), commands.last()) {
+        (Some(f), Some(l)) => l.t_s - f.t_s,
+        _ => 0.0,
+    };
+    crate::library::Movement {
+        name: name.to_owned(),
+        source: video.display().to_string(),
+        from_s: trim.from_s,
+        to_s: trim.to_s,
+        arm: arm.name.clone(),
+        saved_unix_s: std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_secs()),
+        frames: summary.frames as u64,
+        duration_s,
+    }
+}
+
 /// Why a replay failed.
 #[derive(Debug, thiserror::Error)]
 pub enum JobError {

@@ -265,6 +265,13 @@ impl SynthConfig {
     }
 }
 
+impl SynthConfig {
+    /// The clip's frame count, `round(seconds * fps)`.
+    pub fn frame_count(&self) -> u64 {
+        frame_count_of(self.seconds, self.fps)
+    }
+}
+
 fn frame_count_of(seconds: f64, fps: f64) -> u64 {
     // Both are validated finite and bounded, so the product fits easily.
     (seconds * fps).round().max(0.0) as u64
