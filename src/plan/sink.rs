@@ -5,6 +5,7 @@
 use serde::Deserialize;
 use std::path::PathBuf;
 
+use crate::arm::Arm;
 use crate::engine::runtime::{Progress, ProgressFn};
 use crate::engine::stage::{Ending, Outcome, Received, RunCtx, Sink, StageError, Stopped};
 use crate::engine::supervisor::NodeSummary;
@@ -15,7 +16,7 @@ use crate::stages::detect::{Detection, Source as DetSource};
 use crate::stages::outlier::Statistic;
 use crate::stages::smooth::spline::Lambda;
 use crate::stages::source::file::{FrameMeta, Trim, VideoInfo, VideoSource};
-use crate::stages::{load_arm, NodeError, SinkError};
+use crate::stages::{load_arm, ArmFileError, SinkError};
 
 fn source_of(code: u8) -> DetSource {
     match code {
@@ -38,8 +39,8 @@ pub enum BatchSinkError {
     Write(#[from] crate::output::replay::WriteError),
 }
 
-impl From<NodeError> for BatchSinkError {
-    fn from(e: NodeError) -> Self {
+impl From<ArmFileError> for BatchSinkError {
+    fn from(e: ArmFileError) -> Self {
         Self::Sink(e.into())
     }
 }
@@ -58,6 +59,8 @@ pub struct BatchPlanSink {
     /// Created at the start so an unwritable output fails before any decoding.
     staged: Staged,
     obs: Vec<Observation>,
+    /// The pipeline's arm.
+    arm: Arm,
     size: (u32, u32),
     detector: u8,
     started: std::time::Instant,
@@ -74,9 +77,10 @@ impl BatchPlanSink {
             )
             .into());
         };
-        // Load the arm now so a bad arm file fails before any frame is decoded.
-        load_arm(cfg.arm.as_deref())?;
+        // Loaded once, now: a bad arm file fails before any frame is decoded.
+        let arm = load_arm(cfg.arm.as_deref())?;
         Ok(Self {
+            arm,
             staged: Staged::new(&out, crate::output::staged::Replace::from_force(cfg.force))?,
             out,
             cfg: cfg.clone(),
@@ -123,7 +127,7 @@ impl BatchPlanSink {
         };
         tell(Progress::Planning);
         let trim = self.trim;
-        let arm = load_arm(self.cfg.arm.as_deref())?;
+        let arm = &self.arm;
         let staged = self.staged;
         if self.obs.is_empty() {
             return Err(BatchSinkError::Replay(match &self.cfg.video {
@@ -152,7 +156,7 @@ impl BatchPlanSink {
             k: self.cfg.k,
             lambda: self.cfg.lambda.map(Lambda::Fixed).unwrap_or(Lambda::Gcv),
         };
-        let plan = plan::plan(&self.obs, &arm, &cfg)?;
+        let plan = plan::plan(&self.obs, arm, &cfg)?;
         // A video that moves into the output with it (the demo's) is named
         // by where it will be, not by the scratch file it is read from now.
         let recorded = match self
@@ -172,7 +176,7 @@ impl BatchPlanSink {
             &staged,
             &plan,
             &recorded,
-            &arm,
+            arm,
             DetectionMsg::detector_name(self.detector),
             &extra,
         )?;
@@ -187,7 +191,7 @@ impl BatchPlanSink {
             let t0 = std::time::Instant::now();
             let total = video.frame_count;
             tell(Progress::Rendering { done: 0, total });
-            crate::output::replay::render(&staged, &plan, v, trim, &arm, &mut |done| {
+            crate::output::replay::render(&staged, &plan, v, trim, arm, &mut |done| {
                 tell(Progress::Rendering { done, total })
             })?;
             render_s = Some(t0.elapsed().as_secs_f64());

@@ -29,38 +29,17 @@ pub mod workspace;
 pub use registry::{StageConfig, StageKind};
 
 use crate::arm::Arm;
-use crate::stages::detect::DetectError;
-use crate::stages::outlier::OutlierError;
-use crate::stages::smooth::fixed_lag::OnlineError;
-use crate::stages::smooth::spline::SplineError;
-use crate::stages::workspace::WorkspaceError;
 
-/// Why a stage failed (the runtime reports it with the node's id).
+/// An arm file a stage could not load.
 #[derive(Debug, thiserror::Error)]
-pub enum NodeError {
-    #[error(transparent)]
-    Detect(#[from] DetectError),
-    #[error(transparent)]
-    Outlier(#[from] OutlierError),
-    #[error(transparent)]
-    Online(#[from] OnlineError),
-    #[error(transparent)]
-    Limit(#[from] crate::stages::ik::limiter::LimitError),
-    #[error(transparent)]
-    Spline(#[from] SplineError),
-    #[error(transparent)]
-    Workspace(#[from] WorkspaceError),
-    #[error("arm file: {0}")]
-    Arm(String),
-    #[error("frame {frame}: {reason}")]
-    BadFrame { frame: u64, reason: String },
-}
+#[error("arm file: {0}")]
+pub struct ArmFileError(String);
 
 /// Why a sink failed.
 #[derive(Debug, thiserror::Error)]
 pub enum SinkError {
     #[error(transparent)]
-    Node(#[from] NodeError),
+    Arm(#[from] ArmFileError),
     #[error(transparent)]
     Output(#[from] crate::output::staged::OutputError),
     #[error("{what}: {source}")]
@@ -77,10 +56,10 @@ pub enum SinkError {
 }
 
 /// Loads the arm of a stage config (the built-in default when absent).
-pub fn load_arm(path: Option<&str>) -> Result<Arm, NodeError> {
+pub fn load_arm(path: Option<&str>) -> Result<Arm, ArmFileError> {
     // An empty string (the pipeline files' "unset") means the default too.
     Arm::load_or_default(path.filter(|p| !p.is_empty()).map(std::path::Path::new))
-        .map_err(|e| NodeError::Arm(e.to_string()))
+        .map_err(|e| ArmFileError(e.to_string()))
 }
 
 #[cfg(test)]

@@ -45,6 +45,9 @@ pub enum DetectError {
     Cascade { path: PathBuf, reason: String },
     #[error("frame {index} is empty or not 8-bit BGR")]
     BadFrame { index: u64 },
+    /// A frame message the detect node cannot read (format, size, stride).
+    #[error("frame {frame}: {reason}")]
+    Frame { frame: u64, reason: String },
     #[error(transparent)]
     Landmarks(#[from] landmarks::LandmarkError),
 }

@@ -10,8 +10,7 @@ use crate::engine::stage::{FrameView, Frames, Processed, RunCtx, Stage};
 use crate::msg::{DetectionMsg, FrameHeader, PixelFormat};
 use crate::stages::detect::landmarks::LandmarkConfig;
 use crate::stages::detect::Source as DetSource;
-use crate::stages::detect::{DetectConfig as DetectorConfig, Detector, HandDetector};
-use crate::stages::NodeError;
+use crate::stages::detect::{DetectConfig as DetectorConfig, DetectError, Detector, HandDetector};
 
 /// Stage 2 on frame messages.
 pub struct DetectNode {
@@ -21,7 +20,7 @@ pub struct DetectNode {
 }
 
 impl DetectNode {
-    pub fn new(cfg: &DetectConfig) -> Result<Self, NodeError> {
+    pub fn new(cfg: &DetectConfig) -> Result<Self, DetectError> {
         let kind = match (cfg.detector, &cfg.cascade) {
             (Some(d), _) => d,
             (None, Some(_)) => Detector::Cascade,
@@ -57,8 +56,8 @@ impl DetectNode {
     }
 
     /// Detects the hand in a frame whose pixels are `pixels` (read in place).
-    pub fn process(&mut self, h: &FrameHeader, pixels: &[u8]) -> Result<DetectionMsg, NodeError> {
-        let bad = |reason: String| NodeError::BadFrame {
+    pub fn process(&mut self, h: &FrameHeader, pixels: &[u8]) -> Result<DetectionMsg, DetectError> {
+        let bad = |reason: String| DetectError::Frame {
             frame: h.frame,
             reason,
         };

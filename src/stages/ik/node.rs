@@ -3,10 +3,10 @@
 
 use crate::arm::kinematics::Joints;
 use crate::arm::Arm;
-use crate::engine::stage::{Processed, RunCtx, Stage};
+use crate::engine::stage::{Processed, RunCtx, Stage, StageError};
 use crate::msg::{ArmPointMsg, CommandMsg};
 use crate::stages::ik::limiter::JointLimiter;
-use crate::stages::{load_arm, NodeError};
+use crate::stages::load_arm;
 use serde::Deserialize;
 
 /// Stages 6–7 live: IK with branch continuity, the arm file's joint speed
@@ -19,7 +19,9 @@ pub struct IkNode {
 }
 
 impl IkNode {
-    pub fn new(cfg: &IkConfig) -> Result<Self, NodeError> {
+    /// The arm file's IK and joint limiter (its error boxed: the arm file's
+    /// or the limiter's).
+    pub fn new(cfg: &IkConfig) -> Result<Self, StageError> {
         let arm = load_arm(cfg.arm.as_deref())?;
         let mut limits = arm.joint_motion;
         // The setting can only make the arm slower than its file allows.

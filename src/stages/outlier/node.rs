@@ -3,7 +3,6 @@
 use crate::engine::stage::{Processed, RunCtx, Stage};
 use crate::msg::DetectionMsg;
 use crate::stages::outlier::{Decision, OnlineLinkFilter, Statistic};
-use crate::stages::NodeError;
 use serde::Deserialize;
 
 /// Stage 3 live: the sliding-window link-distance rule.
@@ -12,7 +11,7 @@ pub struct OutlierNode {
 }
 
 impl OutlierNode {
-    pub fn new(cfg: &OutlierConfig) -> Result<Self, NodeError> {
+    pub fn new(cfg: &OutlierConfig) -> Result<Self, crate::stages::outlier::OutlierError> {
         Ok(Self {
             filter: OnlineLinkFilter::new(cfg.k, cfg.statistic, cfg.window)?,
         })

@@ -2,8 +2,8 @@
 
 use crate::engine::stage::{Processed, RunCtx, Stage};
 use crate::msg::{DetectionMsg, PathPointMsg, Track};
-use crate::stages::smooth::fixed_lag::{FixedLagSmoother, SmootherConfig};
-use crate::stages::NodeError;
+use crate::stages::smooth::fixed_lag::{FixedLagSmoother, OnlineError, SmootherConfig};
+use crate::stages::smooth::spline::SplineError;
 use serde::Deserialize;
 
 /// Stage 4 live: the fixed-lag smoothing spline.
@@ -14,7 +14,7 @@ pub struct SplineNode {
 }
 
 impl SplineNode {
-    pub fn new(cfg: &SplineConfig) -> Result<Self, NodeError> {
+    pub fn new(cfg: &SplineConfig) -> Result<Self, OnlineError> {
         let smoother = FixedLagSmoother::new(SmootherConfig {
             window: cfg.window,
             lag: cfg.lag,
@@ -32,7 +32,7 @@ impl SplineNode {
     }
 
     /// One output per input once the lag has filled (for `frame − lag`).
-    pub fn process(&mut self, m: DetectionMsg) -> Result<Option<PathPointMsg>, NodeError> {
+    pub fn process(&mut self, m: DetectionMsg) -> Result<Option<PathPointMsg>, SplineError> {
         let kept = (m.detected != 0 && m.kept != 0).then_some([m.x_px, m.y_px]);
         self.recent.push_back(m);
         while self.recent.len() > self.lag() + 1 {

@@ -1,9 +1,9 @@
 //! Stage 5 as a pipeline node: one fixed image → workspace map.
 
-use crate::engine::stage::{Processed, RunCtx, Stage};
+use crate::engine::stage::{Processed, RunCtx, Stage, StageError};
 use crate::msg::{ArmPointMsg, PathPointMsg};
-use crate::stages::workspace::{frame_map, ImageToArm, Workspace};
-use crate::stages::{load_arm, NodeError};
+use crate::stages::load_arm;
+use crate::stages::workspace::{frame_map, ImageToArm, Workspace, WorkspaceError};
 use serde::Deserialize;
 
 /// Stage 5 live: one fixed image → workspace map, the largest frame-shaped
@@ -14,7 +14,9 @@ pub struct MapNode {
 }
 
 impl MapNode {
-    pub fn new(cfg: &MapConfig) -> Result<Self, NodeError> {
+    /// The arm file's workspace (its error boxed: the arm file's or the
+    /// workspace's).
+    pub fn new(cfg: &MapConfig) -> Result<Self, StageError> {
         let arm = load_arm(cfg.arm.as_deref())?;
         Ok(Self {
             workspace: Workspace::new(&arm.kin)?,
@@ -22,7 +24,7 @@ impl MapNode {
         })
     }
 
-    pub fn process(&mut self, m: PathPointMsg) -> Result<ArmPointMsg, NodeError> {
+    pub fn process(&mut self, m: PathPointMsg) -> Result<ArmPointMsg, WorkspaceError> {
         let size = (m.width, m.height);
         let map = match self.map {
             Some((s, map)) if s == size => map,
