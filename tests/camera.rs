@@ -889,6 +889,10 @@ fn a_bad_fault_list_names_the_item() {
 /// Runs the test `name` of this binary again, in a child process with the
 /// fake camera preloaded and `MIMIC_FAKECAM_CHILD` set, where `body` runs;
 /// here, in the parent, waits for it and fails with its output if it failed.
+/// Every child keeps a fake-camera log: a child that failed while the fake
+/// driver lost frames late (a machine too busy to make them in time, as
+/// under the whole suite) runs again, three times at the most, since these
+/// tests compare exact sequence numbers.
 fn in_child(name: &str, fake: Fake, body: impl FnOnce()) {
     if std::env::var("MIMIC_FAKECAM_CHILD").as_deref() == Ok(name) {
         body();
@@ -896,20 +900,36 @@ fn in_child(name: &str, fake: Fake, body: impl FnOnce()) {
     }
     let Some(lib) = fakecam() else { return };
     let _one = exclusive();
-    let mut c = Command::new(std::env::current_exe().expect("test binary"));
-    c.args([name, "--exact", "--nocapture", "--test-threads=1"])
-        .env("MIMIC_FAKECAM_CHILD", name)
-        .env_remove("MIMIC_FAKECAM");
-    for (k, v) in fake.env(&lib) {
-        c.env(k, v);
+    let own_log = ChildLog::new(name);
+    let log = fake.log.clone().unwrap_or_else(|| own_log.0.clone());
+    let fake = Fake {
+        log: Some(log.clone()),
+        ..fake
+    };
+    for attempt in 1..=3 {
+        let _ = std::fs::remove_file(&log);
+        let mut c = Command::new(std::env::current_exe().expect("test binary"));
+        c.args([name, "--exact", "--nocapture", "--test-threads=1"])
+            .env("MIMIC_FAKECAM_CHILD", name)
+            .env_remove("MIMIC_FAKECAM");
+        for (k, v) in fake.env(&lib) {
+            c.env(k, v);
+        }
+        let o = run(&mut c, Duration::from_secs(60));
+        let out = stdout(&o);
+        if o.status.success() && out.contains("1 passed") {
+            return;
+        }
+        let late = lost_late(&log);
+        if late > 0 && attempt < 3 {
+            eprintln!("{name}: the fake driver lost {late} frames late (a starved machine): again");
+            continue;
+        }
+        panic!(
+            "child {name} failed ({late} frames lost late)\n--- stdout\n{out}\n--- stderr\n{}",
+            stderr(&o)
+        );
     }
-    let o = run(&mut c, Duration::from_secs(60));
-    let out = stdout(&o);
-    assert!(
-        o.status.success() && out.contains("1 passed"),
-        "child {name} failed\n--- stdout\n{out}\n--- stderr\n{}",
-        stderr(&o)
-    );
 }
 
 fn request(format: &str, w: u32, h: u32) -> CameraRequest {
@@ -938,33 +958,14 @@ fn frames(faults: &str, req: &CameraRequest, n: usize) -> (Vec<(FrameInfo, Mat)>
     (v, cam)
 }
 
-/// Frames the fake driver has lost in this child because the machine
-/// starved it (`lost … reason=late` in its log, when it keeps one): gaps in
-/// the sequence that no camera code made.
-fn lost_late() -> usize {
-    let Some(log) = std::env::var_os("MIMIC_FAKECAM_LOG") else {
-        return 0;
-    };
+/// Frames the fake driver lost because the machine starved it (`lost …
+/// reason=late` in its log `log`): gaps in the sequence no camera code made.
+fn lost_late(log: &Path) -> usize {
     std::fs::read_to_string(log)
         .unwrap_or_default()
         .lines()
         .filter(|l| l.starts_with("lost ") && field(l, "reason") == Some("late"))
         .count()
-}
-
-/// Runs `capture` again while the fake driver lost frames late during it
-/// (a starved machine, as under the whole suite), three times at the most;
-/// the last try counts whatever happened.
-fn unstarved<R>(mut capture: impl FnMut() -> R) -> R {
-    for attempt in 1.. {
-        let before = lost_late();
-        let r = capture();
-        if lost_late() == before || attempt == 3 {
-            return r;
-        }
-        eprintln!("the fake driver lost frames late (a starved machine): capturing again");
-    }
-    unreachable!("the third attempt returns")
 }
 
 /// A log for the fake camera of a child, removed when dropped.
@@ -1024,7 +1025,7 @@ fn frames_keep_the_drivers_sequence_and_timestamps() {
             ..Fake::default()
         },
         || {
-            let (v, cam) = unstarved(|| frames("drop=5", &request("auto", 640, 480), 10));
+            let (v, cam) = frames("drop=5", &request("auto", 640, 480), 10);
             drop(cam);
             let seqs: Vec<u64> = v.iter().map(|(f, _)| f.sequence).collect();
             // Frame 0 is kept (it used to be spent on checking the stream
@@ -1138,20 +1139,15 @@ fn a_size_changed_on_s_fmt_is_the_size_used() {
 
 #[test]
 fn buffers_dequeued_out_of_order() {
-    let log = ChildLog::new("order");
-    let fake = Fake::default().logged(&log.0);
-    in_child("buffers_dequeued_out_of_order", fake, || {
+    in_child("buffers_dequeued_out_of_order", Fake::default(), || {
         let req = request("yuyv", 640, 480);
-        let (plain, mixed, stale) = unstarved(|| {
-            let (plain, cam) = frames("", &req, 12);
-            drop(cam);
-            // The driver fills the newest queued buffer first, and hands
-            // frame 6 over after frame 7: buffers come back in another order
-            // than they went in, and frame 6 is stale when it arrives.
-            let (mixed, cam) = frames("shuffle,reorder=6", &req, 11);
-            (plain, mixed, cam.skipped().stale)
-        });
-        assert_eq!(stale, 1);
+        let (plain, cam) = frames("", &req, 12);
+        drop(cam);
+        // The driver fills the newest queued buffer first, and hands frame 6
+        // over after frame 7: buffers come back in another order than they
+        // went in, and frame 6 is stale when it arrives.
+        let (mixed, cam) = frames("shuffle,reorder=6", &req, 11);
+        assert_eq!(cam.skipped().stale, 1);
         let seqs: Vec<u64> = mixed.iter().map(|(f, _)| f.sequence).collect();
         assert_eq!(seqs, [0, 1, 2, 3, 4, 5, 7, 8, 9, 10, 11]);
         for (f, m) in &mixed {
@@ -1167,12 +1163,11 @@ fn buffers_dequeued_out_of_order() {
 
 #[test]
 fn frames_the_driver_marks_broken_are_skipped() {
-    let log = ChildLog::new("broken");
     in_child(
         "frames_the_driver_marks_broken_are_skipped",
-        Fake::default().logged(&log.0),
+        Fake::default(),
         || {
-            let (v, cam) = unstarved(|| frames("error=3,error=4", &request("mjpeg", 640, 480), 5));
+            let (v, cam) = frames("error=3,error=4", &request("mjpeg", 640, 480), 5);
             let seqs: Vec<u64> = v.iter().map(|(f, _)| f.sequence).collect();
             assert_eq!(seqs, [0, 1, 2, 5, 6]);
             assert_eq!(cam.skipped().flagged, 2);
