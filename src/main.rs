@@ -459,7 +459,7 @@ fn cmd_demo(a: DemoArgs) -> Result<()> {
         clip,
         replay: replay_job(Path::new(""), Trim::default(), &a.out, &a.plan, a.force)?,
     };
-    let demo = Demo::new(job)?;
+    let mut demo = Demo::new(job)?;
     println!(
         "rendering a {:.0} s {} demonstration (seed {}) ...",
         a.clip.seconds,

@@ -6,7 +6,7 @@
 //! ```no_run
 //! # use mimic::app::{demo::{Demo, DemoJob}, replay::ReplayJob};
 //! let job = DemoJob { clip: Default::default(), replay: ReplayJob { out: "runs/demo".into(), ..Default::default() } };
-//! let demo = Demo::new(job)?;      // the scratch directory
+//! let mut demo = Demo::new(job)?;  // the scratch directory
 //! demo.render()?;                  // the clip and its ground truth
 //! let run = demo.replay(None)?;    // the replay, and its accuracy
 //! println!("{:.2} px", run.accuracy.smooth_rmse_px);
@@ -33,7 +33,8 @@ pub struct DemoJob {
 pub struct Demo {
     job: DemoJob,
     video: PathBuf,
-    truth: std::cell::RefCell<Vec<TruthRow>>,
+    /// The clip's ground truth, once rendered.
+    truth: Vec<TruthRow>,
     _scratch: Scratch,
 }
 
@@ -91,7 +92,7 @@ impl Demo {
         Ok(Demo {
             job,
             video,
-            truth: Default::default(),
+            truth: Vec::new(),
             _scratch: scratch,
         })
     }
@@ -102,13 +103,14 @@ impl Demo {
     }
 
     /// Renders the clip and its ground truth CSV into the scratch directory.
-    pub fn render(&self) -> Result<(), DemoError> {
-        *self.truth.borrow_mut() = synth::write_demo(&self.job.clip, &self.video)?;
+    pub fn render(&mut self) -> Result<(), DemoError> {
+        self.truth = synth::write_demo(&self.job.clip, &self.video)?;
         Ok(())
     }
 
-    /// Replays the rendered clip into the output (the clip and its truth
-    /// move in with the results); `progress` is told how it gets on.
+    /// Replays the clip [`render`](Self::render) made into the output (the
+    /// clip and its truth move in with the results); `progress` is told how
+    /// it gets on.
     pub fn replay(self, progress: Option<ProgressFn>) -> Result<DemoRun, DemoError> {
         let truth_csv = synth::truth_csv_path(&self.video);
         let job = ReplayJob {
@@ -125,7 +127,7 @@ impl Demo {
             f64::from(self.job.clip.width),
             f64::from(self.job.clip.height),
         );
-        let accuracy = accuracy(&summary.plan, &self.truth.borrow(), w, h);
+        let accuracy = accuracy(&summary.plan, &self.truth, w, h);
         Ok(DemoRun { summary, accuracy })
     }
 }
@@ -180,7 +182,7 @@ mod tests {
                 ..ReplayJob::default()
             },
         };
-        let demo = Demo::new(job).unwrap();
+        let mut demo = Demo::new(job).unwrap();
         assert_eq!(demo.frames(), 30);
         demo.render().unwrap();
         let run = demo.replay(None).unwrap();

@@ -45,7 +45,7 @@ pub fn detector_sets(spec: &str, sets: &[String], d: &DetectorArgs) -> Result<Ve
 /// live view and the detector.
 #[derive(Args)]
 pub struct LiveArgs {
-    /// Run every node as a thread or as a supervised child process (default: the pipeline file's mode)
+    /// Run every node as a thread or as a supervised child process (default: the pipeline's own mode)
     #[arg(long, value_enum)]
     pub mode: Option<Mode>,
     /// Arm file for the whole pipeline: workspace map, IK and serial (default: the built-in arm)

@@ -82,7 +82,8 @@ pub struct FixedLagSmoother {
     /// Recent frames: (frame, t, kept point).
     frames: VecDeque<(u64, f64, Option<[f64; 2]>)>,
     ws: SplineWorkspace,
-    /// Refitted to the window at every frame (unfitted before the first).
+    /// Refitted to the window's kept points whenever a point is due
+    /// (unfitted before the first).
     spline: PathSpline,
     t: Vec<f64>,
     x: Vec<f64>,

@@ -703,7 +703,8 @@ impl SmoothingSpline {
     }
 
     /// The spline at `t`; outside the knot range, the nearest end value
-    /// (the arm waits rather than extrapolating). NaN gives NaN.
+    /// (the arm waits rather than extrapolating). NaN gives NaN, and so
+    /// does a spline with no data yet.
     pub fn eval(&self, t: f64) -> f64 {
         if t.is_nan() {
             return f64::NAN;
@@ -748,8 +749,8 @@ impl PathSpline {
         Ok(out)
     }
 
-    /// A path with no data yet, for [`refit`](Self::refit) to fill: it
-    /// evaluates to NaN until then.
+    /// A path with no data yet, for [`refit`](Self::refit) to fill: until
+    /// then [`eval`](Self::eval) gives NaN (and the velocity zero).
     pub fn unfitted() -> Self {
         Self {
             x: SmoothingSpline::empty(),
