@@ -258,7 +258,7 @@ pub trait Stage {
 }
 
 /// What a sink leaves at the end of a run, for its caller (who knows the
-/// type: [`Outcome::downcast_ref`]) and for the node's report.
+/// type: `<dyn Outcome>::downcast_ref`) and for the node's report.
 pub trait Outcome: Any + Send + fmt::Debug {
     /// Adds what the report of a node should say of it (latency, trajectory).
     fn summarize(&self, summary: &mut NodeSummary);
