@@ -76,26 +76,32 @@ pub fn write_outputs(
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_else(|| "live source".into());
     use super::figures::{write, ArmPath, Detections, Joints, WorkspaceFig};
-    write(
-        &Detections {
-            plan,
-            width: video.width.max(1) as u32,
-            height: video.height.max(1) as u32,
-            background: extra.first_frame.as_ref(),
-            truth: &extra.truth,
-            title: name,
-        },
-        &staged.path(det),
-    )?;
-    write(
-        &WorkspaceFig {
-            plan,
-            workspace: &ws,
-        },
-        &staged.path(wsf),
-    )?;
-    write(&ArmPath { plan }, &staged.path(path))?;
-    write(&Joints { plan, arm }, &staged.path(joints))?;
+    let detections = Detections {
+        plan,
+        width: video.width.max(1) as u32,
+        height: video.height.max(1) as u32,
+        background: extra.first_frame.as_ref(),
+        truth: &extra.truth,
+        title: name,
+    };
+    let workspace = WorkspaceFig {
+        plan,
+        workspace: &ws,
+    };
+    // The four figures are independent: drawn and encoded side by side, they
+    // take the time of the slowest one instead of the sum.
+    std::thread::scope(|s| {
+        let jobs = [
+            s.spawn(|| write(&detections, &staged.path(det))),
+            s.spawn(|| write(&workspace, &staged.path(wsf))),
+            s.spawn(|| write(&ArmPath { plan }, &staged.path(path))),
+            s.spawn(|| write(&Joints { plan, arm }, &staged.path(joints))),
+        ];
+        // A drawing that panicked is a bug: its panic goes on as it would
+        // have on this thread.
+        jobs.into_iter()
+            .try_for_each(|j| j.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
+    })?;
     Ok(())
 }
 

@@ -124,7 +124,10 @@ pub fn write(fig: &impl Figure, png: &Path) -> Result<(), FigureError> {
     {
         use image::codecs::png::{CompressionType, FilterType, PngEncoder};
         use image::ImageEncoder;
-        PngEncoder::new_with_quality(&mut encoded, CompressionType::Best, FilterType::Adaptive)
+        // zlib's default level: within 1 % of `Best`'s size on the replay
+        // figures, at half its time (0.33 → 0.18 s for the four figures of a
+        // 378-frame replay).
+        PngEncoder::new_with_quality(&mut encoded, CompressionType::Default, FilterType::Adaptive)
             .write_image(&rgb, w, h, image::ColorType::Rgb8)
             .map_err(|e| draw_err(format!("PNG encoding: {e}")))?;
     }
