@@ -24,13 +24,14 @@ pub mod landmarks;
 pub mod motion;
 pub mod node;
 pub mod palm;
+pub mod shrink;
 pub mod skin;
 
 use std::path::PathBuf;
 
 use serde::Deserialize;
 
-use opencv::core::{Mat, Size};
+use opencv::core::Mat;
 use opencv::imgproc;
 use opencv::prelude::*;
 
@@ -344,17 +345,7 @@ impl HandDetector {
             ((fw as f64 * s).round() as i32).max(1),
             ((fh as f64 * s).round() as i32).max(1),
         );
-        cv(
-            imgproc::resize(
-                frame,
-                &mut self.small,
-                Size::new(w, h),
-                0.0,
-                0.0,
-                imgproc::INTER_AREA,
-            ),
-            "resize",
-        )?;
+        shrink::area_shrink(frame, &mut self.small, w, h)?;
         cv(
             imgproc::cvt_color(&self.small, &mut self.grey, imgproc::COLOR_BGR2GRAY, 0),
             "grey",
