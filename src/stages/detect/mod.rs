@@ -51,6 +51,8 @@ pub enum DetectError {
     Frame { frame: u64, reason: String },
     #[error(transparent)]
     Landmarks(#[from] landmarks::LandmarkError),
+    #[error("starting the model-free detector thread: {0}")]
+    Thread(String),
 }
 
 /// The static detector of stage 2.
@@ -195,18 +197,94 @@ fn skin_appearance(p: &palm::Palm, area: i32, area_ref: f64, faces: &[face::Face
     shape * (0.4 + 0.6 * size)
 }
 
-/// The stage-2 detector: static + derivative detectors and their fusion.
-pub struct HandDetector {
-    cfg: DetectConfig,
+/// The model-free half of stage 2: the working image, the derivative
+/// detector and the model-free static candidates (skin blobs or cascade
+/// hits), with their memories.
+struct ModelFree {
     skin: skin::SkinDetector,
     motion: motion::MotionDetector,
     cascade: Option<cascade::CascadeDetector>,
-    tracker: Option<landmarks::LandmarkTracker>,
     faces: face::FaceTracker,
-    fusion: Option<fusion::Fusion>,
     small: Mat,
     grey: Mat,
     statics: Vec<Candidate>,
+}
+
+/// Where a frame's working image is: its size and the scale back to the
+/// frame.
+#[derive(Clone, Copy)]
+struct Work {
+    w: i32,
+    h: i32,
+    sx: f64,
+    sy: f64,
+}
+
+impl ModelFree {
+    /// The working image of `frame` and the derivative detector's update.
+    fn prepare(&mut self, frame: &Mat, work: Work) -> Result<(), DetectError> {
+        shrink::area_shrink(frame, &mut self.small, work.w, work.h)?;
+        cv(
+            imgproc::cvt_color(&self.small, &mut self.grey, imgproc::COLOR_BGR2GRAY, 0),
+            "grey",
+        )?;
+        self.motion.update(&self.grey)?;
+        self.statics.clear();
+        Ok(())
+    }
+
+    /// The model-free static candidates of the current working image: the
+    /// cascade's hits, or skin blobs with faces masked out. `protect` is the
+    /// tracked hand's disc (working pixels), which the skin memory keeps.
+    fn candidates(
+        &mut self,
+        work: Work,
+        protect: Option<(f64, f64, f64)>,
+    ) -> Result<(), DetectError> {
+        let Work { w, h, sx, sy } = work;
+        let to_full = |x: f64, y: f64| (x * sx - 0.5, y * sy - 0.5);
+        let wu = w as usize;
+        if let Some(c) = self.cascade.as_mut() {
+            for hit in c.detect(&self.grey)? {
+                let (x, y) = to_full(hit.x, hit.y);
+                self.statics.push(Candidate {
+                    source: Source::Cascade,
+                    x,
+                    y,
+                    radius: hit.radius * sx,
+                    appearance: 1.0,
+                    motion: self.motion.motion_near(wu, hit.x, hit.y, 1.5 * hit.radius),
+                });
+            }
+        } else {
+            let area_ref = 0.01 * (w * h) as f64;
+            let faces = self.faces.update(&self.grey)?;
+            self.skin
+                .detect(&self.small, self.motion.history(), protect, faces)?;
+            let faces = self.skin.faces();
+            for blob in self.skin.blobs() {
+                let p = blob.palm;
+                let (x, y) = to_full(p.x, p.y);
+                self.statics.push(Candidate {
+                    source: Source::Skin,
+                    x,
+                    y,
+                    radius: p.radius * sx,
+                    appearance: skin_appearance(&p, blob.area, area_ref, faces),
+                    motion: self.motion.motion_near(wu, p.x, p.y, 1.2 * p.radius),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The stage-2 detector: static + derivative detectors and their fusion.
+pub struct HandDetector {
+    cfg: DetectConfig,
+    free: ModelFree,
+    tracker: Option<landmarks::LandmarkTracker>,
+    fusion: Option<fusion::Fusion>,
     /// Radius of the last fused detection (full-frame pixels).
     last_radius: f64,
     /// Frames since the model-free detectors last ran.
@@ -236,15 +314,17 @@ impl HandDetector {
         };
         Ok(Self {
             cfg,
-            faces,
-            skin: skin::SkinDetector::new()?,
-            motion: motion::MotionDetector::new()?,
-            cascade,
+            free: ModelFree {
+                skin: skin::SkinDetector::new()?,
+                motion: motion::MotionDetector::new()?,
+                cascade,
+                faces,
+                small: Mat::default(),
+                grey: Mat::default(),
+                statics: Vec::new(),
+            },
             tracker,
             fusion: None,
-            small: Mat::default(),
-            grey: Mat::default(),
-            statics: Vec::new(),
             last_radius: 0.0,
             since_model_free: 0,
         })
@@ -252,79 +332,45 @@ impl HandDetector {
 
     /// The working image of the last frame (for overlays).
     pub fn working_image(&self) -> &Mat {
-        &self.small
+        &self.free.small
     }
 
     /// The cleaned skin mask of the last frame (working size; 255 = skin).
     pub fn skin_mask(&self) -> &Mat {
-        self.skin.cleaned_mask()
+        self.free.skin.cleaned_mask()
     }
 
     /// The motion history of the last frame (working size; 255 = just moved).
     pub fn motion_history(&self) -> &[u8] {
-        self.motion.history()
+        self.free.motion.history()
     }
 
     /// The skin blobs of the last frame (working pixels), for diagnosis.
     pub fn skin_blobs(&self) -> &[skin::SkinBlob] {
-        self.skin.blobs()
+        self.free.skin.blobs()
     }
 
     /// The faces masked in the last frame (working pixels).
     pub fn faces(&self) -> &[face::Face] {
-        self.skin.faces()
+        self.free.skin.faces()
     }
 
     /// The skin model as adapted so far.
     pub fn skin_model(&self) -> &skin::SkinModel {
-        &self.skin.model
+        &self.free.skin.model
     }
 
-    /// The model-free static candidates of the current working image: the
-    /// cascade's hits, or skin blobs with faces masked out.
-    fn model_free(&mut self, w: i32, h: i32, sx: f64, sy: f64) -> Result<(), DetectError> {
-        let to_full = |x: f64, y: f64| (x * sx - 0.5, y * sy - 0.5);
-        let wu = w as usize;
-        if let Some(c) = self.cascade.as_mut() {
-            for hit in c.detect(&self.grey)? {
-                let (x, y) = to_full(hit.x, hit.y);
-                self.statics.push(Candidate {
-                    source: Source::Cascade,
-                    x,
-                    y,
-                    radius: hit.radius * sx,
-                    appearance: 1.0,
-                    motion: self.motion.motion_near(wu, hit.x, hit.y, 1.5 * hit.radius),
-                });
-            }
-        } else {
-            let area_ref = 0.01 * (w * h) as f64;
-            let protect = self
-                .fusion
-                .as_ref()
-                .and_then(|f| f.tracked())
-                .map(|(_, x, y)| {
-                    let r = self.last_radius * skin::PROTECT_RADII / sx;
-                    ((x + 0.5) / sx, (y + 0.5) / sy, r)
-                });
-            let faces = self.faces.update(&self.grey)?;
-            self.skin
-                .detect(&self.small, self.motion.history(), protect, faces)?;
-            let faces = self.skin.faces();
-            for blob in self.skin.blobs() {
-                let p = blob.palm;
-                let (x, y) = to_full(p.x, p.y);
-                self.statics.push(Candidate {
-                    source: Source::Skin,
-                    x,
-                    y,
-                    radius: p.radius * sx,
-                    appearance: skin_appearance(&p, blob.area, area_ref, faces),
-                    motion: self.motion.motion_near(wu, p.x, p.y, 1.2 * p.radius),
-                });
-            }
-        }
-        Ok(())
+    /// The tracked hand's disc in working pixels, which the skin detector's
+    /// static memory must not erase.
+    fn protect(&self, work: Work) -> Option<(f64, f64, f64)> {
+        let Work { sx, sy, .. } = work;
+        self.fusion
+            .as_ref()
+            .and_then(|f| f.tracked())
+            .map(|(_, x, y)| {
+                let r = self.last_radius * skin::PROTECT_RADII / sx;
+                ((x + 0.5) / sx, (y + 0.5) / sy, r)
+            })
     }
 
     /// Detects the hand in one BGR frame.
@@ -333,55 +379,82 @@ impl HandDetector {
         if fw <= 0 || fh <= 0 || frame.typ() != opencv::core::CV_8UC3 {
             return Err(DetectError::BadFrame { index });
         }
-        // The landmark network starts on its own thread now and is waited
-        // for after the model-free detectors.
-        if let Some(t) = self.tracker.as_mut() {
-            t.start(frame)?;
-        }
-
         let s = self.cfg.work_size.max(32) as f64 / fw.max(fh) as f64;
         let s = s.min(1.0);
         let (w, h) = (
             ((fw as f64 * s).round() as i32).max(1),
             ((fh as f64 * s).round() as i32).max(1),
         );
-        shrink::area_shrink(frame, &mut self.small, w, h)?;
-        cv(
-            imgproc::cvt_color(&self.small, &mut self.grey, imgproc::COLOR_BGR2GRAY, 0),
-            "grey",
-        )?;
-        let (sx, sy) = (fw as f64 / w as f64, fh as f64 / h as f64);
+        let work = Work {
+            w,
+            h,
+            sx: fw as f64 / w as f64,
+            sy: fh as f64 / h as f64,
+        };
+        let Work { sx, sy, .. } = work;
         // Working coordinates count pixel edges from 0 (a pixel's centre is at
         // +0.5); results use OpenCV's convention (centre of pixel c is c).
         let to_full = |x: f64, y: f64| (x * sx - 0.5, y * sy - 0.5);
+        let protect = self.protect(work);
 
-        self.motion.update(&self.grey)?;
-        self.statics.clear();
-        // While the network runs on a crop, the model-free detectors would
-        // mostly be thrown away (its hand wins), and on two cores they slow
-        // it down. So they run beside it only every few frames, to keep the
-        // skin model learning from the network's palm and their memories
-        // current, and after it on a frame where it loses the hand.
-        let deferred = self.tracker.as_ref().is_some_and(|t| t.running())
-            && self.since_model_free + 1 < MODEL_FREE_EVERY;
-        let mut model_free = !deferred;
-        if model_free {
-            self.model_free(w, h, sx, sy)?;
-        }
-        // The network ran while the model-free detectors did.
+        // With the landmark network, the crop is cut (or the palm detector
+        // run) first; the network then runs on this thread while the
+        // model-free detectors run on a second one. Keeping the network on
+        // the thread that receives the frames leaves no hand-over between
+        // one inference and the next, which is what bounds a replay.
         let found = match self.tracker.as_mut() {
-            Some(t) => t.finish()?,
-            None => None,
+            Some(t) => {
+                t.start(frame)?;
+                // While the network runs on a crop, the model-free detectors
+                // would mostly be thrown away (its hand wins), and on two
+                // cores they slow it down. So they run beside it only every
+                // few frames, to keep the skin model learning from the
+                // network's palm and their memories current, and after it on
+                // a frame where it loses the hand.
+                let deferred = t.running() && self.since_model_free + 1 < MODEL_FREE_EVERY;
+                let free = &mut self.free;
+                let (found, side) = std::thread::scope(|scope| {
+                    let side = std::thread::Builder::new()
+                        .name("model-free".into())
+                        .spawn_scoped(scope, || {
+                            free.prepare(frame, work)?;
+                            if !deferred {
+                                free.candidates(work, protect)?;
+                            }
+                            Ok::<_, DetectError>(())
+                        });
+                    let found = t.finish();
+                    let side = match side {
+                        Ok(handle) => handle
+                            .join()
+                            .unwrap_or_else(|p| std::panic::resume_unwind(p)),
+                        Err(e) => Err(DetectError::Thread(e.to_string())),
+                    };
+                    (found, side)
+                });
+                side?;
+                let found = found?;
+                let model_free = if deferred && found.is_none() {
+                    self.free.candidates(work, protect)?;
+                    true
+                } else {
+                    !deferred
+                };
+                self.since_model_free = if model_free {
+                    0
+                } else {
+                    self.since_model_free + 1
+                };
+                found
+            }
+            None => {
+                self.free.prepare(frame, work)?;
+                self.free.candidates(work, protect)?;
+                self.since_model_free = 0;
+                None
+            }
         };
-        if deferred && found.is_none() {
-            self.model_free(w, h, sx, sy)?;
-            model_free = true;
-        }
-        self.since_model_free = if model_free {
-            0
-        } else {
-            self.since_model_free + 1
-        };
+        let model_free = self.since_model_free == 0;
         let lm_candidate = found.map(|hand| {
             let (x, y) = ((hand.palm[0] + 0.5) / sx, (hand.palm[1] + 0.5) / sy);
             Candidate {
@@ -391,6 +464,7 @@ impl HandDetector {
                 radius: hand.radius,
                 appearance: hand.presence as f64,
                 motion: self
+                    .free
                     .motion
                     .motion_near(w as usize, x, y, 1.2 * hand.radius / sx),
             }
@@ -401,8 +475,9 @@ impl HandDetector {
         // The derivative detector's own region is only a fallback for a track
         // the static detector lost; labelling it otherwise would be wasted.
         let moving =
-            if lm_candidate.is_none() && self.statics.is_empty() && fusion.tracked().is_some() {
-                self.motion.largest_blob()?
+            if lm_candidate.is_none() && self.free.statics.is_empty() && fusion.tracked().is_some()
+            {
+                self.free.motion.largest_blob()?
             } else {
                 None
             };
@@ -417,14 +492,11 @@ impl HandDetector {
                 motion: 1.0,
             }
         });
-        let fusion = self
-            .fusion
-            .get_or_insert_with(|| fusion::Fusion::new(fw as f64, fh as f64));
         // The network's hand is trusted on its own; the model-free
         // candidates only carry the track where it sees none.
         let hand = match &lm_candidate {
             Some(c) => Some(fusion.accept(index, c, c.appearance)),
-            None => fusion.fuse(index, &self.statics, motion_candidate),
+            None => fusion.fuse(index, &self.free.statics, motion_candidate),
         };
         if let Some(d) = hand {
             self.last_radius = d.radius;
@@ -436,11 +508,12 @@ impl HandDetector {
             };
             // The skin model samples the image its detector last saw.
             if teaches && model_free {
-                self.skin
+                self.free
+                    .skin
                     .adapt_at((d.x + 0.5) / sx, (d.y + 0.5) / sy, d.radius / sx)?;
             }
         }
-        let mut candidates = self.statics.clone();
+        let mut candidates = self.free.statics.clone();
         candidates.extend(motion_candidate);
         candidates.extend(lm_candidate);
         Ok(FrameDetections {

@@ -115,11 +115,12 @@ pub struct Hand {
 pub struct LandmarkTracker {
     cfg: LandmarkConfig,
     palm_net: Net,
-    /// The landmark network, on its own thread (see [`LandmarkTracker::start`]).
-    worker: Worker,
-    /// The buffers of the landmark job while no job is running.
-    idle: Option<Job>,
-    /// The job running: its crop and whether the palm detector made it.
+    landmark_net: Net,
+    /// The landmark network's outputs, in its order (landmarks, presence,
+    /// handedness, world landmarks).
+    outs: [Vec<f32>; 4],
+    /// The crop cut by [`LandmarkTracker::start`] and not yet run: where it
+    /// is and whether the palm detector made it.
     pending: Option<(RotRect, bool)>,
     anchors: Vec<palm::Anchor>,
     /// Where the next frame's landmark crop goes, if a hand is tracked.
@@ -128,72 +129,6 @@ pub struct LandmarkTracker {
     boxes: Vec<f32>,
     logits: Vec<f32>,
     palms: Vec<palm::PalmBox>,
-}
-
-/// A landmark inference's buffers: the input crop and the network's
-/// outputs, in its order (landmarks, presence, handedness, world landmarks).
-struct Job {
-    input: Vec<f32>,
-    outs: [Vec<f32>; 4],
-    result: Result<(), ModelError>,
-}
-
-/// The landmark network on a thread of its own, so that its inference (the
-/// detect stage's longest step) runs while the caller does the model-free
-/// detectors on the other core. Buffers travel back and forth: nothing is
-/// allocated per frame.
-struct Worker {
-    jobs: Option<crossbeam_channel::Sender<Job>>,
-    done: crossbeam_channel::Receiver<Job>,
-    thread: Option<std::thread::JoinHandle<()>>,
-}
-
-impl Worker {
-    fn start(mut net: Net) -> Result<Self, LandmarkError> {
-        let (jobs, rx) = crossbeam_channel::bounded::<Job>(1);
-        let (tx, done) = crossbeam_channel::bounded::<Job>(1);
-        let thread = std::thread::Builder::new()
-            .name("landmarks".into())
-            .spawn(move || {
-                for mut job in rx {
-                    std::mem::swap(&mut net.input, &mut job.input);
-                    let [a, b, c, d] = &mut job.outs;
-                    job.result = net.run(&mut [a, b, c, d]);
-                    std::mem::swap(&mut net.input, &mut job.input);
-                    if tx.send(job).is_err() {
-                        break;
-                    }
-                }
-            })
-            .map_err(|e| ModelError::Ort(format!("starting the landmark thread: {e}")))?;
-        Ok(Self {
-            jobs: Some(jobs),
-            done,
-            thread: Some(thread),
-        })
-    }
-
-    fn send(&self, job: Job) -> Result<(), LandmarkError> {
-        self.jobs
-            .as_ref()
-            .and_then(|j| j.send(job).ok())
-            .ok_or_else(|| ModelError::Ort("the landmark thread has stopped".into()).into())
-    }
-
-    fn recv(&self) -> Result<Job, LandmarkError> {
-        self.done
-            .recv()
-            .map_err(|_| ModelError::Ort("the landmark thread has stopped".into()).into())
-    }
-}
-
-impl Drop for Worker {
-    fn drop(&mut self) {
-        self.jobs = None;
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-    }
 }
 
 impl LandmarkTracker {
@@ -208,16 +143,11 @@ impl LandmarkTracker {
         let landmark_path = install.verified(cfg.variant.landmark_file())?;
         let palm_net = Net::load(&env, &palm_path, palm::INPUT, cfg.threads)?;
         let landmark_net = Net::load(&env, &landmark_path, LANDMARK_INPUT, cfg.threads)?;
-        let idle = Some(Job {
-            input: vec![0.0; landmark_net.input.len()],
-            outs: Default::default(),
-            result: Ok(()),
-        });
         Ok(Self {
             cfg: *cfg,
             palm_net,
-            worker: Worker::start(landmark_net)?,
-            idle,
+            landmark_net,
+            outs: Default::default(),
             pending: None,
             anchors: palm::anchors(),
             roi: None,
@@ -238,8 +168,8 @@ impl LandmarkTracker {
         self.roi.is_some()
     }
 
-    /// Whether a landmark inference is running (between [`start`](Self::start)
-    /// and [`finish`](Self::finish)).
+    /// Whether a crop waits for the landmark network (between
+    /// [`start`](Self::start) and [`finish`](Self::finish)).
     pub fn running(&self) -> bool {
         self.pending.is_some()
     }
@@ -257,13 +187,12 @@ impl LandmarkTracker {
     }
 
     /// Starts looking for the hand in `frame`: the crop is cut here (and,
-    /// when no hand is tracked, the palm detector runs here), the landmark
-    /// network then runs on its own thread until [`finish`](Self::finish).
-    /// The frame is not used after this returns.
+    /// when no hand is tracked, the palm detector runs here); the landmark
+    /// network runs on it in [`finish`](Self::finish), which the caller may
+    /// do while other work on the frame goes on beside it. The frame is not
+    /// used after this returns.
     pub fn start(&mut self, frame: &Mat) -> Result<(), LandmarkError> {
-        if self.pending.is_some() {
-            self.finish()?;
-        }
+        self.pending = None;
         let (w, h) = (frame.cols() as f64, frame.rows() as f64);
         let detected_palm = self.roi.is_none();
         let roi = match self.roi {
@@ -273,43 +202,40 @@ impl LandmarkTracker {
                 None => return Ok(()),
             },
         };
-        let Some(mut job) = self.idle.take() else {
-            return Err(ModelError::Ort("the landmark job was lost".into()).into());
-        };
-        if let Err(e) = Self::fill_input(
+        Self::fill_input(
             &mut self.crop,
-            &mut job.input,
+            &mut self.landmark_net.input,
             LANDMARK_INPUT,
             frame,
             &roi,
             opencv::core::BORDER_REPLICATE,
-        ) {
-            self.idle = Some(job);
-            return Err(e);
-        }
-        self.worker.send(job)?;
+        )?;
         self.pending = Some((roi, detected_palm));
         Ok(())
     }
 
-    /// The hand of the frame given to [`start`](Self::start), if one was found.
+    /// Runs the landmark network on the crop [`start`](Self::start) cut: the
+    /// hand of its frame, if one was found.
     pub fn finish(&mut self) -> Result<Option<Hand>, LandmarkError> {
         let Some((roi, detected_palm)) = self.pending.take() else {
             // No palm was found: the next frame runs the detector again.
             self.roi = None;
             return Ok(None);
         };
-        let mut job = self.worker.recv()?;
-        let result = std::mem::replace(&mut job.result, Ok(()));
-        let hand = result
+        let [a, b, c, d] = &mut self.outs;
+        let hand = self
+            .landmark_net
+            .run(&mut [a, b, c, d])
             .map_err(LandmarkError::from)
-            .and_then(|()| self.landmarks(&job.outs, &roi, detected_palm));
-        self.idle = Some(job);
-        let hand = hand?;
-        // The next crop comes from this frame's landmarks; a lost hand sends
-        // the next frame back to the palm detector.
-        self.roi = hand.as_ref().and_then(next_roi);
-        Ok(hand)
+            .and_then(|()| self.landmarks(&self.outs, &roi, detected_palm));
+        // The next crop comes from this frame's landmarks; a lost hand (or a
+        // failed inference) sends the next frame back to the palm detector.
+        self.roi = hand
+            .as_ref()
+            .ok()
+            .and_then(|h| h.as_ref())
+            .and_then(next_roi);
+        hand
     }
 
     /// Writes the crop `roi` of `frame` into `input` (a `side`² RGB tensor
