@@ -8,11 +8,11 @@
 //!
 //! A figure is a [`Figure`]: its size, one `draw` generic over the plotters
 //! back end (so the PNG and the SVG are the same drawing) and the series it
-//! shows as CSV. [`write`] renders the PNG in memory, the SVG as a string,
+//! shows as CSV. [`write()`] renders the PNG in memory, the SVG as a string,
 //! writes all three and reads each back, so a full disk is an error here
 //! and never a truncated file. Colours come from [`crate::output::style`], shared
 //! with the overlay video. The figures of a replay are in [`replay`], the
-//! bench figure in [`bench`].
+//! bench figure in [`bench`](mod@bench).
 
 pub mod bench;
 pub mod replay;

@@ -8,8 +8,8 @@
 //! level of `g` the widest point (distance to the blob edge, `r`) gives a
 //! width profile. From the free end the profile rises over the fingers to the
 //! palm, then falls at the wrist. The palm centre is the widest point before
-//! the first clear narrowing (width below [`WRIST_RATIO`] of the widest so
-//! far) — or, without a visible wrist, within [`MAX_DEPTH_RADII`] palm radii
+//! the first clear narrowing (width below `WRIST_RATIO` of the widest so
+//! far) — or, without a visible wrist, within `MAX_DEPTH_RADII` palm radii
 //! of the free end. Its position is refined to sub-pixel by the width-weighted
 //! centroid of the disc of radius `r/2` around it.
 //!

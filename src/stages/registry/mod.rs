@@ -9,7 +9,7 @@
 //! Each kind has at most one output and any number of input ports, each
 //! carrying one message type; the validator connects a node's inputs to its
 //! ports by type, one connection per port (the `view` sink reads frames,
-//! detections, commands, … at once). The configurations ([`config`]) are
+//! detections, commands, … at once). The configurations (`config.rs`) are
 //! plain serde structs that reject unknown fields, so a typo in a pipeline
 //! file is an error naming the field instead of a silently ignored setting.
 //! Adding a stage: a folder under `stages/`, a variant here, its ports and

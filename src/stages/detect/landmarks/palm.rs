@@ -131,7 +131,7 @@ pub fn decode(
 
 /// The best palm after weighted suppression: the highest-scoring box, with
 /// its geometry replaced by the score-weighted mean of every box that
-/// overlaps it by more than [`NMS_IOU`]. `sorted` is best first.
+/// overlaps it by more than `NMS_IOU`. `sorted` is best first.
 pub fn best(sorted: &[PalmBox]) -> Option<PalmBox> {
     let top = *sorted.first()?;
     let mut sum = 0.0;
