@@ -220,6 +220,20 @@ struct Work {
     sy: f64,
 }
 
+impl Work {
+    /// A working-image point in frame pixels. Working coordinates count
+    /// pixel edges from 0 (a pixel's centre is at +0.5); results use
+    /// OpenCV's convention (the centre of pixel c is c).
+    fn to_full(self, x: f64, y: f64) -> (f64, f64) {
+        (x * self.sx - 0.5, y * self.sy - 0.5)
+    }
+
+    /// A frame point in working-image pixels (the inverse of `to_full`).
+    fn to_work(self, x: f64, y: f64) -> (f64, f64) {
+        ((x + 0.5) / self.sx, (y + 0.5) / self.sy)
+    }
+}
+
 impl ModelFree {
     /// The working image of `frame` and the derivative detector's update.
     fn prepare(&mut self, frame: &Mat, work: Work) -> Result<(), DetectError> {
@@ -241,12 +255,11 @@ impl ModelFree {
         work: Work,
         protect: Option<(f64, f64, f64)>,
     ) -> Result<(), DetectError> {
-        let Work { w, h, sx, sy } = work;
-        let to_full = |x: f64, y: f64| (x * sx - 0.5, y * sy - 0.5);
+        let Work { w, h, sx, .. } = work;
         let wu = w as usize;
         if let Some(c) = self.cascade.as_mut() {
             for hit in c.detect(&self.grey)? {
-                let (x, y) = to_full(hit.x, hit.y);
+                let (x, y) = work.to_full(hit.x, hit.y);
                 self.statics.push(Candidate {
                     source: Source::Cascade,
                     x,
@@ -264,7 +277,7 @@ impl ModelFree {
             let faces = self.skin.faces();
             for blob in self.skin.blobs() {
                 let p = blob.palm;
-                let (x, y) = to_full(p.x, p.y);
+                let (x, y) = work.to_full(p.x, p.y);
                 self.statics.push(Candidate {
                     source: Source::Skin,
                     x,
@@ -363,13 +376,12 @@ impl HandDetector {
     /// The tracked hand's disc in working pixels, which the skin detector's
     /// static memory must not erase.
     fn protect(&self, work: Work) -> Option<(f64, f64, f64)> {
-        let Work { sx, sy, .. } = work;
         self.fusion
             .as_ref()
             .and_then(|f| f.tracked())
             .map(|(_, x, y)| {
-                let r = self.last_radius * skin::PROTECT_RADII / sx;
-                ((x + 0.5) / sx, (y + 0.5) / sy, r)
+                let (x, y) = work.to_work(x, y);
+                (x, y, self.last_radius * skin::PROTECT_RADII / work.sx)
             })
     }
 
@@ -391,10 +403,7 @@ impl HandDetector {
             sx: fw as f64 / w as f64,
             sy: fh as f64 / h as f64,
         };
-        let Work { sx, sy, .. } = work;
-        // Working coordinates count pixel edges from 0 (a pixel's centre is at
-        // +0.5); results use OpenCV's convention (centre of pixel c is c).
-        let to_full = |x: f64, y: f64| (x * sx - 0.5, y * sy - 0.5);
+        let sx = work.sx;
         let protect = self.protect(work);
 
         // With the landmark network, the crop is cut (or the palm detector
@@ -456,7 +465,7 @@ impl HandDetector {
         };
         let model_free = self.since_model_free == 0;
         let lm_candidate = found.map(|hand| {
-            let (x, y) = ((hand.palm[0] + 0.5) / sx, (hand.palm[1] + 0.5) / sy);
+            let (x, y) = work.to_work(hand.palm[0], hand.palm[1]);
             Candidate {
                 source: Source::Landmarks,
                 x: hand.palm[0],
@@ -482,7 +491,7 @@ impl HandDetector {
                 None
             };
         let motion_candidate = moving.map(|m| {
-            let (x, y) = to_full(m.x, m.y);
+            let (x, y) = work.to_full(m.x, m.y);
             Candidate {
                 source: Source::Motion,
                 x,
@@ -508,9 +517,8 @@ impl HandDetector {
             };
             // The skin model samples the image its detector last saw.
             if teaches && model_free {
-                self.free
-                    .skin
-                    .adapt_at((d.x + 0.5) / sx, (d.y + 0.5) / sy, d.radius / sx)?;
+                let (x, y) = work.to_work(d.x, d.y);
+                self.free.skin.adapt_at(x, y, d.radius / sx)?;
             }
         }
         let mut candidates = self.free.statics.clone();
