@@ -420,7 +420,7 @@ impl HandDetector {
                 // few frames, to keep the skin model learning from the
                 // network's palm and their memories current, and after it on
                 // a frame where it loses the hand.
-                let deferred = t.running() && self.since_model_free + 1 < MODEL_FREE_EVERY;
+                let deferred = t.has_crop() && self.since_model_free + 1 < MODEL_FREE_EVERY;
                 let free = &mut self.free;
                 let (found, side) = std::thread::scope(|scope| {
                     let side = std::thread::Builder::new()

@@ -170,7 +170,7 @@ impl LandmarkTracker {
 
     /// Whether a crop waits for the landmark network (between
     /// [`start`](Self::start) and [`finish`](Self::finish)).
-    pub fn running(&self) -> bool {
+    pub fn has_crop(&self) -> bool {
         self.pending.is_some()
     }
 
