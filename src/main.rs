@@ -369,6 +369,7 @@ fn replay_job(
         render: a.render,
         detector: Some(a.detector.resolve(a.cascade.is_some())?),
         model: a.detector.model,
+        backend: a.detector.backend,
         detector_threads: a.detector.detector_threads,
         force,
         ..ReplayJob::default()

@@ -380,6 +380,61 @@ fn damaged_models_are_named_with_the_fix() {
 }
 
 #[test]
+fn openvino_damaged_or_absent_is_named_and_the_cpu_backend_still_runs() {
+    let s = Scratch::new("badopenvino");
+    let Some(models) = model_copy(&s.0) else {
+        println!("skipped: the landmark models are not installed");
+        return;
+    };
+    use mimic::stages::detect::landmarks::models::OPENVINO_LIBRARIES;
+    // A damaged plugin stops a run that would load it, naming it ...
+    let plugin = "libopenvino_intel_cpu_plugin.so";
+    assert!(OPENVINO_LIBRARIES.contains(&plugin));
+    let real = std::fs::read(models.join(plugin)).unwrap();
+    std::fs::remove_file(models.join(plugin)).unwrap();
+    std::fs::write(models.join(plugin), &real[..4096]).unwrap();
+    let o = replay_with_models(&s, &models);
+    assert_clear_failure(&o, "truncated or replaced");
+    assert!(stderr(&o).contains(plugin), "{}", stderr(&o));
+    assert_no_output(&s.0);
+    // ... but not one that runs the networks on onnxruntime's own kernels.
+    let mut cpu = vec![
+        "replay",
+        "clip.mp4",
+        "--out",
+        "out",
+        "--detector",
+        "landmarks",
+    ];
+    cpu.extend(["--backend", "cpu"]);
+    let env = [("MIMIC_MODELS_DIR", models.as_os_str())];
+    let o = common::mimic_env(&s.0, &cpu, &env);
+    assert!(o.status.success(), "{}", stderr(&o));
+    std::fs::remove_dir_all(s.path("out")).unwrap();
+
+    // An install from before OpenVINO (its manifest lists none of it): the
+    // default falls back to the cpu backend; asking for OpenVINO says how
+    // to get it.
+    let manifest = std::fs::read_to_string(models.join("manifest.toml")).unwrap();
+    let mut t: toml::Table = manifest.parse().unwrap();
+    t["file"]
+        .as_array_mut()
+        .unwrap()
+        .retain(|f| !OPENVINO_LIBRARIES.contains(&f["name"].as_str().unwrap_or("")));
+    std::fs::remove_file(models.join("manifest.toml")).unwrap();
+    std::fs::write(models.join("manifest.toml"), toml::to_string(&t).unwrap()).unwrap();
+    let o = replay_with_models(&s, &models);
+    assert!(o.status.success(), "{}", stderr(&o));
+    std::fs::remove_dir_all(s.path("out")).unwrap();
+    let mut asked = cpu.clone();
+    asked[7] = "openvino";
+    let o = common::mimic_env(&s.0, &asked, &env);
+    assert_clear_failure(&o, "OpenVINO is not installed");
+    assert!(stderr(&o).contains("--backend cpu"), "{}", stderr(&o));
+    assert_no_output(&s.0);
+}
+
+#[test]
 fn a_library_that_is_not_onnxruntime_is_refused_by_name() {
     let s = Scratch::new("badlib");
     let Some(models) = model_copy(&s.0) else {

@@ -26,6 +26,7 @@ fn exclusive() -> std::sync::MutexGuard<'static, ()> {
 fn detector() -> Detector {
     match mimic::stages::detect::landmarks::models::check(
         mimic::stages::detect::landmarks::Variant::Full,
+        None,
     ) {
         Ok(_) => Detector::Landmarks,
         Err(e) => {

@@ -28,6 +28,7 @@ pub struct ReplayJob {
     /// The static detector; `None`: the default (landmarks when installed).
     pub detector: Option<crate::stages::detect::Detector>,
     pub model: Option<crate::stages::detect::landmarks::Variant>,
+    pub backend: Option<crate::stages::detect::landmarks::Backend>,
     pub detector_threads: Option<usize>,
     /// Replace `out` even if mimic did not write it.
     pub force: bool,
@@ -77,6 +78,7 @@ impl ReplayJob {
             d.cascade.clone_from(&self.cascade);
             d.detector = self.detector.or(d.detector);
             d.model = self.model.unwrap_or(d.model);
+            d.backend = self.backend.or(d.backend);
             d.threads = self.detector_threads.unwrap_or(d.threads);
         })?;
         registry::configure(&mut p, "sink", |b: &mut BatchPlanConfig| {

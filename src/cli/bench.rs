@@ -370,6 +370,7 @@ pub fn cmd_bench(mut a: BenchArgs) -> Result<()> {
         let args = DetectorArgs {
             detector: Some(d),
             model: a.model,
+            backend: None,
             detector_threads: None,
         };
         detector_sets.push((d, args.sets(&p)?));

@@ -1,4 +1,4 @@
-//! `--detector`, `--model`, `--detector-threads`: the choice of static
+//! `--detector`, `--model`, `--backend`, `--detector-threads`: the choice of static
 //! detector, shared by `replay`, `demo`, `mirror`, `run` and `bench`, and
 //! `mimic models`, which shows what is installed.
 
@@ -7,7 +7,8 @@ use clap::Args;
 
 use mimic::engine::Pipeline;
 use mimic::stages::detect::landmarks::models::{self, Install};
-use mimic::stages::detect::landmarks::Variant;
+use mimic::stages::detect::landmarks::net::precision;
+use mimic::stages::detect::landmarks::{Backend, Variant};
 use mimic::stages::detect::Detector;
 use mimic::stages::StageConfig;
 
@@ -19,7 +20,10 @@ pub struct DetectorArgs {
     /// Size of the landmark networks [default: full]
     #[arg(long, value_enum)]
     pub model: Option<Variant>,
-    /// onnxruntime threads per landmark network [default: 1]
+    /// What runs the landmark networks [default: openvino when installed, else cpu]
+    #[arg(long, value_enum)]
+    pub backend: Option<Backend>,
+    /// Threads per landmark network [default: 1]
     #[arg(long)]
     pub detector_threads: Option<usize>,
 }
@@ -42,7 +46,7 @@ impl DetectorArgs {
         };
         match d {
             Detector::Landmarks => {
-                models::check(self.model.unwrap_or_default())?;
+                models::check(self.model.unwrap_or_default(), self.backend)?;
             }
             Detector::Cascade if !has_cascade => {
                 bail!("--detector cascade needs a cascade file: --cascade FILE.xml")
@@ -77,6 +81,9 @@ impl DetectorArgs {
             if let Some(m) = self.model {
                 out.push(format!("{}.model={:?}", n.id, m.name()));
             }
+            if let Some(b) = self.backend {
+                out.push(format!("{}.backend={:?}", n.id, b.name()));
+            }
             if let Some(t) = self.detector_threads {
                 out.push(format!("{}.threads={t}", n.id));
             }
@@ -104,21 +111,29 @@ pub fn cmd_models() -> Result<()> {
             }
         };
         println!(
-            "{:<28} {:>9} bytes  sha256 {}  {status}",
+            "{:<36} {:>9} bytes  sha256 {}  {status}",
             f.name, f.bytes, f.sha256
         );
         let from = f.provenance();
         if !from.is_empty() {
-            println!("{:<28} {from}", "");
+            println!("{:<36} {from}", "");
         }
     }
+    let default = install.default_backend();
     for v in [Variant::Full, Variant::Lite] {
-        let ready = models::check(v).is_ok();
-        println!(
-            "landmarks ({})   {}",
-            v.name(),
-            if ready { "ready" } else { "not usable" }
-        );
+        let ready: Vec<String> = [Backend::Openvino, Backend::Cpu]
+            .into_iter()
+            .filter(|&b| install.check(v, Some(b)).is_ok())
+            .map(|b| {
+                let mark = if b == default { ", the default" } else { "" };
+                format!("{} ({}{mark})", b.name(), precision(b))
+            })
+            .collect();
+        if ready.is_empty() {
+            println!("landmarks ({})   not usable", v.name());
+        } else {
+            println!("landmarks ({})   ready on {}", v.name(), ready.join(", "));
+        }
     }
     if let Some(first) = bad.first() {
         bail!("{first}");

@@ -235,7 +235,7 @@ pub fn write_video(
 /// where `setup.sh` installs them, their absence is a failure.
 pub fn models_installed(what: &str) -> bool {
     let v = mimic::stages::detect::landmarks::Variant::Full;
-    match mimic::stages::detect::landmarks::models::check(v) {
+    match mimic::stages::detect::landmarks::models::check(v, None) {
         Ok(_) => true,
         Err(e) => {
             if std::env::var("CI").is_ok_and(|v| v == "true") {

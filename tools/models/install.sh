@@ -1,12 +1,14 @@
 #!/usr/bin/env bash
-# Set-up step (called by setup.sh): installs mimic's learned hand models and the
-# onnxruntime library into
+# Set-up step (called by setup.sh): installs mimic's learned hand models, the
+# onnxruntime library and OpenVINO's CPU plugin into
 #     ${MIMIC_MODELS_DIR:-${XDG_DATA_HOME:-$HOME/.local/share}/mimic/models}
 # mimic never downloads anything at run time; this is the only place it happens.
 #
 # Where things come from: two PyPI wheels fetched by exact name and version,
-# mediapipe 0.10.14 (the four TFLite hand networks, Apache-2.0) and onnxruntime
-# 1.32.0 (libonnxruntime.so, MIT). Every wheel, every file taken out of one and
+# mediapipe 0.10.14 (the four TFLite hand networks, Apache-2.0) and
+# onnxruntime-openvino 1.24.1 (libonnxruntime.so with its OpenVINO execution
+# provider, MIT, and the OpenVINO 2025.4.1 runtime it loads, Apache-2.0; only
+# the CPU plugin is installed). Every wheel, every file taken out of one and
 # every converted model is checked against a sha256 pinned below; the networks
 # are converted to ONNX by tflite2onnx.py (beside this script) in a private venv
 # in ${XDG_CACHE_HOME:-$HOME/.cache}/mimic, never the system Python.
@@ -40,10 +42,10 @@ MP_SPEC=mediapipe==0.10.14
 MP_PLATFORM=manylinux_2_17_x86_64
 MP_WHEEL=mediapipe-0.10.14-cp311-cp311-manylinux_2_17_x86_64.manylinux2014_x86_64.whl
 MP_WHEEL_SHA=a807328339e7356fda0bb14df12fedbf1d33bdf81649c5f8666b0026b1cc30b4
-ORT_SPEC=onnxruntime==1.32.0
+ORT_SPEC=onnxruntime-openvino==1.24.1
 ORT_PLATFORM=manylinux_2_28_x86_64
-ORT_WHEEL=onnxruntime-1.32.0-cp311-cp311-manylinux_2_28_x86_64.whl
-ORT_WHEEL_SHA=5a34fc4dfeb5a7b4a74c95dcba1e773d722abda720b474edf1b0c419dc6d163d
+ORT_WHEEL=onnxruntime_openvino-1.24.1-cp311-cp311-manylinux_2_28_x86_64.whl
+ORT_WHEEL_SHA=3007c803634cc69c6d52af1dea7ce729d9bb62b9a11070fd2f959119199007a8
 
 # The converter's own packages, all pinned by hash (Python 3.11, x86_64; both of
 # protobuf's wheels are listed because pip picks either, depending on the platform tags).
@@ -62,11 +64,17 @@ declare -A MEMBER=(
   [palm_detection_lite.tflite]="MP mediapipe/modules/palm_detection/palm_detection_lite.tflite e9a4aaddf90dda56a87235303cf00e4c2d3fb28725f68fd88772997dac905c18"
   [hand_landmark_full.tflite]="MP mediapipe/modules/hand_landmark/hand_landmark_full.tflite 11c272b891e1a99ab034208e23937a8008388cf11ed2a9d776ed3d01d0ba00e3"
   [hand_landmark_lite.tflite]="MP mediapipe/modules/hand_landmark/hand_landmark_lite.tflite 048edd3645c9bf7397d19a9f6e3a42957d6e414c9bea6598030a2e9b624156e6"
-  [libonnxruntime.so.1.32.0]="ORT onnxruntime/capi/libonnxruntime.so.1.32.0 6c1585d1bbf45b0712ea4a21b705c5fcb4ba04ff2e30f1fbf81a49faf658638f"
+  [libonnxruntime.so.1.24.1]="ORT onnxruntime/capi/libonnxruntime.so.1.24.1 2d963a419b96018b79dfe63bb50120ddcb724149912a8a6d8ac747a557c089f4"
+  [libonnxruntime_providers_shared.so]="ORT onnxruntime/capi/libonnxruntime_providers_shared.so 5e02c1ff90e7d71365264dbb6767c00f04a8b57a96cddbc0085c61fa1393250d"
+  [libonnxruntime_providers_openvino.so]="ORT onnxruntime/capi/libonnxruntime_providers_openvino.so bf0159d2681d76e7de03fbd302a9204e5490f30816bd41826d57acf7a8dff363"
+  [libopenvino.so.2541]="ORT onnxruntime/capi/libopenvino.so.2541 ac9634b715a242a61644c77bc38f17508fe73f517e418027e2410f4bee004943"
+  [libopenvino_onnx_frontend.so.2541]="ORT onnxruntime/capi/libopenvino_onnx_frontend.so.2541 f426710881d8c1a01d5ed6d7eaa076d923b19983d3ab3a18bb19d25dba7d8923"
+  [libopenvino_intel_cpu_plugin.so]="ORT onnxruntime/capi/libopenvino_intel_cpu_plugin.so 034df890550ae9199fe5f8608c0df8fd0fe355f303bad56bea10bae14c14c3cb"
+  [libtbb.so.12]="ORT onnxruntime/capi/libtbb.so.12 6781dc6aa8b2ca237d0164258e70266a44667756c02a9a039782ec1d1a67b653"
   [LICENSE-mediapipe.txt]="MP mediapipe-0.10.14.dist-info/LICENSE 8707eef0533987efc5b155d64761eeb6e20793f50b9bd1a68dad1cf4719d0ed8"
   # onnxruntime's dist-info has no licence file; the wheel carries it in the package.
   [LICENSE-onnxruntime.txt]="ORT onnxruntime/LICENSE 2f07c72751aed99790b8a4869cf2311df85a860b22ded05fa22803587a48922c"
-  [ThirdPartyNotices-onnxruntime.txt]="ORT onnxruntime/ThirdPartyNotices.txt d8696258afcf9df7827a5e01d6b6d55ee9b461b4e82020f5f48242deb9cc2270"
+  [ThirdPartyNotices-onnxruntime.txt]="ORT onnxruntime/ThirdPartyNotices.txt 0e07b95f3a8d6230037707c5c4a2b554d12c4cb67369669ac255635528ffcee2"
 )
 
 # Converted models: "source.tflite  output names (TFLite order)  sha256 of the ONNX".
@@ -80,7 +88,9 @@ declare -A ONNX=(
 
 # What ends up in $dest besides the manifest, in manifest order.
 INSTALLED=(palm_detection_full.onnx palm_detection_lite.onnx hand_landmark_full.onnx
-  hand_landmark_lite.onnx libonnxruntime.so.1.32.0 LICENSE-mediapipe.txt
+  hand_landmark_lite.onnx libonnxruntime.so.1.24.1 libonnxruntime_providers_shared.so
+  libonnxruntime_providers_openvino.so libopenvino.so.2541 libopenvino_onnx_frontend.so.2541
+  libopenvino_intel_cpu_plugin.so libtbb.so.12 LICENSE-mediapipe.txt
   LICENSE-onnxruntime.txt ThirdPartyNotices-onnxruntime.txt)
 
 pinned_sha() {  # the sha256 a file in $dest must have
@@ -146,6 +156,14 @@ if up_to_date; then
   exit 0
 fi
 # From here on the set is being rebuilt: a stale manifest must not vouch for it.
+# What an older install listed and this one does not (an older onnxruntime, say)
+# is removed once the new set is in place.
+stale=()
+if [ -f "$manifest" ]; then
+  while read -r name _rest; do
+    case " ${INSTALLED[*]} " in *" $name "*) ;; *) [[ $name == */* ]] || stale+=("$name") ;; esac
+  done < <(manifest_entries || true)
+fi
 rm -f "$manifest"
 log=$cache/install.log
 : >"$log"
@@ -281,5 +299,6 @@ for name in "${INSTALLED[@]}"; do
   mv -f "$stage/$name" "$dest/$name"
 done
 mv -f "$stage/manifest.toml" "$manifest"
+for name in "${stale[@]}"; do rm -f "${dest:?}/$name"; done
 
 say "installed ${#INSTALLED[@]} files in $dest ($((SECONDS - started)) s)"

@@ -38,6 +38,7 @@ impl DetectNode {
             detector: kind,
             landmarks: LandmarkConfig {
                 variant: cfg.model,
+                backend: cfg.backend,
                 threads: cfg.threads,
                 ..LandmarkConfig::default()
             },
@@ -151,7 +152,10 @@ pub struct DetectConfig {
     pub detector: Option<crate::stages::detect::Detector>,
     /// Size of the landmark networks: "full" or "lite".
     pub model: crate::stages::detect::landmarks::Variant,
-    /// onnxruntime threads per landmark network.
+    /// What runs the landmark networks: "openvino" or "cpu"; absent:
+    /// OpenVINO where installed.
+    pub backend: Option<crate::stages::detect::landmarks::Backend>,
+    /// Threads per landmark network.
     pub threads: usize,
     /// Extra time per frame, for tests of a slow stage (ms).
     pub extra_delay_ms: f64,
@@ -164,6 +168,7 @@ impl Default for DetectConfig {
             cascade: None,
             detector: None,
             model: crate::stages::detect::landmarks::Variant::Full,
+            backend: None,
             threads: 1,
             extra_delay_ms: 0.0,
         }

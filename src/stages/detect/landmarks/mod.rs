@@ -30,6 +30,7 @@ use opencv::imgproc;
 use opencv::prelude::*;
 
 pub use models::{Install, ModelError, Variant};
+pub use net::Backend;
 use net::Net;
 use rect::{rotation_up, RotRect};
 
@@ -55,7 +56,10 @@ const LANDMARK_CROP: (f64, f64) = (2.0, -0.1);
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LandmarkConfig {
     pub variant: Variant,
-    /// onnxruntime intra-op threads per network.
+    /// What runs the networks; `None`: OpenVINO where installed, else
+    /// onnxruntime's own kernels.
+    pub backend: Option<Backend>,
+    /// Threads per network.
     pub threads: usize,
     /// Palm detector score from which a palm is taken (MediaPipe's
     /// `min_detection_confidence`).
@@ -69,6 +73,7 @@ impl Default for LandmarkConfig {
     fn default() -> Self {
         Self {
             variant: Variant::Full,
+            backend: None,
             threads: 1,
             min_detection: 0.5,
             min_presence: 0.5,
@@ -138,11 +143,28 @@ impl LandmarkTracker {
     }
 
     pub fn from_install(install: &Install, cfg: &LandmarkConfig) -> Result<Self, LandmarkError> {
+        let backend = install.check(cfg.variant, cfg.backend)?;
         let env = models::environment(install)?;
         let palm_path = install.verified(cfg.variant.palm_file())?;
         let landmark_path = install.verified(cfg.variant.landmark_file())?;
-        let palm_net = Net::load(&env, &palm_path, palm::INPUT, cfg.threads)?;
-        let landmark_net = Net::load(&env, &landmark_path, LANDMARK_INPUT, cfg.threads)?;
+        let (t, b) = (cfg.threads, backend);
+        // Both at once: compiling for OpenVINO takes ~0.2 s per network.
+        let (palm_net, landmark_net) = std::thread::scope(|scope| {
+            let palm = scope.spawn(|| Net::load(&env, &palm_path, palm::INPUT, t, b));
+            let landmark = Net::load(&env, &landmark_path, LANDMARK_INPUT, t, b);
+            let palm = palm.join().unwrap_or_else(|_| {
+                Err(ModelError::Ort("the palm network's loader panicked".into()))
+            });
+            (palm, landmark)
+        });
+        let (palm_net, landmark_net) = (palm_net?, landmark_net?);
+        tracing::info!(
+            model = cfg.variant.name(),
+            backend = backend.name(),
+            precision = net::precision(backend),
+            threads = t,
+            "landmark networks loaded"
+        );
         Ok(Self {
             cfg: *cfg,
             palm_net,

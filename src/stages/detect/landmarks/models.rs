@@ -3,7 +3,8 @@
 //!
 //! `setup.sh` (through `tools/models/install.sh`) converts MediaPipe's
 //! palm-detection and hand-landmark networks to ONNX and installs them with
-//! onnxruntime's shared library into one directory, with a `manifest.toml`
+//! onnxruntime's shared library (the build with OpenVINO's execution
+//! provider, and OpenVINO's CPU plugin) into one directory, with a `manifest.toml`
 //! that lists every file's size and SHA-256. mimic never downloads anything:
 //! it looks in that directory, checks every file it will use against the
 //! manifest (a truncated copy or a half-finished install is caught here, not
@@ -14,13 +15,26 @@ use std::sync::OnceLock;
 
 use sha2::{Digest, Sha256};
 
+use super::net::Backend;
+
 /// The command that installs the models.
 pub const INSTALL_HINT: &str = "run ./setup.sh (or tools/models/install.sh) to install them";
 
 /// The onnxruntime library the models are installed with.
-pub const ORT_LIBRARY: &str = "libonnxruntime.so.1.32.0";
+pub const ORT_LIBRARY: &str = "libonnxruntime.so.1.24.1";
 /// Its version, as the library reports it.
-pub const ORT_VERSION: &str = "1.32.0";
+pub const ORT_VERSION: &str = "1.24.1";
+/// What [`Backend::Openvino`] loads besides [`ORT_LIBRARY`]: onnxruntime's
+/// OpenVINO execution provider, OpenVINO, its ONNX reader and CPU plugin, and
+/// the threading library they use. onnxruntime finds them beside itself.
+pub const OPENVINO_LIBRARIES: [&str; 6] = [
+    "libonnxruntime_providers_shared.so",
+    "libonnxruntime_providers_openvino.so",
+    "libopenvino.so.2541",
+    "libopenvino_onnx_frontend.so.2541",
+    "libopenvino_intel_cpu_plugin.so",
+    "libtbb.so.12",
+];
 
 /// Which size of MediaPipe's networks to run.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Deserialize, clap::ValueEnum)]
@@ -63,6 +77,8 @@ pub enum ModelError {
     NotInstalled { dir: PathBuf },
     #[error("{path}: unreadable manifest ({reason}): {INSTALL_HINT}")]
     Manifest { path: PathBuf, reason: String },
+    #[error("{path} does not list {name} (it was written by another version of the installer): {INSTALL_HINT}")]
+    NotListed { path: PathBuf, name: String },
     #[error("{path} is missing: {INSTALL_HINT}")]
     Missing { path: PathBuf },
     #[error("{path} is {actual} bytes, the manifest says {expected} (truncated or replaced): {INSTALL_HINT}")]
@@ -84,6 +100,8 @@ pub enum ModelError {
         path: PathBuf,
         source: std::io::Error,
     },
+    #[error("OpenVINO is not installed in {dir} (an install from before it was added): {INSTALL_HINT}, or run the networks with --backend cpu")]
+    NoOpenVino { dir: PathBuf },
     #[error("onnxruntime {path}: {reason}: {INSTALL_HINT}")]
     Runtime { path: PathBuf, reason: String },
     #[error("onnxruntime: {0}")]
@@ -195,49 +213,192 @@ impl Install {
     /// SHA-256).
     pub fn verified(&self, name: &str) -> Result<PathBuf, ModelError> {
         let path = self.dir.join(name);
-        let entry = self.entry(name).ok_or_else(|| ModelError::Manifest {
+        let entry = self.entry(name).ok_or_else(|| ModelError::NotListed {
             path: self.dir.join("manifest.toml"),
-            reason: format!("it does not list {name}"),
+            name: name.to_string(),
         })?;
         verify(&path, entry)?;
         Ok(path)
     }
 }
 
-/// Checks, before anything runs, that the networks of `variant` and the
-/// onnxruntime library are installed and intact.
-pub fn check(variant: Variant) -> Result<Install, ModelError> {
-    let install = Install::locate()?;
-    for name in [variant.palm_file(), variant.landmark_file(), ORT_LIBRARY] {
-        install.verified(name)?;
+impl Install {
+    /// The backend for a run that names none: OpenVINO where this
+    /// installation has it (an older one may not), else onnxruntime's own kernels.
+    pub fn default_backend(&self) -> Backend {
+        if OPENVINO_LIBRARIES.iter().all(|l| self.entry(l).is_some()) {
+            Backend::Openvino
+        } else {
+            Backend::Cpu
+        }
     }
+
+    /// The backend `asked` for, or the default, after checking every file
+    /// it and the networks of `variant` load.
+    pub fn check(&self, variant: Variant, asked: Option<Backend>) -> Result<Backend, ModelError> {
+        let backend = asked.unwrap_or_else(|| self.default_backend());
+        if backend == Backend::Openvino && self.default_backend() != Backend::Openvino {
+            return Err(ModelError::NoOpenVino {
+                dir: self.dir.clone(),
+            });
+        }
+        for name in [variant.palm_file(), variant.landmark_file(), ORT_LIBRARY] {
+            self.verified(name)?;
+        }
+        if backend == Backend::Openvino {
+            for name in OPENVINO_LIBRARIES {
+                self.verified(name)?;
+            }
+        }
+        Ok(backend)
+    }
+}
+
+/// Checks, before anything runs, that the networks of `variant` and what
+/// runs them on `backend` (`None`: the default) are installed and intact.
+pub fn check(variant: Variant, backend: Option<Backend>) -> Result<Install, ModelError> {
+    let install = Install::locate()?;
+    install.check(variant, backend)?;
     Ok(install)
 }
 
-/// What identifies one checked file: path, expected sha256, and the size and
-/// modification time it had when it was checked.
-type Checked = (PathBuf, String, u64, Option<std::time::SystemTime>);
+/// What identifies one checked file: its path, the sha256 it was checked
+/// against and its [`identity`] then.
+type Checked = (PathBuf, String, String);
 
 /// Files this process has already checked: a run checks its models before it
-/// starts and again where the detector is built; a file changed since
-/// (size or mtime) is checked again.
+/// starts and again where the detector is built.
 static VERIFIED: std::sync::Mutex<Vec<Checked>> = std::sync::Mutex::new(Vec::new());
 
-/// Checks one file against its manifest entry (once per process while the
-/// file is unchanged).
+/// A file's identity as the filesystem reports it: size, modification and
+/// status-change times (ns), inode and device. Any write to a file, or a
+/// rename over it, changes its status-change time, which no user tool sets
+/// back; so a file whose identity is what it was at a full check still holds
+/// the bytes that check hashed (git's index trusts the same fields).
+fn identity(meta: &std::fs::Metadata) -> String {
+    use std::os::unix::fs::MetadataExt;
+    format!(
+        "{}:{}.{:09}:{}.{:09}:{}:{}",
+        meta.len(),
+        meta.mtime(),
+        meta.mtime_nsec(),
+        meta.ctime(),
+        meta.ctime_nsec(),
+        meta.ino(),
+        meta.dev()
+    )
+}
+
+/// How long a file must have been left alone for a check of it to be kept.
+/// The filesystem's clock ticks coarsely (a few ms), so a file rewritten in
+/// the same tick as its check, to the same size, keeps its identity; one
+/// whose last change is this much older cannot be in that tick (git treats
+/// its "racily clean" index entries the same way).
+const SETTLED_S: f64 = 2.0;
+
+/// Whether the file was last changed more than `settle_s` seconds ago.
+fn settled(meta: &std::fs::Metadata, settle_s: f64) -> bool {
+    use std::os::unix::fs::MetadataExt;
+    let changed = meta.ctime() as f64 + meta.ctime_nsec() as f64 * 1e-9;
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs_f64())
+        .unwrap_or(0.0);
+    now - changed > settle_s
+}
+
+/// Where full checks are remembered across runs, so that a run does not hash
+/// ~170 MB of networks and libraries each time it starts:
+/// `$XDG_CACHE_HOME/mimic/verified` (else `~/.cache/mimic/verified`).
+fn ledger_path() -> Option<PathBuf> {
+    let cache = std::env::var_os("XDG_CACHE_HOME")
+        .filter(|d| !d.is_empty())
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache")))?;
+    Some(cache.join("mimic").join("verified"))
+}
+
+/// The most lines the ledger keeps (one per checked file).
+const LEDGER_LINES: usize = 64;
+
+/// The lines of the ledger `file`, `SHA256 IDENTITY PATH`.
+fn ledger(file: &Path) -> Vec<(String, String, PathBuf)> {
+    let Ok(text) = crate::files::read_text(file, 64 * 1024) else {
+        return Vec::new();
+    };
+    text.lines()
+        .filter_map(|l| {
+            let mut f = l.splitn(3, ' ');
+            Some((
+                f.next()?.to_string(),
+                f.next()?.to_string(),
+                PathBuf::from(f.next()?),
+            ))
+        })
+        .collect()
+}
+
+/// Adds one full check to the ledger `ledger_file` (best effort: a ledger
+/// that cannot be written only means the next run hashes again).
+fn remember(ledger_file: &Path, path: &Path, sha256: &str, id: &str) {
+    let Some(text_path) = path.to_str() else {
+        return;
+    };
+    let mut lines: Vec<String> = ledger(ledger_file)
+        .into_iter()
+        .filter(|(_, _, p)| p != path && p.exists())
+        .filter_map(|(s, i, p)| Some(format!("{s} {i} {}", p.to_str()?)))
+        .collect();
+    lines.push(format!("{sha256} {id} {text_path}"));
+    let skip = lines.len().saturating_sub(LEDGER_LINES);
+    let text: String = lines[skip..].iter().map(|l| format!("{l}\n")).collect();
+    let Some(dir) = ledger_file.parent() else {
+        return;
+    };
+    let tmp = dir.join(format!(".verified.{}", std::process::id()));
+    let written = std::fs::create_dir_all(dir)
+        .and_then(|()| std::fs::write(&tmp, text))
+        .and_then(|()| std::fs::rename(&tmp, ledger_file));
+    if written.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+}
+
+/// Checks one file against its manifest entry. A full check (size and
+/// SHA-256) of a [`settled`] file is done once and kept, in this process and
+/// in the ledger, for as long as the file's [`identity`] stays the same.
 pub fn verify(path: &Path, entry: &FileEntry) -> Result<(), ModelError> {
-    let meta = std::fs::metadata(path).ok();
-    let key = (
-        path.to_path_buf(),
-        entry.sha256.to_ascii_lowercase(),
-        meta.as_ref().map(|m| m.len()).unwrap_or(u64::MAX),
-        meta.and_then(|m| m.modified().ok()),
-    );
-    let known = |v: &Vec<Checked>| key.3.is_some() && v.contains(&key);
-    if VERIFIED.lock().map(|v| known(&v)).unwrap_or(false) {
+    verify_in(path, entry, ledger_path().as_deref(), SETTLED_S)
+}
+
+/// [`verify`] with the ledger `ledger_file` (`None`: none) and the time a
+/// file must have been left alone for its check to be kept.
+fn verify_in(
+    path: &Path,
+    entry: &FileEntry,
+    ledger_file: Option<&Path>,
+    settle_s: f64,
+) -> Result<(), ModelError> {
+    let sha = entry.sha256.to_ascii_lowercase();
+    let id = match std::fs::metadata(path) {
+        Ok(m) if settled(&m, settle_s) => identity(&m),
+        _ => return verify_now(path, entry),
+    };
+    let key = (path.to_path_buf(), sha, id);
+    if VERIFIED.lock().map(|v| v.contains(&key)).unwrap_or(false) {
         return Ok(());
     }
-    verify_now(path, entry)?;
+    let remembered = ledger_file.is_some_and(|l| {
+        ledger(l)
+            .into_iter()
+            .any(|(s, i, p)| s == key.1 && i == key.2 && p == key.0)
+    });
+    if !remembered {
+        verify_now(path, entry)?;
+        if let Some(l) = ledger_file {
+            remember(l, path, &key.1, &key.2);
+        }
+    }
     if let Ok(mut v) = VERIFIED.lock() {
         v.push(key);
     }
@@ -367,6 +528,100 @@ mod tests {
 
         let e = inst.verified("other.onnx").unwrap_err().to_string();
         assert!(e.contains("does not list other.onnx"), "{e}");
+    }
+
+    fn entry_for(path: &Path) -> FileEntry {
+        let content = std::fs::read(path).unwrap();
+        FileEntry {
+            name: path.file_name().unwrap().to_string_lossy().into(),
+            bytes: content.len() as u64,
+            sha256: Sha256::digest(&content)
+                .iter()
+                .map(|b| format!("{b:02x}"))
+                .collect(),
+            origin: "test".into(),
+            wheel: String::new(),
+            path_in_wheel: String::new(),
+        }
+    }
+
+    #[test]
+    fn a_settled_check_is_kept_until_the_file_changes() {
+        let d = tempfile::tempdir().unwrap();
+        let (file, ledger_file) = (d.path().join("lib.so"), d.path().join("cache/verified"));
+        std::fs::write(&file, b"library bytes").unwrap();
+        let entry = entry_for(&file);
+
+        // Changed just now: checked, but not kept (the clock's tick could hide a rewrite).
+        verify_in(&file, &entry, Some(&ledger_file), 60.0).unwrap();
+        assert!(ledger(&ledger_file).is_empty());
+
+        // Settled: kept, with the identity it had.
+        verify_in(&file, &entry, Some(&ledger_file), 0.0).unwrap();
+        let kept = ledger(&ledger_file);
+        assert_eq!(kept.len(), 1);
+        assert_eq!(kept[0].0, entry.sha256);
+        assert_eq!(kept[0].2, file);
+        let id = identity(&std::fs::metadata(&file).unwrap());
+        assert_eq!(kept[0].1, id);
+
+        // Rewritten to the same size: a new identity, so hashed again and refused.
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        std::fs::write(&file, b"LIBRARY bytes").unwrap();
+        assert_ne!(identity(&std::fs::metadata(&file).unwrap()), id);
+        let e = verify_in(&file, &entry, Some(&ledger_file), 0.0).unwrap_err();
+        assert!(matches!(e, ModelError::Checksum { .. }), "{e}");
+    }
+
+    #[test]
+    fn the_ledger_keeps_one_line_per_file_and_drops_files_that_are_gone() {
+        let d = tempfile::tempdir().unwrap();
+        let ledger_file = d.path().join("verified");
+        let files: Vec<PathBuf> = (0..3).map(|i| d.path().join(format!("f{i}"))).collect();
+        for f in &files {
+            std::fs::write(f, f.to_string_lossy().as_bytes()).unwrap();
+            let e = entry_for(f);
+            verify_in(f, &e, Some(&ledger_file), 0.0).unwrap();
+            verify_in(f, &e, Some(&ledger_file), 0.0).unwrap();
+        }
+        assert_eq!(ledger(&ledger_file).len(), 3);
+        std::fs::remove_file(&files[0]).unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        std::fs::write(&files[1], b"other").unwrap();
+        let e = entry_for(&files[1]);
+        verify_in(&files[1], &e, Some(&ledger_file), 0.0).unwrap();
+        let kept: Vec<PathBuf> = ledger(&ledger_file).into_iter().map(|l| l.2).collect();
+        assert_eq!(kept, vec![files[2].clone(), files[1].clone()]);
+    }
+
+    #[test]
+    fn openvino_is_the_default_only_where_it_is_installed() {
+        let d = tempfile::tempdir().unwrap();
+        let cpu_only = install_with(d.path(), b"model bytes");
+        assert_eq!(cpu_only.default_backend(), Backend::Cpu);
+        let e = cpu_only
+            .check(Variant::Full, Some(Backend::Openvino))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("OpenVINO is not installed") && e.contains("--backend cpu"),
+            "{e}"
+        );
+        let mut both = cpu_only.clone();
+        let networks = [Variant::Full.palm_file(), Variant::Full.landmark_file()];
+        for name in networks
+            .into_iter()
+            .chain([ORT_LIBRARY])
+            .chain(OPENVINO_LIBRARIES)
+        {
+            let mut f = both.files[0].clone();
+            f.name = name.into();
+            both.files.push(f);
+        }
+        assert_eq!(both.default_backend(), Backend::Openvino);
+        // Listed but absent: named, with the fix.
+        let e = both.check(Variant::Full, None).unwrap_err().to_string();
+        assert!(e.contains("is missing") && e.contains("setup.sh"), "{e}");
     }
 
     #[test]
