@@ -434,6 +434,68 @@ fn openvino_damaged_or_absent_is_named_and_the_cpu_backend_still_runs() {
     assert_no_output(&s.0);
 }
 
+/// Replaces `name` in the model copy `models` with `content` and rewrites the
+/// manifest to describe it, as a foreign or broken install would.
+fn replace_described(models: &Path, name: &str, content: &[u8]) {
+    std::fs::remove_file(models.join(name)).unwrap();
+    std::fs::write(models.join(name), content).unwrap();
+    let sha = mimic::stages::detect::landmarks::models::sha256_file(&models.join(name)).unwrap();
+    let manifest = std::fs::read_to_string(models.join("manifest.toml")).unwrap();
+    let mut t: toml::Table = manifest.parse().unwrap();
+    for f in t["file"].as_array_mut().unwrap() {
+        let f = f.as_table_mut().unwrap();
+        if f["name"].as_str() == Some(name) {
+            f.insert("bytes".into(), toml::Value::Integer(content.len() as i64));
+            f.insert("sha256".into(), toml::Value::String(sha.clone()));
+        }
+    }
+    std::fs::remove_file(models.join("manifest.toml")).unwrap();
+    std::fs::write(models.join("manifest.toml"), toml::to_string(&t).unwrap()).unwrap();
+}
+
+#[test]
+fn openvino_that_cannot_load_falls_back_by_default_and_fails_when_asked_for() {
+    let s = Scratch::new("brokenopenvino");
+    let Some(models) = model_copy(&s.0) else {
+        println!("skipped: the landmark models are not installed");
+        return;
+    };
+    // Intact by its manifest, but not a library: OpenVINO's provider cannot load.
+    let provider = "libonnxruntime_providers_openvino.so";
+    replace_described(&models, provider, &b"not a shared library\n".repeat(50));
+    moving_hand_clip(&s.path("clip.mp4"));
+    let env = [
+        ("MIMIC_MODELS_DIR", models.as_os_str()),
+        ("MIMIC_LOG", std::ffi::OsStr::new("warn")),
+    ];
+    let args = [
+        "replay",
+        "clip.mp4",
+        "--out",
+        "out",
+        "--detector",
+        "landmarks",
+    ];
+    let o = common::mimic_env(&s.0, &args, &env);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("OpenVINO cannot run the landmark networks here"),
+        "{}",
+        stderr(&o)
+    );
+    std::fs::remove_dir_all(s.path("out")).unwrap();
+    let mut asked = args.to_vec();
+    asked.extend(["--backend", "openvino"]);
+    let o = common::mimic_env(&s.0, &asked, &env);
+    assert_clear_failure(&o, "does not load");
+    assert!(
+        stderr(&o).contains(provider) && stderr(&o).contains("--backend cpu"),
+        "{}",
+        stderr(&o)
+    );
+    assert_no_output(&s.0);
+}
+
 #[test]
 fn a_library_that_is_not_onnxruntime_is_refused_by_name() {
     let s = Scratch::new("badlib");
@@ -444,21 +506,7 @@ fn a_library_that_is_not_onnxruntime_is_refused_by_name() {
     // A "library" that matches its manifest entry but is not a shared object:
     // the manifest is rewritten to describe it, as a foreign install would.
     let lib = mimic::stages::detect::landmarks::models::ORT_LIBRARY;
-    let junk = b"not a shared library\n".repeat(100);
-    std::fs::remove_file(models.join(lib)).unwrap();
-    std::fs::write(models.join(lib), &junk).unwrap();
-    let sha = mimic::stages::detect::landmarks::models::sha256_file(&models.join(lib)).unwrap();
-    let manifest = std::fs::read_to_string(models.join("manifest.toml")).unwrap();
-    let mut t: toml::Table = manifest.parse().unwrap();
-    for f in t["file"].as_array_mut().unwrap() {
-        let f = f.as_table_mut().unwrap();
-        if f["name"].as_str() == Some(lib) {
-            f.insert("bytes".into(), toml::Value::Integer(junk.len() as i64));
-            f.insert("sha256".into(), toml::Value::String(sha.clone()));
-        }
-    }
-    std::fs::remove_file(models.join("manifest.toml")).unwrap();
-    std::fs::write(models.join("manifest.toml"), toml::to_string(&t).unwrap()).unwrap();
+    replace_described(&models, lib, &b"not a shared library\n".repeat(100));
     let o = replay_with_models(&s, &models);
     assert_clear_failure(&o, "onnxruntime");
     assert!(stderr(&o).contains(lib), "{}", stderr(&o));

@@ -156,15 +156,11 @@ if up_to_date; then
   exit 0
 fi
 # From here on the set is being rebuilt: a stale manifest must not vouch for it.
-# What an older install listed and this one does not (an older onnxruntime, say)
-# is removed once the new set is in place.
-stale=()
-if [ -f "$manifest" ]; then
-  while read -r name _rest; do
-    case " ${INSTALLED[*]} " in *" $name "*) ;; *) [[ $name == */* ]] || stale+=("$name") ;; esac
-  done < <(manifest_entries || true)
-fi
-rm -f "$manifest"
+# It is kept aside (until the new set is in place, even across a run that dies)
+# to remove what an older install listed and this one does not (an older
+# onnxruntime, say).
+previous=$dest/.manifest.previous
+[ ! -f "$manifest" ] || mv -f "$manifest" "$previous"
 log=$cache/install.log
 : >"$log"
 
@@ -299,6 +295,14 @@ for name in "${INSTALLED[@]}"; do
   mv -f "$stage/$name" "$dest/$name"
 done
 mv -f "$stage/manifest.toml" "$manifest"
-for name in "${stale[@]}"; do rm -f "${dest:?}/$name"; done
+if [ -f "$previous" ]; then
+  while read -r name _rest; do
+    case " ${INSTALLED[*]} " in *" $name "*) continue ;; esac
+    # Only plain names of files: never a path, a dot file or the manifest.
+    case $name in */* | .* | manifest.toml | '') continue ;; esac
+    if [ -f "$dest/$name" ] || [ -L "$dest/$name" ]; then rm -f "${dest:?}/$name"; fi
+  done < <(manifest="$previous" manifest_entries || true)
+  rm -f "$previous"
+fi
 
 say "installed ${#INSTALLED[@]} files in $dest ($((SECONDS - started)) s)"

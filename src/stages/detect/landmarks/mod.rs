@@ -147,17 +147,34 @@ impl LandmarkTracker {
         let env = models::environment(install)?;
         let palm_path = install.verified(cfg.variant.palm_file())?;
         let landmark_path = install.verified(cfg.variant.landmark_file())?;
-        let (t, b) = (cfg.threads, backend);
+        let t = cfg.threads;
         // Both at once: compiling for OpenVINO takes ~0.2 s per network.
-        let (palm_net, landmark_net) = std::thread::scope(|scope| {
-            let palm = scope.spawn(|| Net::load(&env, &palm_path, palm::INPUT, t, b));
-            let landmark = Net::load(&env, &landmark_path, LANDMARK_INPUT, t, b);
-            let palm = palm.join().unwrap_or_else(|_| {
-                Err(ModelError::Ort("the palm network's loader panicked".into()))
-            });
-            (palm, landmark)
-        });
-        let (palm_net, landmark_net) = (palm_net?, landmark_net?);
+        let load = |b: Backend| {
+            if b == Backend::Openvino {
+                models::openvino_loads(install)?;
+            }
+            std::thread::scope(|scope| {
+                let palm = scope.spawn(|| Net::load(&env, &palm_path, palm::INPUT, t, b));
+                let landmark = Net::load(&env, &landmark_path, LANDMARK_INPUT, t, b);
+                let palm = palm.join().unwrap_or_else(|_| {
+                    Err(ModelError::Ort("the palm network's loader panicked".into()))
+                });
+                Ok::<_, ModelError>((palm?, landmark?))
+            })
+        };
+        // OpenVINO chosen by default but failing here (a CPU or system it
+        // does not support) is no reason to stop: onnxruntime's own kernels
+        // run the same networks. Asked for by name, its failure is the error.
+        let (backend, (palm_net, landmark_net)) = match load(backend) {
+            Err(e) if cfg.backend.is_none() && backend == Backend::Openvino => {
+                tracing::warn!(
+                    reason = %e,
+                    "OpenVINO cannot run the landmark networks here; running them on onnxruntime's own kernels (--backend cpu)"
+                );
+                (Backend::Cpu, load(Backend::Cpu)?)
+            }
+            loaded => (backend, loaded?),
+        };
         tracing::info!(
             model = cfg.variant.name(),
             backend = backend.name(),

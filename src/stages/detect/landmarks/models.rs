@@ -27,6 +27,8 @@ pub const ORT_VERSION: &str = "1.24.1";
 /// What [`Backend::Openvino`] loads besides [`ORT_LIBRARY`]: onnxruntime's
 /// OpenVINO execution provider, OpenVINO, its ONNX reader and CPU plugin, and
 /// the threading library they use. onnxruntime finds them beside itself.
+/// (Where OpenCV has already brought in a `libtbb.so.12`, as Debian's does,
+/// the dynamic loader gives OpenVINO that one: the same oneTBB ABI.)
 pub const OPENVINO_LIBRARIES: [&str; 6] = [
     "libonnxruntime_providers_shared.so",
     "libonnxruntime_providers_openvino.so",
@@ -102,6 +104,8 @@ pub enum ModelError {
     },
     #[error("OpenVINO is not installed in {dir} (an install from before it was added): {INSTALL_HINT}, or run the networks with --backend cpu")]
     NoOpenVino { dir: PathBuf },
+    #[error("OpenVINO {path} does not load ({reason}): {INSTALL_HINT}, or run the networks with --backend cpu")]
+    OpenVino { path: PathBuf, reason: String },
     #[error("onnxruntime {path}: {reason}: {INSTALL_HINT}")]
     Runtime { path: PathBuf, reason: String },
     #[error("onnxruntime: {0}")]
@@ -237,6 +241,14 @@ impl Install {
     /// it and the networks of `variant` load.
     pub fn check(&self, variant: Variant, asked: Option<Backend>) -> Result<Backend, ModelError> {
         let backend = asked.unwrap_or_else(|| self.default_backend());
+        // An install of another version lacks this onnxruntime too: that,
+        // not OpenVINO, is what to report.
+        if self.entry(ORT_LIBRARY).is_none() {
+            return Err(ModelError::NotListed {
+                path: self.dir.join("manifest.toml"),
+                name: ORT_LIBRARY.to_string(),
+            });
+        }
         if backend == Backend::Openvino && self.default_backend() != Backend::Openvino {
             return Err(ModelError::NoOpenVino {
                 dir: self.dir.clone(),
@@ -341,7 +353,7 @@ fn ledger(file: &Path) -> Vec<(String, String, PathBuf)> {
 /// Adds one full check to the ledger `ledger_file` (best effort: a ledger
 /// that cannot be written only means the next run hashes again).
 fn remember(ledger_file: &Path, path: &Path, sha256: &str, id: &str) {
-    let Some(text_path) = path.to_str() else {
+    let Some(text_path) = path.to_str().filter(|p| !p.contains('\n')) else {
         return;
     };
     let mut lines: Vec<String> = ledger(ledger_file)
@@ -355,7 +367,9 @@ fn remember(ledger_file: &Path, path: &Path, sha256: &str, id: &str) {
     let Some(dir) = ledger_file.parent() else {
         return;
     };
-    let tmp = dir.join(format!(".verified.{}", std::process::id()));
+    static WRITES: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let n = WRITES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let tmp = dir.join(format!(".verified.{}.{n}", std::process::id()));
     let written = std::fs::create_dir_all(dir)
         .and_then(|()| std::fs::write(&tmp, text))
         .and_then(|()| std::fs::rename(&tmp, ledger_file));
@@ -380,6 +394,10 @@ fn verify_in(
     settle_s: f64,
 ) -> Result<(), ModelError> {
     let sha = entry.sha256.to_ascii_lowercase();
+    // Keyed by the file itself: a directory of links to an install (as the
+    // tests make) shares the install's lines instead of adding its own.
+    let real = std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf());
+    let path = real.as_path();
     let id = match std::fs::metadata(path) {
         Ok(m) if settled(&m, settle_s) => identity(&m),
         _ => return verify_now(path, entry),
@@ -469,9 +487,17 @@ pub fn environment(install: &Install) -> Result<ort::environment::Environment, M
     let lib = install.verified(ORT_LIBRARY)?;
     let env = ENVIRONMENT.get_or_init(|| {
         let builder = ort::init_from(&lib).map_err(|e| e.to_string())?;
+        // onnxruntime's own log goes to stderr unless given a logger; its
+        // errors come back to mimic as results too, so its lines are detail
+        // (`-vv`), not messages for the user.
+        let logger: ort::logging::LoggerFunction =
+            std::sync::Arc::new(|level, category, _id, location, message| {
+                tracing::debug!(target: "onnxruntime", level = ?level, category, location, message);
+            });
         builder
             .with_name("mimic")
             .with_telemetry(false)
+            .with_logger(logger)
             .build()
             .map_err(|e| e.to_string())
     });
@@ -482,6 +508,39 @@ pub fn environment(install: &Install) -> Result<ort::environment::Environment, M
             reason: reason.clone(),
         }),
     }
+}
+
+static OPENVINO: OnceLock<Result<(), String>> = OnceLock::new();
+
+/// Whether OpenVINO's execution provider loads (once per process). When its
+/// library or one it needs cannot be loaded, onnxruntime says so only in its
+/// log and carries on with its own kernels; loading it here first makes that
+/// a result to act on, with the dynamic loader's reason.
+pub fn openvino_loads(install: &Install) -> Result<(), ModelError> {
+    let provider = install.dir.join(OPENVINO_LIBRARIES[1]);
+    let loaded = OPENVINO.get_or_init(|| {
+        use std::os::unix::ffi::OsStrExt;
+        let c = std::ffi::CString::new(provider.as_os_str().as_bytes())
+            .map_err(|_| "a NUL byte in its path".to_string())?;
+        // SAFETY: a NUL-terminated path; the handle is kept for the life of
+        // the process (onnxruntime opens the same library again by path), and
+        // dlerror's message is copied out at once, on the thread that failed.
+        unsafe {
+            if libc::dlopen(c.as_ptr(), libc::RTLD_NOW | libc::RTLD_LOCAL).is_null() {
+                let e = libc::dlerror();
+                return Err(if e.is_null() {
+                    "the dynamic loader refused it".to_string()
+                } else {
+                    std::ffi::CStr::from_ptr(e).to_string_lossy().into_owned()
+                });
+            }
+        }
+        Ok(())
+    });
+    loaded.clone().map_err(|reason| ModelError::OpenVino {
+        path: provider,
+        reason,
+    })
 }
 
 #[cfg(test)]
@@ -597,7 +656,12 @@ mod tests {
     #[test]
     fn openvino_is_the_default_only_where_it_is_installed() {
         let d = tempfile::tempdir().unwrap();
-        let cpu_only = install_with(d.path(), b"model bytes");
+        let mut cpu_only = install_with(d.path(), b"model bytes");
+        let e = cpu_only.check(Variant::Full, None).unwrap_err().to_string();
+        assert!(e.contains(&format!("does not list {ORT_LIBRARY}")), "{e}");
+        let mut ort = cpu_only.files[0].clone();
+        ort.name = ORT_LIBRARY.into();
+        cpu_only.files.push(ort);
         assert_eq!(cpu_only.default_backend(), Backend::Cpu);
         let e = cpu_only
             .check(Variant::Full, Some(Backend::Openvino))
@@ -609,11 +673,7 @@ mod tests {
         );
         let mut both = cpu_only.clone();
         let networks = [Variant::Full.palm_file(), Variant::Full.landmark_file()];
-        for name in networks
-            .into_iter()
-            .chain([ORT_LIBRARY])
-            .chain(OPENVINO_LIBRARIES)
-        {
+        for name in networks.into_iter().chain(OPENVINO_LIBRARIES) {
             let mut f = both.files[0].clone();
             f.name = name.into();
             both.files.push(f);

@@ -104,8 +104,14 @@ impl Net {
                 .with_arbitrary_config("load_config", config)
                 .build()
                 .error_on_failure();
+            // onnxruntime falls back to its own kernels, silently, when the
+            // provider's library does not load; refusing that fallback turns
+            // it into an error the caller can act on (every node of these
+            // networks runs on OpenVINO, so nothing else is refused).
             builder = builder
                 .with_execution_providers([ep])
+                .map_err(|x| e(x.into()))?
+                .with_config_entry("session.disable_cpu_ep_fallback", "1")
                 .map_err(|x| e(x.into()))?;
         }
         let session = builder.commit_from_file(path).map_err(&e)?;
