@@ -725,9 +725,41 @@ fn an_unplugged_camera_ends_mirror_with_one_line_and_keeps_the_commands() {
     );
     let rows = rows(&s.path("d"));
     assert_driver_timestamps(&rows, &delivered(&log));
-    // One command per frame but the first (the smoother needs two points).
-    assert_eq!(rows.len(), 44);
-    assert_eq!(rows.last().map(|r| r.emit_frame), Some(44));
+    // One command per frame but the first (the smoother needs two points),
+    // less the frames a latest-only queue dropped when the machine stalled
+    // (the run's table counts them per node).
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    let dropped = dropped_frames(&stdout);
+    assert_eq!(rows.len() as u64 + dropped, 44, "{stdout}");
+    let last = rows.last().map(|r| r.emit_frame);
+    if dropped == 0 {
+        assert_eq!(last, Some(44));
+    } else {
+        assert!(last.is_some_and(|f| f <= 44), "{last:?}");
+    }
+}
+
+/// The sum of the `dropped` column of a run's node table.
+fn dropped_frames(stdout: &str) -> u64 {
+    let mut lines = stdout.lines().skip_while(|l| !l.starts_with("node "));
+    let header: Vec<&str> = lines
+        .next()
+        .expect("node table")
+        .split_whitespace()
+        .collect();
+    let col = header
+        .iter()
+        .position(|c| *c == "dropped")
+        .expect("dropped column");
+    lines
+        .take_while(|l| !l.starts_with("end to end"))
+        .map(|l| {
+            let cells: Vec<&str> = l.split_whitespace().collect();
+            cells[col]
+                .parse::<u64>()
+                .unwrap_or_else(|_| panic!("dropped in {l:?}"))
+        })
+        .sum()
 }
 
 #[test]
