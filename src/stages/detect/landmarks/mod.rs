@@ -150,9 +150,6 @@ impl LandmarkTracker {
         let t = cfg.threads;
         // Both at once: compiling for OpenVINO takes ~0.2 s per network.
         let load = |b: Backend| {
-            if b == Backend::Openvino {
-                models::openvino_loads(install)?;
-            }
             std::thread::scope(|scope| {
                 let palm = scope.spawn(|| Net::load(&env, &palm_path, palm::INPUT, t, b));
                 let landmark = Net::load(&env, &landmark_path, LANDMARK_INPUT, t, b);
@@ -162,9 +159,11 @@ impl LandmarkTracker {
                 Ok::<_, ModelError>((palm?, landmark?))
             })
         };
-        // OpenVINO chosen by default but failing here (a CPU or system it
-        // does not support) is no reason to stop: onnxruntime's own kernels
-        // run the same networks. Asked for by name, its failure is the error.
+        // OpenVINO chosen by default but failing here (a network it cannot
+        // compile, a system it does not support) is no reason to stop:
+        // onnxruntime's own kernels run the same networks. Asked for by name,
+        // its failure is the error. (A provider library that does not load
+        // at all, onnxruntime only logs, and runs its own kernels.)
         let (backend, (palm_net, landmark_net)) = match load(backend) {
             Err(e) if cfg.backend.is_none() && backend == Backend::Openvino => {
                 tracing::warn!(

@@ -104,8 +104,6 @@ pub enum ModelError {
     },
     #[error("OpenVINO is not installed in {dir} (an install from before it was added): {INSTALL_HINT}, or run the networks with --backend cpu")]
     NoOpenVino { dir: PathBuf },
-    #[error("OpenVINO {path} does not load ({reason}): {INSTALL_HINT}, or run the networks with --backend cpu")]
-    OpenVino { path: PathBuf, reason: String },
     #[error("onnxruntime {path}: {reason}: {INSTALL_HINT}")]
     Runtime { path: PathBuf, reason: String },
     #[error("onnxruntime: {0}")]
@@ -508,39 +506,6 @@ pub fn environment(install: &Install) -> Result<ort::environment::Environment, M
             reason: reason.clone(),
         }),
     }
-}
-
-static OPENVINO: OnceLock<Result<(), String>> = OnceLock::new();
-
-/// Whether OpenVINO's execution provider loads (once per process). When its
-/// library or one it needs cannot be loaded, onnxruntime says so only in its
-/// log and carries on with its own kernels; loading it here first makes that
-/// a result to act on, with the dynamic loader's reason.
-pub fn openvino_loads(install: &Install) -> Result<(), ModelError> {
-    let provider = install.dir.join(OPENVINO_LIBRARIES[1]);
-    let loaded = OPENVINO.get_or_init(|| {
-        use std::os::unix::ffi::OsStrExt;
-        let c = std::ffi::CString::new(provider.as_os_str().as_bytes())
-            .map_err(|_| "a NUL byte in its path".to_string())?;
-        // SAFETY: a NUL-terminated path; the handle is kept for the life of
-        // the process (onnxruntime opens the same library again by path), and
-        // dlerror's message is copied out at once, on the thread that failed.
-        unsafe {
-            if libc::dlopen(c.as_ptr(), libc::RTLD_NOW | libc::RTLD_LOCAL).is_null() {
-                let e = libc::dlerror();
-                return Err(if e.is_null() {
-                    "the dynamic loader refused it".to_string()
-                } else {
-                    std::ffi::CStr::from_ptr(e).to_string_lossy().into_owned()
-                });
-            }
-        }
-        Ok(())
-    });
-    loaded.clone().map_err(|reason| ModelError::OpenVino {
-        path: provider,
-        reason,
-    })
 }
 
 #[cfg(test)]
