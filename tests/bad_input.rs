@@ -288,6 +288,30 @@ fn model_copy(dir: &Path) -> Option<std::path::PathBuf> {
     Some(d)
 }
 
+/// A scratch directory with a [`model_copy`] in it, or `None` (with the
+/// reason printed) where the models are not installed.
+fn scratch_with_models(name: &str) -> Option<(Scratch, std::path::PathBuf)> {
+    let s = Scratch::new(name);
+    match model_copy(&s.0) {
+        Some(models) => Some((s, models)),
+        None => {
+            println!("skipped: the landmark models are not installed");
+            None
+        }
+    }
+}
+
+/// Rewrites the manifest of the model copy `models` after `edit` has
+/// changed its list of files.
+fn edit_manifest(models: &Path, edit: impl FnOnce(&mut Vec<toml::Value>)) {
+    let path = models.join("manifest.toml");
+    let mut t: toml::Table = std::fs::read_to_string(&path).unwrap().parse().unwrap();
+    edit(t.get_mut("file").and_then(|f| f.as_array_mut()).unwrap());
+    // A new file, not a write through the copy's link to the real manifest.
+    std::fs::remove_file(&path).unwrap();
+    std::fs::write(&path, toml::to_string(&t).unwrap()).unwrap();
+}
+
 fn replay_with_models(s: &Scratch, models: &Path) -> std::process::Output {
     moving_hand_clip(&s.path("clip.mp4"));
     common::mimic_env(
@@ -336,9 +360,7 @@ fn landmarks_without_models_say_how_to_install_them() {
 
 #[test]
 fn damaged_models_are_named_with_the_fix() {
-    let s = Scratch::new("badmodels");
-    let Some(models) = model_copy(&s.0) else {
-        println!("skipped: the landmark models are not installed");
+    let Some((s, models)) = scratch_with_models("badmodels") else {
         return;
     };
     let real = mimic::stages::detect::landmarks::Install::locate()
@@ -381,9 +403,7 @@ fn damaged_models_are_named_with_the_fix() {
 
 #[test]
 fn openvino_damaged_or_absent_is_named_and_the_cpu_backend_still_runs() {
-    let s = Scratch::new("badopenvino");
-    let Some(models) = model_copy(&s.0) else {
-        println!("skipped: the landmark models are not installed");
+    let Some((s, models)) = scratch_with_models("badopenvino") else {
         return;
     };
     use mimic::stages::detect::landmarks::models::OPENVINO_LIBRARIES;
@@ -415,14 +435,9 @@ fn openvino_damaged_or_absent_is_named_and_the_cpu_backend_still_runs() {
     // An install from before OpenVINO (its manifest lists none of it): the
     // default falls back to the cpu backend; asking for OpenVINO says how
     // to get it.
-    let manifest = std::fs::read_to_string(models.join("manifest.toml")).unwrap();
-    let mut t: toml::Table = manifest.parse().unwrap();
-    t["file"]
-        .as_array_mut()
-        .unwrap()
-        .retain(|f| !OPENVINO_LIBRARIES.contains(&f["name"].as_str().unwrap_or("")));
-    std::fs::remove_file(models.join("manifest.toml")).unwrap();
-    std::fs::write(models.join("manifest.toml"), toml::to_string(&t).unwrap()).unwrap();
+    edit_manifest(&models, |files| {
+        files.retain(|f| !OPENVINO_LIBRARIES.contains(&f["name"].as_str().unwrap_or("")))
+    });
     let o = replay_with_models(&s, &models);
     assert!(o.status.success(), "{}", stderr(&o));
     std::fs::remove_dir_all(s.path("out")).unwrap();
@@ -440,24 +455,20 @@ fn replace_described(models: &Path, name: &str, content: &[u8]) {
     std::fs::remove_file(models.join(name)).unwrap();
     std::fs::write(models.join(name), content).unwrap();
     let sha = mimic::stages::detect::landmarks::models::sha256_file(&models.join(name)).unwrap();
-    let manifest = std::fs::read_to_string(models.join("manifest.toml")).unwrap();
-    let mut t: toml::Table = manifest.parse().unwrap();
-    for f in t["file"].as_array_mut().unwrap() {
-        let f = f.as_table_mut().unwrap();
-        if f["name"].as_str() == Some(name) {
-            f.insert("bytes".into(), toml::Value::Integer(content.len() as i64));
-            f.insert("sha256".into(), toml::Value::String(sha.clone()));
+    edit_manifest(models, |files| {
+        for f in files {
+            let f = f.as_table_mut().unwrap();
+            if f["name"].as_str() == Some(name) {
+                f.insert("bytes".into(), toml::Value::Integer(content.len() as i64));
+                f.insert("sha256".into(), toml::Value::String(sha.clone()));
+            }
         }
-    }
-    std::fs::remove_file(models.join("manifest.toml")).unwrap();
-    std::fs::write(models.join("manifest.toml"), toml::to_string(&t).unwrap()).unwrap();
+    });
 }
 
 #[test]
 fn an_openvino_provider_that_does_not_load_still_gives_a_result() {
-    let s = Scratch::new("brokenopenvino");
-    let Some(models) = model_copy(&s.0) else {
-        println!("skipped: the landmark models are not installed");
+    let Some((s, models)) = scratch_with_models("brokenopenvino") else {
         return;
     };
     // Intact by its manifest, but not a library: onnxruntime logs that it
@@ -471,9 +482,7 @@ fn an_openvino_provider_that_does_not_load_still_gives_a_result() {
 
 #[test]
 fn a_library_that_is_not_onnxruntime_is_refused_by_name() {
-    let s = Scratch::new("badlib");
-    let Some(models) = model_copy(&s.0) else {
-        println!("skipped: the landmark models are not installed");
+    let Some((s, models)) = scratch_with_models("badlib") else {
         return;
     };
     // A "library" that matches its manifest entry but is not a shared object:
