@@ -104,10 +104,10 @@ impl Net {
                 .with_arbitrary_config("load_config", config)
                 .build()
                 .error_on_failure();
-            // onnxruntime falls back to its own kernels, silently, when the
-            // provider's library does not load; refusing that fallback turns
-            // it into an error the caller can act on (every node of these
-            // networks runs on OpenVINO, so nothing else is refused).
+            // A node OpenVINO would not take fails the session instead of
+            // running on onnxruntime's kernels unnoticed (every node of these
+            // networks runs on OpenVINO). A provider library that does not
+            // load at all onnxruntime only logs: that run is on its kernels.
             builder = builder
                 .with_execution_providers([ep])
                 .map_err(|x| e(x.into()))?
