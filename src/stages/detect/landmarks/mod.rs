@@ -130,10 +130,73 @@ pub struct LandmarkTracker {
     anchors: Vec<palm::Anchor>,
     /// Where the next frame's landmark crop goes, if a hand is tracked.
     roi: Option<RotRect>,
+    /// The frame's pixels under the crop, copied out (see [`cut`]).
+    patch: Mat,
     crop: Mat,
     boxes: Vec<f32>,
     logits: Vec<f32>,
     palms: Vec<palm::PalmBox>,
+}
+
+/// Cuts the `side`² crop whose pixel (u, v) is the frame's point
+/// `m`·(u, v, 1) (bilinear, `border` outside the frame) into `crop`.
+///
+/// The frame has just been written by the decoder on the other core, and a
+/// rotated crop walks it diagonally, a new cache line every few pixels, out
+/// of reach of the prefetcher: `warpAffine` straight from the frame took
+/// 0.6–0.7 ms of a 720p frame's ~8, against 0.2 ms when the same pixels
+/// were in cache. So the frame's rectangle under the crop (with a margin of
+/// 2 px for the interpolation) is copied out first, row by row, and the
+/// crop cut from that copy: 0.4 ms together, and the same pixels, since the
+/// rectangle is only ever clipped at the frame's own edges, where `border`
+/// applies either way.
+fn cut(
+    frame: &Mat,
+    m: [[f64; 3]; 2],
+    side: i32,
+    border: i32,
+    patch: &mut Mat,
+    crop: &mut Mat,
+) -> Result<(), LandmarkError> {
+    let s = side as f64;
+    let (mut x0, mut y0, mut x1, mut y1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+    for (u, v) in [(0.0, 0.0), (s, 0.0), (0.0, s), (s, s)] {
+        let x = m[0][0] * u + m[0][1] * v + m[0][2];
+        let y = m[1][0] * u + m[1][1] * v + m[1][2];
+        (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
+    }
+    let clip = |v: f64, hi: i32| (v.clamp(-1.0, hi as f64 + 1.0) as i32).clamp(0, hi);
+    let (xa, xb) = (
+        clip(x0.floor() - 2.0, frame.cols()),
+        clip(x1.ceil() + 3.0, frame.cols()),
+    );
+    let (ya, yb) = (
+        clip(y0.floor() - 2.0, frame.rows()),
+        clip(y1.ceil() + 3.0, frame.rows()),
+    );
+    let size = Size::new(side, side);
+    let flags = imgproc::INTER_LINEAR | imgproc::WARP_INVERSE_MAP;
+    if xb <= xa || yb <= ya {
+        // Entirely outside the frame: nothing to copy, all border.
+        let m = cv(Mat::from_slice_2d(&m), "crop transform")?;
+        return cv(
+            imgproc::warp_affine(frame, crop, &m, size, flags, border, Scalar::all(0.0)),
+            "crop",
+        );
+    }
+    let under = cv(
+        Mat::roi(frame, opencv::core::Rect::new(xa, ya, xb - xa, yb - ya)),
+        "crop rectangle",
+    )?;
+    cv(under.copy_to(patch), "crop rectangle")?;
+    let mut m = m;
+    m[0][2] -= xa as f64;
+    m[1][2] -= ya as f64;
+    let m = cv(Mat::from_slice_2d(&m), "crop transform")?;
+    cv(
+        imgproc::warp_affine(patch, crop, &m, size, flags, border, Scalar::all(0.0)),
+        "crop",
+    )
 }
 
 impl LandmarkTracker {
@@ -189,6 +252,7 @@ impl LandmarkTracker {
             pending: None,
             anchors: palm::anchors(),
             roi: None,
+            patch: Mat::default(),
             crop: Mat::default(),
             boxes: Vec::new(),
             logits: Vec::new(),
@@ -241,7 +305,7 @@ impl LandmarkTracker {
             },
         };
         Self::fill_input(
-            &mut self.crop,
+            (&mut self.patch, &mut self.crop),
             &mut self.landmark_net.input,
             LANDMARK_INPUT,
             frame,
@@ -279,26 +343,20 @@ impl LandmarkTracker {
     /// Writes the crop `roi` of `frame` into `input` (a `side`² RGB tensor
     /// in 0..1).
     fn fill_input(
-        crop: &mut Mat,
+        (patch, crop): (&mut Mat, &mut Mat),
         input: &mut [f32],
         side: usize,
         frame: &Mat,
         roi: &RotRect,
         border: i32,
     ) -> Result<(), LandmarkError> {
-        let m = roi.tensor_to_image(side as f64);
-        let m = cv(Mat::from_slice_2d(&m), "crop transform")?;
-        cv(
-            imgproc::warp_affine(
-                frame,
-                crop,
-                &m,
-                Size::new(side as i32, side as i32),
-                imgproc::INTER_LINEAR | imgproc::WARP_INVERSE_MAP,
-                border,
-                Scalar::all(0.0),
-            ),
-            "crop",
+        cut(
+            frame,
+            roi.tensor_to_image(side as f64),
+            side as i32,
+            border,
+            patch,
+            crop,
         )?;
         let px = cv(crop.data_bytes(), "crop pixels")?;
         if px.len() != input.len() {
@@ -327,7 +385,7 @@ impl LandmarkTracker {
         let letterbox = RotRect::letterbox(w, h);
         let side = self.palm_net.side();
         Self::fill_input(
-            &mut self.crop,
+            (&mut self.patch, &mut self.crop),
             &mut self.palm_net.input,
             side,
             frame,
@@ -448,4 +506,68 @@ pub fn next_roi(hand: &Hand) -> Option<RotRect> {
     let r = RotRect::around(&pts, rotation)?;
     let r = r.transformed(LANDMARK_CROP.0, 0.0, LANDMARK_CROP.1, true);
     (r.width > 1.0 && r.width.is_finite()).then_some(r)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A `w` × `h` BGR frame of pseudo-random pixels.
+    fn noise(w: i32, h: i32) -> Mat {
+        let mut m =
+            Mat::new_rows_cols_with_default(h, w, opencv::core::CV_8UC3, Scalar::all(0.0)).unwrap();
+        let mut state = 0x2545_f491_u32;
+        for b in m.data_bytes_mut().unwrap() {
+            state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            *b = (state >> 24) as u8;
+        }
+        m
+    }
+
+    #[test]
+    fn cut_gives_the_pixels_of_a_warp_of_the_whole_frame() {
+        let frame = noise(320, 200);
+        let (mut patch, mut crop) = (Mat::default(), Mat::default());
+        // Inside, across each edge and a corner, and wholly outside, rotated.
+        let rects = [
+            (160.0, 100.0, 80.0, 0.3),
+            (10.0, 100.0, 90.0, -0.7),
+            (300.0, 190.0, 120.0, 2.0),
+            (160.0, -5.0, 60.0, 1.1),
+            (-200.0, -200.0, 50.0, 0.5),
+            (150.5, 99.25, 500.0, 0.0),
+            (100.3, 80.6, 64.0, 0.0),
+        ];
+        for (cx, cy, size, rotation) in rects {
+            let roi = RotRect {
+                center: nalgebra::Point2::new(cx, cy),
+                width: size,
+                height: size,
+                rotation,
+            };
+            let m = roi.tensor_to_image(64.0);
+            for border in [
+                opencv::core::BORDER_REPLICATE,
+                opencv::core::BORDER_CONSTANT,
+            ] {
+                cut(&frame, m, 64, border, &mut patch, &mut crop).unwrap();
+                let mut whole = Mat::default();
+                imgproc::warp_affine(
+                    &frame,
+                    &mut whole,
+                    &Mat::from_slice_2d(&m).unwrap(),
+                    Size::new(64, 64),
+                    imgproc::INTER_LINEAR | imgproc::WARP_INVERSE_MAP,
+                    border,
+                    Scalar::all(0.0),
+                )
+                .unwrap();
+                assert_eq!(
+                    crop.data_bytes().unwrap(),
+                    whole.data_bytes().unwrap(),
+                    "rect {cx} {cy} {size} {rotation}, border {border}"
+                );
+            }
+        }
+    }
 }
