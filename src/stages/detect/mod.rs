@@ -177,6 +177,14 @@ const APPEARANCE_IN_FACE: f64 = 0.3;
 /// keeps the skin model learning from the network's palm and the face
 /// tracker current.
 const MODEL_FREE_EVERY: u32 = 8;
+/// While the network tracks, the working image and the derivative detector
+/// are updated on one frame in this many (always on a frame the model-free
+/// detectors run): the motion they keep for the fallback then spans a
+/// two-frame difference, which its noise-relative threshold takes as it
+/// comes. Shrinking every 720p frame read all of it again, cold, on the core
+/// the network shares: updating one frame in 2 took a 1280×720 landmark
+/// replay from 3.34 s to 3.06 s (median of 7 alternated rounds).
+const PREPARE_EVERY: u32 = 2;
 /// Confidence from which a skin detection teaches the colour model.
 const ADAPT_CONFIDENCE: f64 = 0.35;
 
@@ -421,12 +429,15 @@ impl HandDetector {
                 // network's palm and their memories current, and after it on
                 // a frame where it loses the hand.
                 let deferred = t.has_crop() && self.since_model_free + 1 < MODEL_FREE_EVERY;
+                let prepared = !deferred || (self.since_model_free + 1) % PREPARE_EVERY == 0;
                 let free = &mut self.free;
                 let (found, side) = std::thread::scope(|scope| {
                     let side = std::thread::Builder::new()
                         .name("model-free".into())
                         .spawn_scoped(scope, || {
-                            free.prepare(frame, work)?;
+                            if prepared {
+                                free.prepare(frame, work)?;
+                            }
                             if !deferred {
                                 free.candidates(work, protect)?;
                             }
@@ -444,6 +455,9 @@ impl HandDetector {
                 side?;
                 let found = found?;
                 let model_free = if deferred && found.is_none() {
+                    if !prepared {
+                        self.free.prepare(frame, work)?;
+                    }
                     self.free.candidates(work, protect)?;
                     true
                 } else {
