@@ -467,17 +467,36 @@ fn replace_described(models: &Path, name: &str, content: &[u8]) {
 }
 
 #[test]
-fn an_openvino_provider_that_does_not_load_still_gives_a_result() {
+fn an_openvino_provider_that_does_not_load_is_named_and_the_default_still_gives_a_result() {
     let Some((s, models)) = scratch_with_models("brokenopenvino") else {
         return;
     };
-    // Intact by its manifest, but not a library: onnxruntime logs that it
-    // cannot load it and runs the networks on its own kernels.
-    let provider = "libonnxruntime_providers_openvino.so";
+    // Intact by its manifest, but not a library: the default backend falls
+    // back to onnxruntime's own kernels ...
+    let provider = mimic::stages::detect::landmarks::models::OPENVINO_PROVIDER;
     replace_described(&models, provider, &b"not a shared library\n".repeat(50));
     let o = replay_with_models(&s, &models);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(s.path("out/trajectory.csv").is_file());
+    std::fs::remove_dir_all(s.path("out")).unwrap();
+    // ... and asked for by name, it is an error naming the library, the
+    // loader's reason and the ways out.
+    let args = [
+        "replay",
+        "clip.mp4",
+        "--out",
+        "out",
+        "--detector",
+        "landmarks",
+        "--backend",
+        "openvino",
+    ];
+    let o = common::mimic_env(&s.0, &args, &[("MIMIC_MODELS_DIR", models.as_os_str())]);
+    assert_clear_failure(&o, "does not load (invalid ELF header)");
+    for part in [provider, "setup.sh", "--backend cpu"] {
+        assert!(stderr(&o).contains(part), "{part}: {}", stderr(&o));
+    }
+    assert_no_output(&s.0);
 }
 
 #[test]

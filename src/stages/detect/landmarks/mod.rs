@@ -221,12 +221,13 @@ impl LandmarkTracker {
                 });
                 Ok::<_, ModelError>((palm?, landmark?))
             })
+            .map_err(|e| e.explained(install))
         };
         // OpenVINO chosen by default but failing here (a network it cannot
         // compile, a system it does not support) is no reason to stop:
         // onnxruntime's own kernels run the same networks. Asked for by name,
-        // its failure is the error. (A provider library that does not load
-        // at all, onnxruntime only logs, and runs its own kernels.)
+        // its failure is the error, also where its provider library does
+        // not load.
         let (backend, (palm_net, landmark_net)) = match load(backend) {
             Err(e) if cfg.backend.is_none() && backend == Backend::Openvino => {
                 tracing::warn!(

@@ -31,12 +31,16 @@ pub const ORT_VERSION: &str = "1.24.1";
 /// the dynamic loader gives OpenVINO that one: the same oneTBB ABI.)
 pub const OPENVINO_LIBRARIES: [&str; 6] = [
     "libonnxruntime_providers_shared.so",
-    "libonnxruntime_providers_openvino.so",
+    OPENVINO_PROVIDER,
     "libopenvino.so.2541",
     "libopenvino_onnx_frontend.so.2541",
     "libopenvino_intel_cpu_plugin.so",
     "libtbb.so.12",
 ];
+
+/// onnxruntime's OpenVINO execution provider, the library through which it
+/// runs OpenVINO.
+pub const OPENVINO_PROVIDER: &str = "libonnxruntime_providers_openvino.so";
 
 /// Which size of MediaPipe's networks to run.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Deserialize, clap::ValueEnum)]
@@ -104,6 +108,8 @@ pub enum ModelError {
     },
     #[error("OpenVINO is not installed in {dir} (an install from before it was added): {INSTALL_HINT}, or run the networks with --backend cpu")]
     NoOpenVino { dir: PathBuf },
+    #[error("{path}, onnxruntime's OpenVINO execution provider, does not load ({reason}): {INSTALL_HINT}, or run the networks with --backend cpu")]
+    Provider { path: PathBuf, reason: String },
     #[error("onnxruntime {path}: {reason}: {INSTALL_HINT}")]
     Runtime { path: PathBuf, reason: String },
     #[error("onnxruntime: {0}")]
@@ -477,6 +483,45 @@ pub fn sha256_file(path: &Path) -> Result<String, ModelError> {
 
 static ENVIRONMENT: OnceLock<Result<ort::environment::Environment, String>> = OnceLock::new();
 
+/// Why the dynamic loader last refused a library onnxruntime tried to load
+/// (an execution provider): onnxruntime only logs it, and its error says no
+/// more than "Failed to load provider".
+static LOAD_FAILURE: std::sync::Mutex<Option<String>> = std::sync::Mutex::new(None);
+
+/// The loader's reason in an onnxruntime log line "… Failed to load library
+/// PATH with error: PATH: REASON", if the line is one.
+fn load_failure(message: &str) -> Option<String> {
+    let (_, tail) = message.split_once("Failed to load library ")?;
+    let (path, why) = tail.split_once(" with error: ")?;
+    let why = why
+        .strip_prefix(path)
+        .and_then(|w| w.strip_prefix(": "))
+        .unwrap_or(why);
+    Some(why.trim().to_string())
+}
+
+impl ModelError {
+    /// This error with its cause named where onnxruntime hid it: a session
+    /// that failed for want of the OpenVINO provider becomes
+    /// [`ModelError::Provider`], naming the library and the loader's reason.
+    pub fn explained(self, install: &Install) -> Self {
+        match self {
+            ModelError::Ort(m) if m.contains("Failed to load provider") => {
+                let reason = LOAD_FAILURE
+                    .lock()
+                    .ok()
+                    .and_then(|mut l| l.take())
+                    .unwrap_or(m);
+                ModelError::Provider {
+                    path: install.dir.join(OPENVINO_PROVIDER),
+                    reason,
+                }
+            }
+            e => e,
+        }
+    }
+}
+
 /// The process's onnxruntime environment, loading the installed library on
 /// first use. The library is checked against the manifest first: loading a
 /// truncated or foreign `.so` would fail inside the dynamic loader or, worse,
@@ -490,6 +535,11 @@ pub fn environment(install: &Install) -> Result<ort::environment::Environment, M
         // (`-vv`), not messages for the user.
         let logger: ort::logging::LoggerFunction =
             std::sync::Arc::new(|level, category, _id, location, message| {
+                if let Some(why) = load_failure(message) {
+                    if let Ok(mut l) = LOAD_FAILURE.lock() {
+                        *l = Some(why);
+                    }
+                }
                 tracing::debug!(target: "onnxruntime", level = ?level, category, location, message);
             });
         builder
@@ -511,6 +561,24 @@ pub fn environment(install: &Install) -> Result<ort::environment::Environment, M
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_loaders_reason_is_read_from_onnxruntimes_log_line() {
+        let line = "/onnxruntime/core/session/provider_bridge_ort.cc:1957 onnxruntime::Provider& \
+            onnxruntime::ProviderLibrary::Get() [ONNXRuntimeError] : 1 : FAIL : Failed to load \
+            library /m/libonnxruntime_providers_openvino.so with error: \
+            /m/libonnxruntime_providers_openvino.so: invalid ELF header";
+        assert_eq!(load_failure(line).as_deref(), Some("invalid ELF header"));
+        let other = "Failed to load library /m/x.so with error: libfoo.so.1: cannot open shared object file";
+        assert_eq!(
+            load_failure(other).as_deref(),
+            Some("libfoo.so.1: cannot open shared object file")
+        );
+        assert_eq!(
+            load_failure("All nodes placed on [CPUExecutionProvider]"),
+            None
+        );
+    }
 
     fn install_with(dir: &Path, content: &[u8]) -> Install {
         std::fs::write(dir.join("m.onnx"), content).unwrap();

@@ -106,8 +106,9 @@ impl Net {
                 .error_on_failure();
             // A node OpenVINO would not take fails the session instead of
             // running on onnxruntime's kernels unnoticed (every node of these
-            // networks runs on OpenVINO). A provider library that does not
-            // load at all onnxruntime only logs: that run is on its kernels.
+            // networks runs on OpenVINO). `error_on_failure` above makes a
+            // provider library that does not load an error too ("Failed to
+            // load provider", which `ModelError::explained` names).
             builder = builder
                 .with_execution_providers([ep])
                 .map_err(|x| e(x.into()))?
