@@ -155,6 +155,9 @@ pub enum OutlierError {
     /// The link floor must be non-negative and finite.
     #[error("min_distance must be non-negative and finite, got {0}")]
     InvalidMinDistance(f64),
+    /// The size floor must be non-negative and finite.
+    #[error("min_radii must be non-negative and finite, got {0}")]
+    InvalidMinRadii(f64),
 }
 
 /// 1 / Φ⁻¹(3/4): scales the MAD to estimate σ of Gaussian data.
@@ -463,6 +466,14 @@ pub enum Decision {
 ///   consecutive rejections (default 5) the next detection is accepted
 ///   regardless and becomes the new anchor, so the filter follows the hand
 ///   to its new place instead of rejecting forever.
+/// * Hand size: with [`push_sized`](Self::push_sized), a link no longer than
+///   [`min_radii`](Self::with_min_radii) of the detection's own palm radius
+///   (per frame of gap, like the link) is never long. After the hand has
+///   rested, the window's spread is a few pixels and the first frames of a
+///   fast move would look like a run of outliers: on akstheme_gesture (15
+///   fps) the filter held the arm still through three onsets of 5 frames
+///   each, 5.2 % of the diagonal behind the hand, then let it jump. A far-off
+///   detection (a face, a lamp) lies several palm radii away.
 /// * Invalid input (a non-finite point, or a frame not after the previous
 ///   push) is rejected without changing any state; call
 ///   [`reset`](Self::reset) when the frame counter restarts.
@@ -483,6 +494,7 @@ pub struct OnlineLinkFilter {
     warmup: usize,
     max_rejections: usize,
     min_distance: f64,
+    min_radii: f64,
     /// Ring buffer of link lengths (τ for rejections); `ring.len()` is the capacity.
     ring: Vec<f64>,
     head: usize,
@@ -513,6 +525,7 @@ impl OnlineLinkFilter {
             warmup: 5.min(window),
             max_rejections: 5,
             min_distance: 0.0,
+            min_radii: 0.0,
             ring: vec![0.0; window],
             head: 0,
             len: 0,
@@ -550,6 +563,16 @@ impl OnlineLinkFilter {
         Ok(self)
     }
 
+    /// Links no longer than this many of the detection's palm radius (see
+    /// [`push_sized`](Self::push_sized)) never count as long (default 0).
+    pub fn with_min_radii(mut self, radii: f64) -> Result<Self, OutlierError> {
+        if !(radii >= 0.0 && radii.is_finite()) {
+            return Err(OutlierError::InvalidMinRadii(radii));
+        }
+        self.min_radii = radii;
+        Ok(self)
+    }
+
     /// Forgets everything: the next detection is accepted as a fresh start.
     pub fn reset(&mut self) {
         self.head = 0;
@@ -561,6 +584,12 @@ impl OnlineLinkFilter {
 
     /// Decides the detection `p` at `frame`.
     pub fn push(&mut self, frame: u64, p: [f64; 2]) -> Decision {
+        self.push_sized(frame, p, 0.0)
+    }
+
+    /// Decides the detection `p` at `frame` of a hand whose palm radius is
+    /// `radius` (same unit as `p`; 0 if unknown).
+    pub fn push_sized(&mut self, frame: u64, p: [f64; 2], radius: f64) -> Decision {
         if !(p[0].is_finite() && p[1].is_finite()) || self.last_frame.is_some_and(|f| frame <= f) {
             return Decision::Reject;
         }
@@ -581,7 +610,14 @@ impl OnlineLinkFilter {
                 &self.ring[..self.len],
                 &mut self.scratch,
             )
-            .map(|t| t.max(self.min_distance))
+            .map(|t| {
+                let size = if radius.is_finite() {
+                    self.min_radii * radius.max(0.0)
+                } else {
+                    0.0
+                };
+                t.max(self.min_distance).max(size)
+            })
         };
         match tau {
             Some(tau) if d > tau => {
@@ -985,6 +1021,51 @@ mod tests {
                 "{stat:?}: {false_alarms} of 6000"
             );
         }
+    }
+
+    #[test]
+    fn online_follows_a_fast_start_from_rest_within_the_hands_size() {
+        // A hand at rest (0.3 px of noise), then a move that speeds up to
+        // 15 px a frame, with a palm radius of 40 px; then a detection 5 palm
+        // radii off its path.
+        let mut rng = Rng::new(17);
+        let mut points: Vec<[f64; 2]> = (0..40)
+            .map(|_| [200.0 + 0.3 * rng.normal(), 100.0 + 0.3 * rng.normal()])
+            .collect();
+        let mut y = 100.0;
+        for step in [1.0, 3.0, 6.0, 10.0, 15.0, 15.0, 15.0, 15.0, 15.0, 15.0] {
+            y += step;
+            points.push([200.0, y]);
+        }
+        let spike = points.len();
+        points.push([200.0 + 200.0, y + 15.0]);
+        points.push([200.0, y + 30.0]);
+        let frames: Vec<u64> = (0..points.len() as u64).collect();
+        for stat in BOTH {
+            let decide = |min_radii: f64| {
+                let mut f = OnlineLinkFilter::new(3.0, stat, 30)
+                    .unwrap()
+                    .with_min_radii(min_radii)
+                    .unwrap();
+                let d: Vec<Decision> = frames
+                    .iter()
+                    .zip(&points)
+                    .map(|(&fr, &p)| f.push_sized(fr, p, 40.0))
+                    .collect();
+                rejected_online(&d)
+            };
+            let plain = decide(0.0);
+            assert!(
+                plain.iter().any(|&i| (40..spike).contains(&i)),
+                "{stat:?}: {plain:?}"
+            );
+            let sized = decide(0.5);
+            assert_eq!(sized, vec![spike], "{stat:?}");
+        }
+        let bad = OnlineLinkFilter::new(3.0, Statistic::MeanStd, 30)
+            .unwrap()
+            .with_min_radii(-1.0);
+        assert!(matches!(bad, Err(OutlierError::InvalidMinRadii(_))));
     }
 
     #[test]

@@ -13,13 +13,17 @@ pub struct OutlierNode {
 impl OutlierNode {
     pub fn new(cfg: &OutlierConfig) -> Result<Self, crate::stages::outlier::OutlierError> {
         Ok(Self {
-            filter: OnlineLinkFilter::new(cfg.k, cfg.statistic, cfg.window)?,
+            filter: OnlineLinkFilter::new(cfg.k, cfg.statistic, cfg.window)?
+                .with_min_radii(cfg.min_radii)?,
         })
     }
 
     pub fn process(&mut self, mut m: DetectionMsg) -> DetectionMsg {
         if m.detected != 0 {
-            m.kept = match self.filter.push(m.frame, [m.x_px, m.y_px]) {
+            m.kept = match self
+                .filter
+                .push_sized(m.frame, [m.x_px, m.y_px], m.radius_px)
+            {
                 Decision::Accept => 1,
                 Decision::Reject => 0,
             };
@@ -44,6 +48,9 @@ pub struct OutlierConfig {
     pub k: f64,
     pub statistic: Statistic,
     pub window: usize,
+    /// Links (per frame) no longer than this many palm radii of the
+    /// detection are never outliers: the onset of a fast move after a rest.
+    pub min_radii: f64,
 }
 
 impl Default for OutlierConfig {
@@ -56,6 +63,7 @@ impl Default for OutlierConfig {
             k: 3.0,
             statistic: Statistic::MeanStd,
             window: 30,
+            min_radii: 0.5,
         }
     }
 }
