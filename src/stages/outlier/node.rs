@@ -63,7 +63,7 @@ impl Default for OutlierConfig {
             k: 3.0,
             statistic: Statistic::MeanStd,
             window: 30,
-            min_radii: 0.5,
+            min_radii: 1.0,
         }
     }
 }
