@@ -313,19 +313,24 @@ fn edit_manifest(models: &Path, edit: impl FnOnce(&mut Vec<toml::Value>)) {
 }
 
 fn replay_with_models(s: &Scratch, models: &Path) -> std::process::Output {
+    replay_on(s, models, None)
+}
+
+/// [`replay_with_models`] with `--backend backend`, when given.
+fn replay_on(s: &Scratch, models: &Path, backend: Option<&str>) -> std::process::Output {
     moving_hand_clip(&s.path("clip.mp4"));
-    common::mimic_env(
-        &s.0,
-        &[
-            "replay",
-            "clip.mp4",
-            "--out",
-            "out",
-            "--detector",
-            "landmarks",
-        ],
-        &[("MIMIC_MODELS_DIR", models.as_os_str())],
-    )
+    let mut args = vec![
+        "replay",
+        "clip.mp4",
+        "--out",
+        "out",
+        "--detector",
+        "landmarks",
+    ];
+    if let Some(b) = backend {
+        args.extend(["--backend", b]);
+    }
+    common::mimic_env(&s.0, &args, &[("MIMIC_MODELS_DIR", models.as_os_str())])
 }
 
 #[test]
@@ -418,17 +423,7 @@ fn openvino_damaged_or_absent_is_named_and_the_cpu_backend_still_runs() {
     assert!(stderr(&o).contains(plugin), "{}", stderr(&o));
     assert_no_output(&s.0);
     // ... but not one that runs the networks on onnxruntime's own kernels.
-    let mut cpu = vec![
-        "replay",
-        "clip.mp4",
-        "--out",
-        "out",
-        "--detector",
-        "landmarks",
-    ];
-    cpu.extend(["--backend", "cpu"]);
-    let env = [("MIMIC_MODELS_DIR", models.as_os_str())];
-    let o = common::mimic_env(&s.0, &cpu, &env);
+    let o = replay_on(&s, &models, Some("cpu"));
     assert!(o.status.success(), "{}", stderr(&o));
     std::fs::remove_dir_all(s.path("out")).unwrap();
 
@@ -441,9 +436,7 @@ fn openvino_damaged_or_absent_is_named_and_the_cpu_backend_still_runs() {
     let o = replay_with_models(&s, &models);
     assert!(o.status.success(), "{}", stderr(&o));
     std::fs::remove_dir_all(s.path("out")).unwrap();
-    let mut asked = cpu.clone();
-    asked[7] = "openvino";
-    let o = common::mimic_env(&s.0, &asked, &env);
+    let o = replay_on(&s, &models, Some("openvino"));
     assert_clear_failure(&o, "OpenVINO is not installed");
     assert!(stderr(&o).contains("--backend cpu"), "{}", stderr(&o));
     assert_no_output(&s.0);
@@ -481,17 +474,7 @@ fn an_openvino_provider_that_does_not_load_is_named_and_the_default_still_gives_
     std::fs::remove_dir_all(s.path("out")).unwrap();
     // ... and asked for by name, it is an error naming the library, the
     // loader's reason and the ways out.
-    let args = [
-        "replay",
-        "clip.mp4",
-        "--out",
-        "out",
-        "--detector",
-        "landmarks",
-        "--backend",
-        "openvino",
-    ];
-    let o = common::mimic_env(&s.0, &args, &[("MIMIC_MODELS_DIR", models.as_os_str())]);
+    let o = replay_on(&s, &models, Some("openvino"));
     assert_clear_failure(&o, "does not load (invalid ELF header)");
     for part in [provider, "setup.sh", "--backend cpu"] {
         assert!(stderr(&o).contains(part), "{part}: {}", stderr(&o));
