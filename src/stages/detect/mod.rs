@@ -431,27 +431,30 @@ impl HandDetector {
                 let deferred = t.has_crop() && self.since_model_free + 1 < MODEL_FREE_EVERY;
                 let prepared = !deferred || (self.since_model_free + 1) % PREPARE_EVERY == 0;
                 let free = &mut self.free;
-                let (found, side) = std::thread::scope(|scope| {
-                    let side = std::thread::Builder::new()
-                        .name("model-free".into())
-                        .spawn_scoped(scope, || {
-                            if prepared {
+                // Nothing for the model-free side this frame: no thread.
+                let (found, side) = if !prepared {
+                    (t.finish(), Ok(()))
+                } else {
+                    std::thread::scope(|scope| {
+                        let side = std::thread::Builder::new()
+                            .name("model-free".into())
+                            .spawn_scoped(scope, || {
                                 free.prepare(frame, work)?;
-                            }
-                            if !deferred {
-                                free.candidates(work, protect)?;
-                            }
-                            Ok::<_, DetectError>(())
-                        });
-                    let found = t.finish();
-                    let side = match side {
-                        Ok(handle) => handle
-                            .join()
-                            .unwrap_or_else(|p| std::panic::resume_unwind(p)),
-                        Err(e) => Err(DetectError::Thread(e.to_string())),
-                    };
-                    (found, side)
-                });
+                                if !deferred {
+                                    free.candidates(work, protect)?;
+                                }
+                                Ok::<_, DetectError>(())
+                            });
+                        let found = t.finish();
+                        let side = match side {
+                            Ok(handle) => handle
+                                .join()
+                                .unwrap_or_else(|p| std::panic::resume_unwind(p)),
+                            Err(e) => Err(DetectError::Thread(e.to_string())),
+                        };
+                        (found, side)
+                    })
+                };
                 side?;
                 let found = found?;
                 let model_free = if deferred && found.is_none() {
