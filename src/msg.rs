@@ -154,6 +154,10 @@ pub struct DetectionMsg {
     /// z relative depth in the same scale), valid when `has_landmarks` is 1.
     pub landmarks: [[f32; 3]; 21],
     pub has_landmarks: u8,
+    /// 1 if this detection restarts the track: the landmark network found
+    /// the hand far from the model-free run before it (stage 3 sets it; the
+    /// smoother then forgets its window). See `stages::outlier::reacquire`.
+    pub restart: u8,
 }
 
 impl DetectionMsg {

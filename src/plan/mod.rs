@@ -18,7 +18,8 @@ use crate::arm::kinematics::{Joints, KinematicsError};
 use crate::arm::{Arm, JointMotion};
 use crate::output::trajectory::Row;
 use crate::plan::timing::{TimeScaling, TimingError};
-use crate::stages::detect::{DetectError, Detection};
+use crate::stages::detect::{DetectError, Detection, Source};
+use crate::stages::outlier::reacquire::{Reacquire, Seen};
 use crate::stages::outlier::{LinkDistanceFilter, OutlierError, Statistic};
 use crate::stages::smooth::spline::{Lambda, PathSpline, SplineError};
 use crate::stages::source::file::{FrameMeta, SourceError, VideoInfo};
@@ -181,15 +182,35 @@ pub fn plan(obs: &[Observation], arm: &Arm, cfg: &PlanConfig) -> Result<Plan, Re
     if found.is_empty() {
         return Err(ReplayError::NoHand { frames: obs.len() });
     }
-    // Stage 3: the paper's link-distance rule.
-    let frames: Vec<u64> = found.iter().map(|(i, _)| obs[*i].meta.index).collect();
-    let points: Vec<[f64; 2]> = found.iter().map(|(_, h)| [h.x, h.y]).collect();
+    // Stage 3: a model-free run the network contradicts, then the paper's
+    // link-distance rule over the rest (so that run inflates no statistic).
+    let seen: Vec<Seen> = found
+        .iter()
+        .map(|(i, h)| Seen {
+            frame: obs[*i].meta.index,
+            point: [h.x, h.y],
+            radius: h.radius,
+            network: h.source == Source::Landmarks,
+        })
+        .collect();
+    let mut kept = Reacquire::default().reject(&seen);
+    let survivors: Vec<&Seen> = seen
+        .iter()
+        .zip(&kept)
+        .filter(|(_, &k)| k)
+        .map(|(s, _)| s)
+        .collect();
+    let frames: Vec<u64> = survivors.iter().map(|s| s.frame).collect();
+    let points: Vec<[f64; 2]> = survivors.iter().map(|s| s.point).collect();
     let filter = LinkDistanceFilter {
         k: cfg.k,
         statistic: cfg.statistic,
         ..LinkDistanceFilter::default()
     };
-    let kept = filter.reject(&frames, &points)?;
+    let mut linked = filter.reject(&frames, &points)?.into_iter();
+    for k in kept.iter_mut().filter(|k| **k) {
+        *k = linked.next().unwrap_or(true);
+    }
     let rejected = kept.iter().filter(|k| !**k).count();
 
     // Stage 4: smoothing splines x(t), y(t) through the kept detections,

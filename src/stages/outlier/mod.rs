@@ -100,6 +100,7 @@
 //! links.
 
 pub mod node;
+pub mod reacquire;
 
 use thiserror::Error;
 
@@ -158,6 +159,9 @@ pub enum OutlierError {
     /// The size floor must be non-negative and finite.
     #[error("min_radii must be non-negative and finite, got {0}")]
     InvalidMinRadii(f64),
+    /// The re-acquisition distance must be non-negative and finite.
+    #[error("reacquire_radii must be non-negative and finite (0 disables it), got {0}")]
+    InvalidReacquireRadii(f64),
 }
 
 /// 1 / Φ⁻¹(3/4): scales the MAD to estimate σ of Gaussian data.

@@ -2,34 +2,65 @@
 
 use crate::engine::stage::{Processed, RunCtx, Stage};
 use crate::msg::DetectionMsg;
+use crate::stages::outlier::reacquire::{OnlineReacquire, Reacquire, Seen, Verdict};
 use crate::stages::outlier::{Decision, OnlineLinkFilter, Statistic};
 use serde::Deserialize;
 
 /// Stage 3 live: the sliding-window link-distance rule.
 pub struct OutlierNode {
     filter: OnlineLinkFilter,
+    reacquire: OnlineReacquire,
 }
 
 impl OutlierNode {
     pub fn new(cfg: &OutlierConfig) -> Result<Self, crate::stages::outlier::OutlierError> {
+        if !(cfg.reacquire_radii >= 0.0 && cfg.reacquire_radii.is_finite()) {
+            return Err(crate::stages::outlier::OutlierError::InvalidReacquireRadii(
+                cfg.reacquire_radii,
+            ));
+        }
         Ok(Self {
             filter: OnlineLinkFilter::new(cfg.k, cfg.statistic, cfg.window)?
                 .with_min_radii(cfg.min_radii)?,
+            reacquire: OnlineReacquire::new(Reacquire {
+                radii: cfg.reacquire_radii,
+                ..Reacquire::default()
+            }),
         })
     }
 
     pub fn process(&mut self, mut m: DetectionMsg) -> DetectionMsg {
-        if m.detected != 0 {
-            m.kept = match self
-                .filter
-                .push_sized(m.frame, [m.x_px, m.y_px], m.radius_px)
-            {
-                Decision::Accept => 1,
-                Decision::Reject => 0,
-            };
-        } else {
-            m.kept = 0;
+        m.kept = 0;
+        m.restart = 0;
+        if m.detected == 0 {
+            return m;
         }
+        let seen = Seen {
+            frame: m.frame,
+            point: [m.x_px, m.y_px],
+            radius: m.radius_px,
+            network: m.source == DetectionMsg::SOURCE_LANDMARKS,
+        };
+        let kept = match self.reacquire.judge(&seen) {
+            // Not the hand: the link filter never sees it.
+            Verdict::Reject => false,
+            verdict => {
+                // The network's hand far from the model-free run before it:
+                // that run was something else, and its links say nothing
+                // of this hand.
+                if verdict == Verdict::Restart {
+                    self.filter.reset();
+                    m.restart = 1;
+                }
+                let kept =
+                    self.filter.push_sized(m.frame, seen.point, seen.radius) == Decision::Accept;
+                if kept || seen.network {
+                    self.reacquire.used(seen);
+                }
+                kept
+            }
+        };
+        m.kept = u8::from(kept);
         m
     }
 }
@@ -51,6 +82,10 @@ pub struct OutlierConfig {
     /// Links (per frame) no longer than this many palm radii of the
     /// detection are never outliers: the onset of a fast move after a rest.
     pub min_radii: f64,
+    /// The landmark network's hand farther than this many of its palm
+    /// radius from the model-free run just before it restarts the track
+    /// (0: never); see `stages::outlier::reacquire`.
+    pub reacquire_radii: f64,
 }
 
 impl Default for OutlierConfig {
@@ -64,6 +99,7 @@ impl Default for OutlierConfig {
             statistic: Statistic::MeanStd,
             window: 30,
             min_radii: 1.0,
+            reacquire_radii: Reacquire::default().radii,
         }
     }
 }

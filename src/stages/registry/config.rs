@@ -121,6 +121,8 @@ impl StageConfig {
             }
             StageConfig::OutlierOnline(c) => {
                 within("k", c.k, 0.1, 100.0)?;
+                within("min_radii", c.min_radii, 0.0, 100.0)?;
+                within("reacquire_radii", c.reacquire_radii, 0.0, 100.0)?;
                 within("window", c.window, 2, 100_000)
             }
             StageConfig::SplineOnline(c) => {

@@ -130,6 +130,16 @@ impl FixedLagSmoother {
         self.last = None;
     }
 
+    /// Forgets the points of the window but not its frames: the track
+    /// restarts at the next point (the detections before it were not the
+    /// hand), and a point is still due for every frame.
+    pub fn restart(&mut self) {
+        for f in &mut self.frames {
+            f.2 = None;
+        }
+        self.last = None;
+    }
+
     /// Takes frame `frame` at time `t_s` with its kept detection, if any, and
     /// returns the smooth point for `frame − lag` — or `None` until the lag
     /// has filled or while no detection has been seen yet.
@@ -240,6 +250,35 @@ mod tests {
             if k >= 2 {
                 assert!((f.x - (p[0] + 30.0)).abs() < 1e-6, "{k}: {f:?}");
             }
+        }
+    }
+
+    #[test]
+    fn a_restart_jumps_to_the_new_track_without_losing_a_frame() {
+        for lag in [0, 3] {
+            let mut s = FixedLagSmoother::new(lagged(lag)).unwrap();
+            let mut glide = FixedLagSmoother::new(lagged(lag)).unwrap();
+            let mut outs = 0;
+            for k in 0..20u64 {
+                let t = k as f64 / 30.0;
+                // The wrong track at x = 100, then the hand at x = 400.
+                let p = [if k < 10 { 100.0 } else { 400.0 }, 200.0];
+                if k == 10 {
+                    s.restart();
+                }
+                let o = s.push(k, t, Some(p)).unwrap();
+                let g = glide.push(k, t, Some(p)).unwrap();
+                outs += usize::from(o.is_some());
+                if k >= 10 {
+                    let (o, g) = (o.unwrap(), g.unwrap());
+                    assert!((o.x - 400.0).abs() < 1e-6, "lag {lag}, {k}: {o:?}");
+                    // Without the restart the spline glides across the jump.
+                    if k == 10 + lag as u64 {
+                        assert!(g.x < 390.0, "lag {lag}: {g:?}");
+                    }
+                }
+            }
+            assert_eq!(outs, 20 - lag, "lag {lag}");
         }
     }
 

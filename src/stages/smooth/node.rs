@@ -34,6 +34,9 @@ impl SplineNode {
     /// One output per input once the lag has filled (for `frame − lag`).
     pub fn process(&mut self, m: DetectionMsg) -> Result<Option<PathPointMsg>, SplineError> {
         let kept = (m.detected != 0 && m.kept != 0).then_some([m.x_px, m.y_px]);
+        if m.restart != 0 && kept.is_some() {
+            self.smoother.restart();
+        }
         self.recent.push_back(m);
         while self.recent.len() > self.lag() + 1 {
             self.recent.pop_front();
