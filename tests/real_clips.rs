@@ -104,13 +104,16 @@ fn landmarks_track_every_dev_clip_within_half_a_percent() {
         let (r, _) = replayed(&s, clip, Detector::Landmarks);
         println!("{}", line(clip, "landmarks", &r));
         let (med, p90) = (r.pct(r.error.median_px), r.pct(r.error.p90_px));
-        if med > 0.5 || p90 > 1.0 || r.coverage < 0.95 {
+        // No frame far off either: before the re-acquisition rule
+        // (stages::outlier::reacquire) the spline glided from the skin
+        // detector's forearm to the network's hand on temuge_cam0_test, 6.9 %.
+        if med > 0.5 || p90 > 1.0 || r.coverage < 0.95 || r.error.over_5pct > 0.0 {
             failures.push(line(clip, "landmarks", &r));
         }
     }
     assert!(
         failures.is_empty(),
-        "targets: median <= 0.5 %, p90 <= 1.0 %, coverage >= 0.95\n{}",
+        "targets: median <= 0.5 %, p90 <= 1.0 %, coverage >= 0.95, no frame off by > 5 %\n{}",
         failures.join("\n")
     );
 }
