@@ -213,6 +213,7 @@ impl LandmarkTracker {
         let t = cfg.threads;
         // Both at once: compiling for OpenVINO takes ~0.2 s per network.
         let load = |b: Backend| {
+            models::forget_load_failure();
             std::thread::scope(|scope| {
                 let palm = scope.spawn(|| Net::load(&env, &palm_path, palm::INPUT, t, b));
                 let landmark = Net::load(&env, &landmark_path, LANDMARK_INPUT, t, b);

@@ -500,6 +500,14 @@ fn load_failure(message: &str) -> Option<String> {
     Some(why.trim().to_string())
 }
 
+/// Forgets the loader's last refusal: called before a load, so that
+/// [`ModelError::explained`] names this load's reason, never an earlier one's.
+pub fn forget_load_failure() {
+    if let Ok(mut l) = LOAD_FAILURE.lock() {
+        l.take();
+    }
+}
+
 impl ModelError {
     /// This error with its cause named where onnxruntime hid it: a session
     /// that failed for want of the OpenVINO provider becomes
@@ -577,6 +585,27 @@ mod tests {
         assert_eq!(
             load_failure("All nodes placed on [CPUExecutionProvider]"),
             None
+        );
+    }
+
+    #[test]
+    fn a_provider_failure_names_this_loads_reason_not_an_earlier_one() {
+        let install = Install {
+            dir: PathBuf::from("/m"),
+            files: Vec::new(),
+        };
+        let failed = || ModelError::Ort("x: Failed to load provider".into());
+        *LOAD_FAILURE.lock().unwrap() = Some("invalid ELF header".into());
+        let named = failed().explained(&install);
+        assert!(named.to_string().contains("invalid ELF header"), "{named}");
+        // A refusal logged before a load that then fails otherwise...
+        *LOAD_FAILURE.lock().unwrap() = Some("stale".into());
+        forget_load_failure();
+        let plain = failed().explained(&install);
+        assert!(!plain.to_string().contains("stale"), "{plain}");
+        assert!(
+            plain.to_string().contains("Failed to load provider"),
+            "{plain}"
         );
     }
 
