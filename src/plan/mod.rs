@@ -84,6 +84,9 @@ pub struct Plan {
     pub rows: Vec<Row>,
     pub detected: usize,
     pub rejected: usize,
+    /// Of `rejected`, the model-free detections of a run the landmark
+    /// network contradicted (`stages::outlier::reacquire`).
+    pub contradicted: usize,
     pub lambda: f64,
     pub scaling: PathScaling,
     /// Diagonal of the planned arm path's bounding box (m).
@@ -194,6 +197,7 @@ pub fn plan(obs: &[Observation], arm: &Arm, cfg: &PlanConfig) -> Result<Plan, Re
         })
         .collect();
     let mut kept = Reacquire::default().reject(&seen);
+    let contradicted = kept.iter().filter(|k| !**k).count();
     let survivors: Vec<&Seen> = seen
         .iter()
         .zip(&kept)
@@ -326,6 +330,7 @@ pub fn plan(obs: &[Observation], arm: &Arm, cfg: &PlanConfig) -> Result<Plan, Re
         rows,
         detected: found.len(),
         rejected,
+        contradicted,
         lambda: spline.lambda(),
         scaling,
         extent_m,
@@ -388,7 +393,15 @@ pub fn summary_text(s: &Summary) -> String {
         p.detected,
         100.0 * p.detected as f64 / s.frames.max(1) as f64
     );
-    let _ = writeln!(t, "outliers         {} rejected", p.rejected);
+    let _ = if p.contradicted > 0 {
+        writeln!(
+            t,
+            "outliers         {} rejected ({} of them model-free detections the landmark network contradicted)",
+            p.rejected, p.contradicted
+        )
+    } else {
+        writeln!(t, "outliers         {} rejected", p.rejected)
+    };
     let _ = writeln!(t, "lambda           {:.3e}", p.lambda);
     let _ = writeln!(
         t,
