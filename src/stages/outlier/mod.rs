@@ -78,7 +78,9 @@
 //!
 //! What link distances cannot see: a run of wrong detections at the very
 //! start or end of a recording, which never returns, looks exactly like the
-//! hand really moving there; only a single wrong end point is caught. And
+//! hand really moving there; only a single wrong end point is caught (with
+//! the landmark network, [`reacquire`] catches a model-free run its hand
+//! contradicts, which is how such runs arise there). And
 //! where the hand moves faster than τ, ordinary links are long themselves,
 //! so a run there can hide in the motion (with `MedianMad`, whose τ is
 //! tighter, this missed about 1 % of simulated face-lock runs on a fast

@@ -1,7 +1,7 @@
 //! A model-free run that the landmark network contradicts.
 //!
-//! Link distances cannot tell a run of wrong detections at the start of a
-//! recording from the hand really being there (see the module above): it
+//! Link distances cannot tell a run of wrong detections at the start or end
+//! of a recording from the hand really being there (see [`super`]): it
 //! never returns. The detectors can. While the landmark network has no hand
 //! (it is entering the frame, blurred, half cut off), the model-free
 //! candidates carry the track, and they may follow something else: on
