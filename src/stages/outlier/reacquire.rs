@@ -16,7 +16,7 @@
 //!   resumes) at the network's hand instead of gliding from the forearm
 //!   (temuge_cam0_test: 6.9 % of the diagonal off at that frame, 1 % two
 //!   frames later);
-//! * live ([`OnlineReacquire::push`]): the past has gone out as commands, so
+//! * live ([`OnlineReacquire::judge`]): the past has gone out as commands, so
 //!   the network's hand restarts the track: the link filter and the
 //!   smoother forget the run's window and the command goes to the hand at
 //!   once (at the joint limiter's speed).
