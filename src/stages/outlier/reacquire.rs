@@ -7,19 +7,29 @@
 //! candidates carry the track, and they may follow something else: on
 //! temuge_cam0_test the skin detector follows the forearm for the 8 frames
 //! before the network finds the hand at the frame's edge, 5 palm radii away.
-//! When the network's first hand after such a run lies more than
-//! [`Reacquire::radii`] of its palm radius from the run's last point,
-//! within [`Reacquire::max_gap`] frames, the run was not this hand:
+//! The same at the end, when the hand leaves: the network loses it and the
+//! skin detector goes back to the forearm.
 //!
-//! * batch ([`Reacquire::reject`]): the whole run, back to the network's
-//!   previous hand or the start, is rejected, and the spline starts (or
-//!   resumes) at the network's hand instead of gliding from the forearm
-//!   (temuge_cam0_test: 6.9 % of the diagonal off at that frame, 1 % two
-//!   frames later);
-//! * live ([`OnlineReacquire::judge`]): the past has gone out as commands, so
-//!   the network's hand restarts the track: the link filter and the
-//!   smoother forget the run's window and the command goes to the hand at
-//!   once (at the joint limiter's speed).
+//! A network hand and a model-free detection next to it in time (within
+//! [`Reacquire::max_gap`] frames) contradict each other when the later one
+//! lies more than [`Reacquire::radii`] of the network's palm radius from
+//! where the track through the two detections before it was heading (the
+//! forecast spares a fast hand the network loses for one frame). Then:
+//!
+//! * batch ([`Reacquire::reject`]): a run the network's next hand
+//!   contradicts is rejected whole, back to the network's previous hand or
+//!   the start, and a run that contradicts the network's last hand is
+//!   rejected for up to [`Reacquire::max_frames`] frames (the network may
+//!   not come back; after that the model-free detectors carry the track).
+//!   The spline starts, resumes or ends at the network's hand instead of
+//!   gliding to the forearm (temuge_cam0_test: 6.9 % of the diagonal off at
+//!   the first hand frame, 5.4 % at the last);
+//! * live ([`OnlineReacquire::judge`]): a run that sets off from the
+//!   network's hand is rejected as in batch (the arm holds); a run already
+//!   sent as commands cannot be taken back, so the network's hand that
+//!   contradicts it restarts the track: the link filter and the smoother
+//!   forget their windows and the command goes to the hand at once (at the
+//!   joint limiter's speed).
 //!
 //! The skin detector's palm point lies up to about 1.4 palm radii from the
 //! network's palm centre on the dev clips, so the default of 3 radii leaves
