@@ -6,7 +6,8 @@ use crate::stages::outlier::reacquire::{OnlineReacquire, Reacquire, Seen, Verdic
 use crate::stages::outlier::{Decision, OnlineLinkFilter, Statistic};
 use serde::Deserialize;
 
-/// Stage 3 live: the sliding-window link-distance rule.
+/// Stage 3 live: the sliding-window link-distance rule, after the
+/// re-acquisition rule (`reacquire`).
 pub struct OutlierNode {
     filter: OnlineLinkFilter,
     reacquire: OnlineReacquire,
@@ -14,18 +15,13 @@ pub struct OutlierNode {
 
 impl OutlierNode {
     pub fn new(cfg: &OutlierConfig) -> Result<Self, crate::stages::outlier::OutlierError> {
-        if !(cfg.reacquire_radii >= 0.0 && cfg.reacquire_radii.is_finite()) {
-            return Err(crate::stages::outlier::OutlierError::InvalidReacquireRadii(
-                cfg.reacquire_radii,
-            ));
-        }
         Ok(Self {
             filter: OnlineLinkFilter::new(cfg.k, cfg.statistic, cfg.window)?
                 .with_min_radii(cfg.min_radii)?,
             reacquire: OnlineReacquire::new(Reacquire {
                 radii: cfg.reacquire_radii,
                 ..Reacquire::default()
-            }),
+            })?,
         })
     }
 

@@ -166,11 +166,16 @@ pub struct OnlineReacquire {
 }
 
 impl OnlineReacquire {
-    pub fn new(rule: Reacquire) -> Self {
-        Self {
+    /// The rule on a stream. Fails for a `radii` that is negative or not
+    /// finite (0 disables the rule).
+    pub fn new(rule: Reacquire) -> Result<Self, super::OutlierError> {
+        if !(rule.radii >= 0.0 && rule.radii.is_finite()) {
+            return Err(super::OutlierError::InvalidReacquireRadii(rule.radii));
+        }
+        Ok(Self {
             rule,
             ..Self::default()
-        }
+        })
     }
 
     /// Judges a detection before the link filter does.
@@ -272,6 +277,17 @@ mod tests {
     }
 
     #[test]
+    fn a_negative_or_infinite_distance_is_an_error() {
+        for radii in [-1.0, f64::NAN, f64::INFINITY] {
+            let rule = Reacquire {
+                radii,
+                ..Reacquire::default()
+            };
+            assert!(OnlineReacquire::new(rule).is_err(), "{radii}");
+        }
+    }
+
+    #[test]
     fn zero_radii_disables_the_rule() {
         let rule = Reacquire {
             radii: 0.0,
@@ -282,7 +298,7 @@ mod tests {
 
     /// The live rule over `v`, with every detection it passes used.
     fn live(v: &[Seen]) -> Vec<Verdict> {
-        let mut live = OnlineReacquire::new(Reacquire::default());
+        let mut live = OnlineReacquire::new(Reacquire::default()).unwrap();
         v.iter()
             .map(|s| {
                 let verdict = live.judge(s);
