@@ -137,18 +137,23 @@ impl BatchPlanSink {
                 _ => ReplayError::EmptyWindow,
             }));
         }
-        let video = match &self.cfg.video {
-            None => VideoInfo {
-                path: PathBuf::new(),
-                width: self.size.0 as i32,
-                height: self.size.1 as i32,
-                fps: estimate_fps(&self.obs),
-                frame_count: self.obs.len() as u64,
-            },
-            Some(v) => VideoSource::open(v, trim)
-                .map_err(ReplayError::from)?
-                .info()
-                .clone(),
+        // The video is opened once more, for what the stream does not carry:
+        // its properties, and its first frame as the figures' background.
+        let (video, first_frame) = match &self.cfg.video {
+            None => (
+                VideoInfo {
+                    path: PathBuf::new(),
+                    width: self.size.0 as i32,
+                    height: self.size.1 as i32,
+                    fps: estimate_fps(&self.obs),
+                    frame_count: self.obs.len() as u64,
+                },
+                None,
+            ),
+            Some(v) => {
+                let mut src = VideoSource::open(v, trim).map_err(ReplayError::from)?;
+                (src.info().clone(), first_frame(&mut src))
+            }
         };
         let detect_s = self.started.elapsed().as_secs_f64();
         let cfg = PlanConfig {
@@ -171,7 +176,7 @@ impl BatchPlanSink {
             },
             _ => video.clone(),
         };
-        let extra = figure_inputs(&self.cfg, trim)?;
+        let extra = figure_inputs(&self.cfg, first_frame)?;
         crate::output::replay::write_outputs(
             &staged,
             &plan,
@@ -227,23 +232,27 @@ impl BatchPlanSink {
     }
 }
 
-/// The first frame and the ground truth, for the figures. A first frame
-/// that cannot be read again only leaves the background out (the clip
-/// was just decoded); a truth file that cannot be read is an error.
+/// The first frame of `src`, for the figures' background. A first frame
+/// that cannot be read again only leaves the background out (the clip was
+/// just decoded).
+fn first_frame(src: &mut VideoSource) -> Option<crate::output::figures::replay::Frame> {
+    let mut mat = opencv::core::Mat::default();
+    match src.read(&mut mat) {
+        Ok(Some(_)) => crate::output::figures::replay::Frame::from_bgr(&mat),
+        Ok(None) => None,
+        Err(e) => {
+            tracing::warn!(video = %src.info().path.display(), error = %e, "detections.png drawn without the first frame");
+            None
+        }
+    }
+}
+
+/// The figures' inputs: the first frame and the ground truth (a truth
+/// file that cannot be read is an error).
 fn figure_inputs(
     cfg: &BatchPlanConfig,
-    trim: Trim,
+    first_frame: Option<crate::output::figures::replay::Frame>,
 ) -> Result<crate::output::replay::FigureInputs, BatchSinkError> {
-    let first_frame = match &cfg.video {
-        None => None,
-        Some(v) => match crate::output::figures::replay::Frame::first_of(v, trim) {
-            Ok(f) => f,
-            Err(e) => {
-                tracing::warn!(video = %v.display(), error = %e, "detections.png drawn without the first frame");
-                None
-            }
-        },
-    };
     let truth = match &cfg.truth {
         None => Vec::new(),
         Some(t) => crate::synth::read_truth_csv(t)

@@ -37,32 +37,19 @@ pub struct Frame {
 }
 
 impl Frame {
-    /// The first frame of `video` (after `trim`), if it has one.
-    pub fn first_of(
-        video: &std::path::Path,
-        trim: crate::stages::source::file::Trim,
-    ) -> Result<Option<Frame>, crate::stages::source::file::SourceError> {
-        let mut src = crate::stages::source::file::VideoSource::open(video, trim)?;
-        let mut mat = opencv::core::Mat::default();
-        if src.read(&mut mat)?.is_none() {
-            return Ok(None);
-        }
-        Ok(Self::from_bgr(&mat))
-    }
-
     /// An 8-bit BGR OpenCV image as a frame (`None` for any other kind).
-    pub fn from_bgr(mat: &opencv::core::Mat) -> Option<Frame> {
+    pub fn from_bgr(mat: &impl opencv::core::MatTraitConst) -> Option<Frame> {
         use opencv::prelude::*;
         if mat.typ() != opencv::core::CV_8UC3 || mat.empty() {
             return None;
         }
         let (w, h) = (mat.cols() as usize, mat.rows() as usize);
         let mut rgb = Vec::with_capacity(w * h * 3);
+        // Row by row (a frame's rows may be padded): one call per row, not
+        // per pixel, which cost 45 ms for a 720p frame.
         for y in 0..h {
-            for x in 0..w {
-                let p = mat.at_2d::<opencv::core::Vec3b>(y as i32, x as i32).ok()?;
-                rgb.extend_from_slice(&[p[2], p[1], p[0]]);
-            }
+            let row = mat.at_row::<opencv::core::Vec3b>(y as i32).ok()?;
+            rgb.extend(row.iter().flat_map(|p| [p[2], p[1], p[0]]));
         }
         Some(Frame {
             width: w as u32,
@@ -214,5 +201,30 @@ mod tests {
         assert_eq!(px.len(), 4 * 3 * 3);
         // Black becomes a light grey: 255 - 255 * 0.4.
         assert!(px.iter().all(|&v| v == 153), "{px:?}");
+    }
+
+    #[test]
+    fn a_bgr_image_becomes_rgb_rows_also_from_a_padded_view() {
+        use opencv::core::{Mat, Rect, Scalar, Vec3b, CV_8UC3};
+        use opencv::prelude::*;
+        let mut m = Mat::new_rows_cols_with_default(3, 4, CV_8UC3, Scalar::all(0.0)).unwrap();
+        for y in 0..3 {
+            for x in 0..4 {
+                *m.at_2d_mut::<Vec3b>(y, x).unwrap() = Vec3b::from([x as u8, y as u8, 200]);
+            }
+        }
+        let f = Frame::from_bgr(&m).unwrap();
+        assert_eq!((f.width, f.height), (4, 3));
+        // Pixel (x=3, y=2): B=3, G=2, R=200 becomes R, G, B.
+        let i = (2 * 4 + 3) * 3;
+        assert_eq!(&f.rgb[i..i + 3], &[200, 2, 3]);
+        // A view whose rows are not contiguous: columns 1..3 of rows 1..3.
+        let view = Mat::roi(&m, Rect::new(1, 1, 2, 2)).unwrap();
+        let v = Frame::from_bgr(&view).unwrap();
+        assert_eq!((v.width, v.height), (2, 2));
+        assert_eq!(v.rgb, vec![200, 1, 1, 200, 1, 2, 200, 2, 1, 200, 2, 2]);
+        let grey =
+            Mat::new_rows_cols_with_default(2, 2, opencv::core::CV_8UC1, Scalar::all(0.0)).unwrap();
+        assert!(Frame::from_bgr(&grey).is_none());
     }
 }
