@@ -34,6 +34,22 @@ fn missing_video() {
 }
 
 #[test]
+fn camera_device_given_as_a_video_file() {
+    // Whether or not the machine has the camera: a device is not a file,
+    // and the message says where a camera goes.
+    let s = Scratch::new("device_as_file");
+    for args in [
+        &["replay", "/dev/video0", "--out", "out"][..],
+        &["mirror", "--source", "/dev/video0", "--seconds", "1"][..],
+    ] {
+        let o = mimic(&s.0, args);
+        assert_clear_failure(&o, "/dev/video0");
+        assert_clear_failure(&o, "for a camera, use --device");
+    }
+    assert_no_output(&s.0);
+}
+
+#[test]
 fn file_that_is_not_a_video() {
     let s = Scratch::new("notvideo");
     std::fs::write(s.path("notes.mp4"), "hello, I am text\n".repeat(100)).unwrap();

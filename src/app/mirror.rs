@@ -55,8 +55,8 @@ pub struct MirrorJob {
 /// Why mirroring failed.
 #[derive(Debug, thiserror::Error)]
 pub enum MirrorError {
-    #[error("video file not found: {}", .0.display())]
-    NoVideo(PathBuf),
+    #[error(transparent)]
+    NoVideo(#[from] crate::stages::source::file::SourceError),
     #[error(transparent)]
     Path(#[from] JobError),
     #[error(transparent)]
@@ -79,7 +79,9 @@ impl MirrorJob {
         match &self.source {
             MirrorSource::File(src) => {
                 if !src.exists() {
-                    return Err(MirrorError::NoVideo(src.clone()));
+                    return Err(
+                        crate::stages::source::file::SourceError::NotFound(src.clone()).into(),
+                    );
                 }
                 // The same pipeline with the camera swapped for the paced file source.
                 sets.push("source.stage=file".to_string());

@@ -435,7 +435,7 @@ pub struct RecordArgs {
 /// shown, not written.
 fn record_with_view(a: &RecordArgs, source: SourceSpec, view: &str) -> Result<()> {
     if let Some(src) = a.source.as_ref().filter(|s| !s.exists()) {
-        bail!("video file not found: {}", src.display());
+        return Err(mimic::stages::source::file::SourceError::NotFound(src.clone()).into());
     }
     let view = view_set(Some(view))?.context("the view's address")?;
     let job = mimic::app::record::RecordJob {

@@ -25,7 +25,7 @@ use opencv::videoio::{self, VideoCapture};
 /// Why a video could not be used.
 #[derive(Debug, thiserror::Error)]
 pub enum SourceError {
-    #[error("video file not found: {0}")]
+    #[error("video file not found: {}{}", .0.display(), device_hint(.0))]
     NotFound(PathBuf),
     #[error("{path}: not a readable video ({reason})")]
     NotAVideo { path: PathBuf, reason: String },
@@ -99,6 +99,16 @@ pub struct VideoSource {
     finished: bool,
 }
 
+/// What to add when a camera's device is given where a video file goes.
+fn device_hint(path: &Path) -> &'static str {
+    let text = path.to_string_lossy();
+    if text.starts_with("/dev/video") || text.starts_with("/dev/v4l/") {
+        "; for a camera, use --device (as in mimic mirror --device /dev/video0)"
+    } else {
+        ""
+    }
+}
+
 /// Fallback rate for containers that report none (OpenCV returns 0 or NaN).
 const FALLBACK_FPS: f64 = 30.0;
 
@@ -116,7 +126,7 @@ impl VideoSource {
         if let Err(e) = crate::files::check_regular(path, u64::MAX) {
             return Err(not_video(match e {
                 crate::files::FileError::NotRegular { kind, .. } => {
-                    format!("it is {kind}, not a regular file")
+                    format!("it is {kind}, not a regular file{}", device_hint(path))
                 }
                 other => other.to_string(),
             }));
