@@ -56,7 +56,7 @@ pub struct MirrorJob {
 #[derive(Debug, thiserror::Error)]
 pub enum MirrorError {
     #[error(transparent)]
-    NoVideo(#[from] crate::stages::source::file::SourceError),
+    Source(#[from] crate::stages::source::file::SourceError),
     #[error(transparent)]
     Path(#[from] JobError),
     #[error(transparent)]
