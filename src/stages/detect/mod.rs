@@ -324,15 +324,25 @@ impl HandDetector {
             }
             (None, _) => None,
         };
-        let tracker = match (cfg.detector, &cascade) {
-            (Detector::Landmarks, None) => Some(landmarks::LandmarkTracker::new(&cfg.landmarks)?),
-            _ => None,
-        };
-        // Faces only matter to the skin detector.
-        let faces = match (&cfg.cascade, &cfg.face_cascade) {
+        // Faces only matter to the skin detector. Their cascade (30–40 ms to
+        // read) loads beside the landmark networks, which take longer.
+        let load_faces = || match (&cfg.cascade, &cfg.face_cascade) {
             (None, Some(p)) => face::FaceTracker::new(Some(p)),
             _ => face::FaceTracker::new(None),
         };
+        let (tracker, faces) = match (cfg.detector, &cascade) {
+            (Detector::Landmarks, None) => std::thread::scope(|s| {
+                let faces = s.spawn(load_faces);
+                let tracker = landmarks::LandmarkTracker::new(&cfg.landmarks);
+                // A loader that panicked is a bug: its panic goes on here.
+                let faces = faces
+                    .join()
+                    .unwrap_or_else(|p| std::panic::resume_unwind(p));
+                (tracker.map(Some), faces)
+            }),
+            _ => (Ok(None), load_faces()),
+        };
+        let tracker = tracker?;
         Ok(Self {
             cfg,
             free: ModelFree {
