@@ -332,12 +332,16 @@ impl HandDetector {
         };
         let (tracker, faces) = match (cfg.detector, &cascade) {
             (Detector::Landmarks, None) => std::thread::scope(|s| {
-                let faces = s.spawn(load_faces);
+                let faces = std::thread::Builder::new()
+                    .name("face-cascade".into())
+                    .spawn_scoped(s, load_faces);
                 let tracker = landmarks::LandmarkTracker::new(&cfg.landmarks);
-                // A loader that panicked is a bug: its panic goes on here.
-                let faces = faces
-                    .join()
-                    .unwrap_or_else(|p| std::panic::resume_unwind(p));
+                let faces = match faces {
+                    // A loader that panicked is a bug: its panic goes on here.
+                    Ok(h) => h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)),
+                    // No thread to be had: read it here, after the networks.
+                    Err(_) => load_faces(),
+                };
                 (tracker.map(Some), faces)
             }),
             _ => (Ok(None), load_faces()),
