@@ -345,6 +345,7 @@ fn plan_config(a: &PlanArgs) -> PlanConfig {
         statistic: a.outliers,
         k: a.k,
         lambda,
+        ..PlanConfig::default()
     }
 }
 

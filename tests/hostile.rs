@@ -314,6 +314,7 @@ fn settings_out_of_range_are_refused_with_node_key_and_range() {
         ("detect.work_size=0", "work_size = 0"),
         ("detect.work_size=-1", "work_size = -1"),
         ("serial.baud=0", "baud = 0"),
+        ("outliers.reacquire_radii=-1", "reacquire_radii = -1.0"),
     ] {
         let o = mimic(
             &s.0,
@@ -335,6 +336,13 @@ fn settings_out_of_range_are_refused_with_node_key_and_range() {
         &words("mirror --source fs.mp4 --serial /dev/null --baud 0"),
     );
     assert_clear_failure(&o, "baud = 0");
+    // The batch plan's settings too, before anything is written.
+    let o = mimic(
+        &s.0,
+        &words("run builtin:replay --set source.path=fs.mp4 --set sink.out=out --set sink.reacquire_radii=nan"),
+    );
+    assert_clear_failure(&o, "reacquire_radii = NaN");
+    assert!(!s.path("out").exists());
 }
 
 // 10. A FIFO or a device as input never hangs.

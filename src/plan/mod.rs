@@ -66,6 +66,10 @@ pub struct PlanConfig {
     /// Threshold multiplier of the link-distance rule.
     pub k: f64,
     pub lambda: Lambda,
+    /// Palm radii beyond which the network's hand and a model-free
+    /// detection next to it contradict each other ([`Reacquire::radii`]; 0
+    /// disables the rule).
+    pub reacquire_radii: f64,
 }
 
 impl Default for PlanConfig {
@@ -74,6 +78,7 @@ impl Default for PlanConfig {
             statistic: Statistic::MeanStd,
             k: 2.0,
             lambda: Lambda::Gcv,
+            reacquire_radii: Reacquire::default().radii,
         }
     }
 }
@@ -196,7 +201,11 @@ pub fn plan(obs: &[Observation], arm: &Arm, cfg: &PlanConfig) -> Result<Plan, Re
             network: h.source == Source::Landmarks,
         })
         .collect();
-    let mut kept = Reacquire::default().reject(&seen);
+    let rule = Reacquire {
+        radii: cfg.reacquire_radii,
+        ..Reacquire::default()
+    };
+    let mut kept = rule.reject(&seen);
     let contradicted = kept.iter().filter(|k| !**k).count();
     let survivors: Vec<&Seen> = seen
         .iter()
@@ -211,9 +220,11 @@ pub fn plan(obs: &[Observation], arm: &Arm, cfg: &PlanConfig) -> Result<Plan, Re
         statistic: cfg.statistic,
         ..LinkDistanceFilter::default()
     };
-    let mut linked = filter.reject(&frames, &points)?.into_iter();
-    for k in kept.iter_mut().filter(|k| **k) {
-        *k = linked.next().unwrap_or(true);
+    // One verdict per survivor, in order (the filter's contract).
+    let linked = filter.reject(&frames, &points)?;
+    debug_assert_eq!(linked.len(), survivors.len());
+    for (k, l) in kept.iter_mut().filter(|k| **k).zip(linked) {
+        *k = l;
     }
     let rejected = kept.iter().filter(|k| !**k).count();
 
@@ -529,6 +540,31 @@ mod tests {
                 }
             })
             .collect()
+    }
+
+    #[test]
+    fn a_model_free_run_the_network_contradicts_is_rejected_unless_the_rule_is_off() {
+        // The network tracks the circle; frames 40..46 are a skin run 60 px
+        // off it (six palm radii: a forearm), which the network's hand at
+        // frame 46 contradicts.
+        let mut obs = obs_on_circle(120, &[], &[]);
+        for (i, o) in obs.iter_mut().enumerate() {
+            let h = o.hand.as_mut().unwrap();
+            if (40..46).contains(&i) {
+                h.y += 60.0;
+            } else {
+                h.source = Source::Landmarks;
+            }
+        }
+        let arm = Arm::default_arm();
+        let on = plan(&obs, &arm, &PlanConfig::default()).unwrap();
+        assert_eq!(on.contradicted, 6);
+        assert!((40..46).all(|i| !on.rows[i].kept));
+        let off = PlanConfig {
+            reacquire_radii: 0.0,
+            ..PlanConfig::default()
+        };
+        assert_eq!(plan(&obs, &arm, &off).unwrap().contradicted, 0);
     }
 
     #[test]

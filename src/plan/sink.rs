@@ -160,6 +160,7 @@ impl BatchPlanSink {
             statistic: self.cfg.outliers,
             k: self.cfg.k,
             lambda: self.cfg.lambda.map(Lambda::Fixed).unwrap_or(Lambda::Gcv),
+            reacquire_radii: self.cfg.reacquire_radii,
         };
         let plan = plan::plan(&self.obs, arm, &cfg)?;
         // A video that moves into the output with it (the demo's) is named
@@ -316,6 +317,9 @@ pub struct BatchPlanConfig {
     pub outliers: Statistic,
     pub k: f64,
     pub lambda: Option<f64>,
+    /// The network's hand this many of its palm radii from a model-free run
+    /// next to it rejects that run (`stages::outlier::reacquire`); 0: never.
+    pub reacquire_radii: f64,
     /// Also write overlay.mp4 (re-reads `video`).
     pub render: bool,
     /// The video, for the overlay and the summary (normally the file source's path).
@@ -339,6 +343,7 @@ impl Default for BatchPlanConfig {
             outliers: Statistic::MeanStd,
             k: 2.0,
             lambda: None,
+            reacquire_radii: crate::stages::outlier::reacquire::Reacquire::default().radii,
             render: false,
             video: None,
             force: false,

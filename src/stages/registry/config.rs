@@ -139,6 +139,7 @@ impl StageConfig {
             StageConfig::Commands(c) => within("baud", c.baud, 300, 4_000_000),
             StageConfig::BatchPlan(c) => {
                 within("k", c.k, 0.1, 100.0)?;
+                within("reacquire_radii", c.reacquire_radii, 0.0, 100.0)?;
                 match c.lambda {
                     Some(l) => within("lambda", l, 1e-12, 1e12),
                     None => Ok(()),
