@@ -287,18 +287,20 @@ fn main() -> ExitCode {
     // A node of processes mode is stopped by its supervisor's SIGTERM as
     // its normal end: its status is its own outcome, not "interrupted".
     if let Command::Node(a) = cli.command {
-        return match cli::engine::cmd_node(a) {
-            Ok(()) => ExitCode::SUCCESS,
+        let status = match cli::engine::cmd_node(a) {
+            Ok(()) => 0,
             Err(e) => {
                 eprintln!("mimic: error: {}", cli::exit::one_line(&e));
-                ExitCode::FAILURE
+                1
             }
         };
+        cli::exit::now(status);
     }
     let command = cli.command;
-    cli::exit::finish(std::panic::catch_unwind(std::panic::AssertUnwindSafe(
+    let status = cli::exit::finish(std::panic::catch_unwind(std::panic::AssertUnwindSafe(
         || dispatch(command),
-    )))
+    )));
+    cli::exit::now(status)
 }
 
 fn dispatch(command: Command) -> Result<()> {

@@ -116,34 +116,57 @@ pub fn quiet_broken_pipe() {
 }
 
 /// The exit status and last line of a command's outcome.
-pub fn finish(outcome: std::thread::Result<anyhow::Result<()>>) -> ExitCode {
+pub fn finish(outcome: std::thread::Result<anyhow::Result<()>>) -> u8 {
     let result = match outcome {
         Ok(r) => r,
-        Err(payload) if is_broken_pipe(payload.as_ref()) => return ExitCode::SUCCESS,
+        Err(payload) if is_broken_pipe(payload.as_ref()) => return 0,
         Err(payload) => std::panic::resume_unwind(payload),
     };
     let interrupted = mimic::engine::signals::requested();
     match result {
         Ok(()) if interrupted => {
             eprintln!("mimic: interrupted");
-            ExitCode::from(EXIT_INTERRUPTED)
+            EXIT_INTERRUPTED
         }
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(()) => 0,
         Err(e) if e.downcast_ref::<Interrupted>().is_some() => {
             eprintln!("mimic: {e}");
-            ExitCode::from(EXIT_INTERRUPTED)
+            EXIT_INTERRUPTED
         }
         Err(e) if interrupted => {
             eprintln!("mimic: interrupted: {}", one_line(&e));
-            ExitCode::from(EXIT_INTERRUPTED)
+            EXIT_INTERRUPTED
         }
         Err(e) if e.downcast_ref::<Usage>().is_some() => {
             eprintln!("mimic: error: {}", one_line(&e));
-            ExitCode::from(2)
+            2
         }
         Err(e) => {
             eprintln!("mimic: error: {}", one_line(&e));
-            ExitCode::FAILURE
+            1
         }
+    }
+}
+
+/// Ends the process with `status` once a command is over, without running
+/// the C++ libraries' global destructors.
+///
+/// Everything of mimic's own is finished and dropped by then (outputs
+/// committed, children reaped, shared memory released), but a replay with
+/// the landmark networks then spent 60–70 ms in the destructors of tables
+/// it never needed: onnxruntime's operator schemas and the DICOM dictionary
+/// that OpenCV's image codecs pull in through GDAL (`perf` of the exit).
+/// Both standard streams, Rust's and C's, are flushed first, so no output is
+/// lost.
+pub fn now(status: u8) -> ! {
+    use std::io::Write as _;
+    // A closed stdout (`| head`) is not an error at this point.
+    let _ = std::io::stdout().flush();
+    let _ = std::io::stderr().flush();
+    // SAFETY: fflush(NULL) flushes every C stdio stream and is always safe
+    // to call; _exit ends the process at once, which is what is asked.
+    unsafe {
+        libc::fflush(std::ptr::null_mut());
+        libc::_exit(status.into())
     }
 }
