@@ -66,7 +66,14 @@ pub struct BatchPlanSink {
     started: std::time::Instant,
     /// The file source's trim, for the summary and the overlay.
     trim: Trim,
+    /// `cfg.video` opened once more, for what the stream does not carry: its
+    /// properties, and its first frame as the figures' background. Done at
+    /// the stream's first detection, while the detector works on the next
+    /// frames, instead of after the last one (40-50 ms of a 720p clip).
+    reopened: Option<Reopened>,
 }
+
+type Reopened = Result<(VideoInfo, Option<crate::output::figures::replay::Frame>), ReplayError>;
 
 impl BatchPlanSink {
     pub fn new(cfg: &BatchPlanConfig, trim: Trim) -> Result<Self, BatchSinkError> {
@@ -89,10 +96,14 @@ impl BatchPlanSink {
             detector: 0,
             started: std::time::Instant::now(),
             trim,
+            reopened: None,
         })
     }
 
     pub fn push(&mut self, m: &DetectionMsg) {
+        if self.reopened.is_none() {
+            self.reopened = reopen(&self.cfg, self.trim);
+        }
         self.size = (m.width, m.height);
         self.detector = m.detector;
         let hand = (m.detected != 0).then(|| Detection {
@@ -137,9 +148,7 @@ impl BatchPlanSink {
                 _ => ReplayError::EmptyWindow,
             }));
         }
-        // The video is opened once more, for what the stream does not carry:
-        // its properties, and its first frame as the figures' background.
-        let (video, first_frame) = match &self.cfg.video {
+        let (video, first_frame) = match self.reopened.or_else(|| reopen(&self.cfg, trim)) {
             None => (
                 VideoInfo {
                     path: PathBuf::new(),
@@ -150,10 +159,7 @@ impl BatchPlanSink {
                 },
                 None,
             ),
-            Some(v) => {
-                let mut src = VideoSource::open(v, trim).map_err(ReplayError::from)?;
-                (src.info().clone(), first_frame(&mut src))
-            }
+            Some(r) => r?,
         };
         let detect_s = self.started.elapsed().as_secs_f64();
         let cfg = PlanConfig {
@@ -231,6 +237,17 @@ impl BatchPlanSink {
             out_dir,
         })
     }
+}
+
+/// `cfg.video` opened for its properties and first frame (see
+/// `BatchPlanSink::reopened`); `None` without a video.
+fn reopen(cfg: &BatchPlanConfig, trim: Trim) -> Option<Reopened> {
+    let v = cfg.video.as_ref()?;
+    Some(
+        VideoSource::open(v, trim)
+            .map_err(ReplayError::from)
+            .map(|mut src| (src.info().clone(), first_frame(&mut src))),
+    )
 }
 
 /// The first frame of `src`, for the figures' background. A first frame
