@@ -153,7 +153,7 @@ pub fn finish(outcome: std::thread::Result<anyhow::Result<()>>) -> u8 {
 ///
 /// Everything of mimic's own is finished and dropped by then (outputs
 /// committed, children reaped, shared memory released), but a replay with
-/// the landmark networks then spent 60–70 ms in the destructors of tables
+/// the landmark networks then spent 40–65 ms in the destructors of tables
 /// it never needed: onnxruntime's operator schemas and the DICOM dictionary
 /// that OpenCV's image codecs pull in through GDAL (`perf` of the exit).
 /// Both standard streams, Rust's and C's, are flushed first, so no output is
