@@ -153,3 +153,42 @@ pub fn replay(job: &ReplayJob, progress: Option<ProgressFn>) -> Result<Summary, 
         })),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::engine::runtime::Progress;
+    use std::sync::{Arc, Mutex};
+
+    #[test]
+    fn rendering_reports_the_frames_written_so_far() {
+        let d = tempfile::tempdir().unwrap();
+        let video = d.path().join("clip.mp4");
+        let cfg = crate::synth::SynthConfig {
+            seconds: 1.0,
+            ..crate::synth::SynthConfig::default()
+        };
+        let truth = crate::synth::write_demo(&cfg, &video).unwrap();
+        let seen = Arc::new(Mutex::new(Vec::new()));
+        let s2 = seen.clone();
+        let progress: ProgressFn = Arc::new(move |p| {
+            if let Progress::Rendering { done, total } = p {
+                s2.lock().unwrap().push((done, total));
+            }
+        });
+        let job = ReplayJob {
+            video,
+            out: d.path().join("out"),
+            detector: Some(crate::stages::detect::Detector::Skin),
+            render: true,
+            ..ReplayJob::default()
+        };
+        replay(&job, Some(progress)).unwrap();
+        let n = truth.len() as u64;
+        let seen = seen.lock().unwrap();
+        // 0 when it starts, then one more after each frame, up to all of them.
+        let want: Vec<(u64, u64)> = (0..=n).map(|done| (done, n)).collect();
+        assert_eq!(*seen, want);
+        assert!(d.path().join("out/overlay.mp4").is_file());
+    }
+}

@@ -66,9 +66,17 @@ pub fn init(verbose: u8, quiet: bool) {
         .init();
 }
 
+/// A bar's style; `{rate}` is items per second in whole numbers
+/// (indicatif's own `{per_sec}` prints four decimals: "35.5977/s").
 fn style(template: &str) -> ProgressStyle {
     ProgressStyle::with_template(template)
         .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .with_key(
+            "rate",
+            |s: &indicatif::ProgressState, w: &mut dyn std::fmt::Write| {
+                let _ = write!(w, "{:.0}/s", s.per_sec());
+            },
+        )
         .progress_chars("=> ")
 }
 
@@ -79,7 +87,7 @@ pub fn bar(len: u64, unit: &str, what: &str) -> ProgressBar {
     }
     let pb = ProgressBar::with_draw_target(Some(len), ProgressDrawTarget::stderr());
     pb.set_style(style(&format!(
-        "{{msg:>8}} [{{bar:40}}] {{pos}}/{{len}} {unit} {{per_sec}} eta {{eta}}"
+        "{{msg:>8}} [{{bar:40}}] {{pos}}/{{len}} {unit} {{rate}} eta {{eta}}"
     )));
     pb.set_message(what.to_string());
     pb
@@ -106,7 +114,7 @@ pub fn replay_progress(frames: u64) -> (ProgressFn, ProgressBar) {
             if done == 0 {
                 b.disable_steady_tick();
                 b.set_style(style(
-                    "{msg:>8} [{bar:40}] {pos}/{len} frames {per_sec} eta {eta}",
+                    "{msg:>8} [{bar:40}] {pos}/{len} frames {rate} eta {eta}",
                 ));
                 b.set_message("render");
                 b.set_length(total);

@@ -521,7 +521,8 @@ fn legend(canvas: &mut Mat, x: i32, y: i32, scale: f64) -> opencv::Result<()> {
 }
 
 /// Renders `out` (mp4) from the video and its trajectory rows; returns how
-/// it was encoded.
+/// it was encoded. `progress` is told after each frame how many have been
+/// written so far.
 pub fn render_overlay(
     video: &Path,
     trim: Trim,
@@ -597,6 +598,7 @@ pub fn render_overlay(
     let mut smooth_px: Vec<(f64, Point)> = Vec::with_capacity(rows.len());
     let mut executed: Vec<(f64, Point)> = Vec::with_capacity(rows.len());
     let thick = (h / 240).max(2);
+    let mut written = 0u64;
     while let Some(meta) = src.read(&mut frame)? {
         while row_i < rows.len() && rows[row_i].frame < meta.index {
             row_i += 1;
@@ -705,7 +707,8 @@ pub fn render_overlay(
             )?;
         }
         writer.write(&canvas, out)?;
-        progress(1);
+        written += 1;
+        progress(written);
     }
     let encoder = writer.finish(out)?;
     crate::stages::source::file::check_written(out, rows.len() as u64)
