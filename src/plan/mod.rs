@@ -180,8 +180,14 @@ fn pct(e: f64, extent: f64) -> f64 {
 }
 
 /// Stages 3–7: outlier rejection, smoothing, workspace scaling, inverse
-/// kinematics and servo commands, for every frame of the clip.
-pub fn plan(obs: &[Observation], arm: &Arm, cfg: &PlanConfig) -> Result<Plan, ReplayError> {
+/// kinematics and servo commands, for every frame of the clip, whose frames
+/// are `size` (width, height) pixels.
+pub fn plan(
+    obs: &[Observation],
+    size: [f64; 2],
+    arm: &Arm,
+    cfg: &PlanConfig,
+) -> Result<Plan, ReplayError> {
     let found: Vec<(usize, Detection)> = obs
         .iter()
         .enumerate()
@@ -194,11 +200,9 @@ pub fn plan(obs: &[Observation], arm: &Arm, cfg: &PlanConfig) -> Result<Plan, Re
     // link-distance rule over the rest (so that run inflates no statistic).
     let seen: Vec<Seen> = found
         .iter()
-        .map(|(i, h)| Seen {
-            frame: obs[*i].meta.index,
-            point: [h.x, h.y],
-            radius: h.radius,
-            network: h.source == Source::Landmarks,
+        .map(|(i, h)| {
+            let network = h.source == Source::Landmarks;
+            Seen::new(obs[*i].meta.index, [h.x, h.y], h.radius, network, size)
         })
         .collect();
     let rule = Reacquire {
@@ -514,6 +518,9 @@ mod tests {
     use super::*;
     use crate::stages::detect::Source;
 
+    /// The frame the circle of [`obs_on_circle`] is drawn in.
+    const SIZE: [f64; 2] = [640.0, 480.0];
+
     fn obs_on_circle(n: usize, outliers: &[usize], gaps: &[usize]) -> Vec<Observation> {
         (0..n)
             .map(|i| {
@@ -557,21 +564,21 @@ mod tests {
             }
         }
         let arm = Arm::default_arm();
-        let on = plan(&obs, &arm, &PlanConfig::default()).unwrap();
+        let on = plan(&obs, SIZE, &arm, &PlanConfig::default()).unwrap();
         assert_eq!(on.contradicted, 6);
         assert!((40..46).all(|i| !on.rows[i].kept));
         let off = PlanConfig {
             reacquire_radii: 0.0,
             ..PlanConfig::default()
         };
-        assert_eq!(plan(&obs, &arm, &off).unwrap().contradicted, 0);
+        assert_eq!(plan(&obs, SIZE, &arm, &off).unwrap().contradicted, 0);
     }
 
     #[test]
     fn plan_rejects_spikes_fills_gaps_and_keeps_the_arm_error_tiny() {
         let obs = obs_on_circle(120, &[30, 71], &[10, 11, 12, 90]);
         let arm = Arm::default_arm();
-        let p = plan(&obs, &arm, &PlanConfig::default()).unwrap();
+        let p = plan(&obs, SIZE, &arm, &PlanConfig::default()).unwrap();
         assert_eq!(p.rows.len(), 120);
         assert_eq!(p.detected, 116);
         assert!(!p.rows[30].kept && !p.rows[71].kept, "spikes kept");
@@ -600,7 +607,7 @@ mod tests {
     fn plan_keeps_one_branch_and_the_joint_rates_within_the_arm_file() {
         let obs = obs_on_circle(120, &[], &[]);
         let arm = Arm::default_arm();
-        let p = plan(&obs, &arm, &PlanConfig::default()).unwrap();
+        let p = plan(&obs, SIZE, &arm, &PlanConfig::default()).unwrap();
         let j = p.timing;
         assert_eq!(j.branch_changes, 0);
         for k in 0..2 {
@@ -613,7 +620,7 @@ mod tests {
             m.max_speed_deg_s =
                 j.demonstrated_peak_speed_deg_s[0].max(j.demonstrated_peak_speed_deg_s[1]) / 10.0;
         }
-        let q = plan(&obs, &slow, &PlanConfig::default()).unwrap();
+        let q = plan(&obs, SIZE, &slow, &PlanConfig::default()).unwrap();
         let k = q.timing.scaling.factor();
         assert!(k > 9.0 && !q.timing.sendable(), "{k}");
         assert!(matches!(q.timing.scaling, TimeScaling::Scaled { .. }));
@@ -657,7 +664,7 @@ mod tests {
     #[test]
     fn no_detection_at_all_is_a_clear_error() {
         let obs = obs_on_circle(20, &[], &(0..20).collect::<Vec<_>>());
-        let e = plan(&obs, &Arm::default_arm(), &PlanConfig::default()).unwrap_err();
+        let e = plan(&obs, SIZE, &Arm::default_arm(), &PlanConfig::default()).unwrap_err();
         assert_eq!(e.to_string(), "no hand detected in any of 20 frames");
     }
 }

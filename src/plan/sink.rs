@@ -168,7 +168,8 @@ impl BatchPlanSink {
             lambda: self.cfg.lambda.map(Lambda::Fixed).unwrap_or(Lambda::Gcv),
             reacquire_radii: self.cfg.reacquire_radii,
         };
-        let plan = plan::plan(&self.obs, arm, &cfg)?;
+        let size = [self.size.0 as f64, self.size.1 as f64];
+        let plan = plan::plan(&self.obs, size, arm, &cfg)?;
         // A video that moves into the output with it (the demo's) is named
         // by where it will be, not by the scratch file it is read from now.
         let recorded = match self

@@ -31,12 +31,13 @@ impl OutlierNode {
         if m.detected == 0 {
             return m;
         }
-        let seen = Seen {
-            frame: m.frame,
-            point: [m.x_px, m.y_px],
-            radius: m.radius_px,
-            network: m.source == DetectionMsg::SOURCE_LANDMARKS,
-        };
+        let seen = Seen::new(
+            m.frame,
+            [m.x_px, m.y_px],
+            m.radius_px,
+            m.source == DetectionMsg::SOURCE_LANDMARKS,
+            [m.width as f64, m.height as f64],
+        );
         let kept = match self.reacquire.judge(&seen) {
             // Not the hand: the link filter never sees it.
             Verdict::Reject => false,

@@ -31,6 +31,16 @@
 //!   forget their windows and the command goes to the hand at once (at the
 //!   joint limiter's speed).
 //!
+//! A network hand whose palm centre lies outside the frame has left it (or
+//! is entering): the network reports the centre from the landmarks it
+//! still sees, and a model-free detector can only find what remains inside.
+//! A model-free run that follows such a hand is therefore treated as one
+//! that contradicts it, whatever the distance (huytung_1hand: the fist
+//! leaves at the left edge, the network puts its centre 50 px outside, and
+//! the skin detector's blob at the edge, 75 px away inside, was 8 % of the
+//! diagonal off the reference for the clip's last four frames). Only while
+//! the rule is on ([`Reacquire::radii`] > 0).
+//!
 //! The skin detector's palm point lies up to about 1.4 palm radii from the
 //! network's palm centre on the dev clips, so the default of 3 radii leaves
 //! an ordinary hand-over from one detector to the other alone.
@@ -70,6 +80,23 @@ pub struct Seen {
     pub radius: f64,
     /// Whether the landmark network found it (else a model-free detector).
     pub network: bool,
+    /// Whether `point` lies outside the frame (the network's hand leaving
+    /// or entering it; see [`Seen::new`]).
+    pub off_frame: bool,
+}
+
+impl Seen {
+    /// A detection at `point` of a `width` × `height` frame.
+    pub fn new(frame: u64, point: [f64; 2], radius: f64, network: bool, size: [f64; 2]) -> Self {
+        let inside = |v: f64, n: f64| (0.0..n).contains(&v);
+        Self {
+            frame,
+            point,
+            radius,
+            network,
+            off_frame: !(inside(point[0], size[0]) && inside(point[1], size[1])),
+        }
+    }
 }
 
 impl Reacquire {
@@ -106,6 +133,19 @@ impl Reacquire {
         (b.point[0] - at[0]).hypot(b.point[1] - at[1]) > self.radii * radius
     }
 
+    /// Whether the model-free `b` sets off from the network's hand `a` (the
+    /// detection before it): it contradicts `a`, or `a` had left the frame
+    /// ([`Seen::off_frame`]) within [`max_gap`](Self::max_gap) frames.
+    fn departs(&self, before: Option<&Seen>, a: &Seen, b: &Seen) -> bool {
+        let left = self.radii > 0.0
+            && a.network
+            && a.off_frame
+            && !b.network
+            && b.frame > a.frame
+            && b.frame - a.frame <= self.max_gap;
+        a.network && (left || self.contradicts(before, a, b))
+    }
+
     /// Keep flags for `seen` (in frame order): false for every model-free
     /// detection of a run that the network's next hand contradicts, and for
     /// the first [`max_frames`](Self::max_frames) frames of a run that
@@ -127,7 +167,7 @@ impl Reacquire {
                 departed_until = None;
                 continue;
             }
-            if i > 0 && seen[i - 1].network && self.contradicts(before(i - 1), &seen[i - 1], s) {
+            if i > 0 && self.departs(before(i - 1), &seen[i - 1], s) {
                 departed_until = Some(s.frame + self.max_frames);
             }
             if departed_until.is_some_and(|until| s.frame < until) {
@@ -193,7 +233,9 @@ impl OnlineReacquire {
         // Rejected detections are not used, so the rest of the run is
         // compared with the network's hand too: only its first starts it.
         if self.departed_until.is_none()
-            && last.as_ref().is_some_and(|l| l.network && contradicts(l))
+            && last
+                .as_ref()
+                .is_some_and(|l| self.rule.departs(self.before.as_ref(), l, seen))
         {
             self.departed_until = Some(seen.frame + self.rule.max_frames);
         }
@@ -228,6 +270,7 @@ mod tests {
             point: [x, 100.0],
             radius: 20.0,
             network,
+            off_frame: false,
         }
     }
 
@@ -324,6 +367,37 @@ mod tests {
         let mut near = v.clone();
         near[10..].iter_mut().for_each(|s| s.point[0] = 320.0);
         assert!(Reacquire::default().reject(&near).iter().all(|&k| k));
+    }
+
+    #[test]
+    fn a_run_after_the_network_saw_the_hand_leave_the_frame_is_rejected() {
+        // The network's last hands lie past the left edge (x < 0) of a
+        // 640-px frame; the skin run that follows sits 2.5 radii inside,
+        // near enough not to contradict it by distance alone.
+        let size = [640.0, 480.0];
+        let mut v: Vec<Seen> = (0..10)
+            .map(|f| Seen::new(f, [40.0 - 5.0 * f as f64, 100.0], 20.0, true, size))
+            .collect();
+        v.extend((10..14).map(|f| Seen::new(f, [5.0, 100.0], 20.0, false, size)));
+        assert!(v[9].off_frame && !v[10].off_frame);
+        assert!(!Reacquire::default().contradicts(Some(&v[8]), &v[9], &v[10]));
+        let keep = Reacquire::default().reject(&v);
+        assert_eq!(keep, [vec![true; 10], vec![false; 4]].concat());
+        assert!(live(&v)[10..].iter().all(|&x| x == Verdict::Reject));
+        // The same run after a hand still inside the frame stays.
+        let mut inside = v.clone();
+        inside[..10].iter_mut().for_each(|s| {
+            s.point[0] += 60.0;
+            s.off_frame = false;
+        });
+        assert!(Reacquire::default().reject(&inside).iter().all(|&k| k));
+        assert!(live(&inside).iter().all(|&x| x == Verdict::Pass));
+        // And with the rule off, nothing is rejected.
+        let off = Reacquire {
+            radii: 0.0,
+            ..Reacquire::default()
+        };
+        assert!(off.reject(&v).iter().all(|&k| k));
     }
 
     #[test]
