@@ -99,7 +99,11 @@ struct InTheLoop {
 /// plays it into a fresh simulator. Runs on the calling thread, which must
 /// be the watchdog's.
 fn in_the_loop(obs: &[Observation], arm: &Arm) -> InTheLoop {
-    let planned = plan(obs, arm, &PlanConfig::default()).expect("plan");
+    // The frames the synthetic wave is drawn in (its detections are
+    // model-free, so the size only bounds them).
+    let d = SynthConfig::default();
+    let size = [d.width as f64, d.height as f64];
+    let planned = plan(obs, size, arm, &PlanConfig::default()).expect("plan");
     let sim = Sim::start();
     let path = sim.dir.path().join("trajectory.csv");
     std::fs::write(&path, mimic::output::trajectory::to_csv(&planned.rows))

@@ -31,13 +31,13 @@
 //!   forget their windows and the command goes to the hand at once (at the
 //!   joint limiter's speed).
 //!
-//! A network hand whose palm centre lies outside the frame has left it (or
-//! is entering): the network reports the centre from the landmarks it
-//! still sees, and a model-free detector can only find what remains inside.
-//! A model-free run that follows such a hand is therefore treated as one
-//! that contradicts it, whatever the distance (huytung_1hand: the fist
+//! A network hand whose palm centre lies outside the frame is leaving it:
+//! the network reports the centre from the landmarks it still sees, and a
+//! model-free detector can only find what remains inside. A model-free run
+//! that follows such a hand (within [`Reacquire::max_gap`] frames) is
+//! therefore treated as one that sets off from it, whatever the distance (huytung_1hand: the fist
 //! leaves at the left edge, the network puts its centre 50 px outside, and
-//! the skin detector's blob at the edge, 75 px away inside, was 8 % of the
+//! the skin detector's blob at the edge, 80 px away inside, was 8 % of the
 //! diagonal off the reference for the clip's last four frames). Only while
 //! the rule is on ([`Reacquire::radii`] > 0).
 //!
@@ -80,21 +80,23 @@ pub struct Seen {
     pub radius: f64,
     /// Whether the landmark network found it (else a model-free detector).
     pub network: bool,
-    /// Whether `point` lies outside the frame (the network's hand leaving
-    /// or entering it; see [`Seen::new`]).
+    /// Whether `point` lies outside the frame (a network hand leaving it;
+    /// see [`Seen::new`]).
     pub off_frame: bool,
 }
 
 impl Seen {
-    /// A detection at `point` of a `width` × `height` frame.
+    /// A detection at `point` of a frame of `size` (width, height) pixels;
+    /// a size that is not positive (unknown) puts no point off the frame.
     pub fn new(frame: u64, point: [f64; 2], radius: f64, network: bool, size: [f64; 2]) -> Self {
+        let known = size.iter().all(|&n| n > 0.0 && n.is_finite());
         let inside = |v: f64, n: f64| (0.0..n).contains(&v);
         Self {
             frame,
             point,
             radius,
             network,
-            off_frame: !(inside(point[0], size[0]) && inside(point[1], size[1])),
+            off_frame: known && !(inside(point[0], size[0]) && inside(point[1], size[1])),
         }
     }
 }
@@ -148,8 +150,9 @@ impl Reacquire {
 
     /// Keep flags for `seen` (in frame order): false for every model-free
     /// detection of a run that the network's next hand contradicts, and for
-    /// the first [`max_frames`](Self::max_frames) frames of a run that
-    /// contradicts the network's last hand.
+    /// the first [`max_frames`](Self::max_frames) frames of a run that sets
+    /// off from the network's last hand (contradicts it, or follows it out
+    /// of the frame).
     pub fn reject(&self, seen: &[Seen]) -> Vec<bool> {
         let mut keep = vec![true; seen.len()];
         let before = |i: usize| i.checked_sub(1).map(|j| &seen[j]);
@@ -371,8 +374,8 @@ mod tests {
 
     #[test]
     fn a_run_after_the_network_saw_the_hand_leave_the_frame_is_rejected() {
-        // The network's last hands lie past the left edge (x < 0) of a
-        // 640-px frame; the skin run that follows sits 2.5 radii inside,
+        // The network's last hand lies past the left edge (x < 0) of a
+        // 640-px frame; the skin run that follows sits just inside the edge,
         // near enough not to contradict it by distance alone.
         let size = [640.0, 480.0];
         let mut v: Vec<Seen> = (0..10)
@@ -392,6 +395,9 @@ mod tests {
         });
         assert!(Reacquire::default().reject(&inside).iter().all(|&k| k));
         assert!(live(&inside).iter().all(|&x| x == Verdict::Pass));
+        // A frame of unknown size puts nothing off it.
+        let unknown = Seen::new(0, [-5.0, 100.0], 20.0, true, [0.0, 0.0]);
+        assert!(!unknown.off_frame);
         // And with the rule off, nothing is rejected.
         let off = Reacquire {
             radii: 0.0,
