@@ -111,13 +111,10 @@ impl Reacquire {
     /// detection that carries it (the synthetic wave moves two palm radii a
     /// frame).
     pub fn contradicts(&self, before: Option<&Seen>, a: &Seen, b: &Seen) -> bool {
-        if self.radii <= 0.0 || a.network == b.network || b.frame <= a.frame {
+        if !self.judges(a, b) {
             return false;
         }
         let gap = b.frame - a.frame;
-        if gap > self.max_gap {
-            return false;
-        }
         let velocity = before
             .filter(|p| p.frame < a.frame && a.frame - p.frame <= self.max_gap)
             .map_or([0.0, 0.0], |p| {
@@ -135,17 +132,21 @@ impl Reacquire {
         (b.point[0] - at[0]).hypot(b.point[1] - at[1]) > self.radii * radius
     }
 
+    /// Whether the rule has anything to say of `a` and the later `b`: it is
+    /// on, one of them is the network's hand and the other not, and they are
+    /// at most [`max_gap`](Self::max_gap) frames apart.
+    fn judges(&self, a: &Seen, b: &Seen) -> bool {
+        self.radii > 0.0
+            && a.network != b.network
+            && b.frame > a.frame
+            && b.frame - a.frame <= self.max_gap
+    }
+
     /// Whether the model-free `b` sets off from the network's hand `a` (the
     /// detection before it): it contradicts `a`, or `a` had left the frame
-    /// ([`Seen::off_frame`]) within [`max_gap`](Self::max_gap) frames.
+    /// ([`Seen::off_frame`]).
     fn departs(&self, before: Option<&Seen>, a: &Seen, b: &Seen) -> bool {
-        let left = self.radii > 0.0
-            && a.network
-            && a.off_frame
-            && !b.network
-            && b.frame > a.frame
-            && b.frame - a.frame <= self.max_gap;
-        a.network && (left || self.contradicts(before, a, b))
+        a.network && ((a.off_frame && self.judges(a, b)) || self.contradicts(before, a, b))
     }
 
     /// Keep flags for `seen` (in frame order): false for every model-free
