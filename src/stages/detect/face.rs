@@ -128,15 +128,155 @@ fn face_of(hit: &CascadeHit, x0: i32, y0: i32) -> Face {
 }
 
 /// The faces in view, from a periodically run cascade.
+///
+/// The cascade runs on a thread of its own, at idle priority: a
+/// whole-image search costs several times the rest of the detector's
+/// frame, and run in line it was the skin path's latency tail (`mimic
+/// bench`, Zen 5: the detect stage's p99 6.7 ms against a p50 of 1.3 ms,
+/// one frame in 60). Such a search, asked for at one
+/// [`update`](Self::update), is taken in at the next, waiting for it if it
+/// is not done (it always is at a camera's rate; a replay at full speed may
+/// wait a little): those faces are one frame old, and a replay's outputs do
+/// not depend on how fast the thread was. The first frame's search and the
+/// cheap looks around held faces are waited for at once, as before. Without
+/// a thread (it could not be started) the searches run in line, taken in
+/// the same way.
 pub struct FaceTracker {
-    cascade: Option<CascadeDetector>,
+    search: Option<Search>,
     frame: u64,
     /// Held faces with the number of runs since each was last found.
     faces: Vec<(Face, u32)>,
-    found: Vec<Face>,
+    /// Whether a search was asked for and not yet taken in.
+    pending: bool,
+    out: Vec<Face>,
+}
+
+/// A search: the whole image, or windows around the faces held.
+struct Request {
+    grey: Mat,
+    /// The faces to look for again; empty: search the whole image.
+    held: Vec<Face>,
+}
+
+/// The cascade and its buffers.
+struct Searcher {
+    cascade: CascadeDetector,
     /// A copy of the window searched around a held face.
     window: Mat,
-    out: Vec<Face>,
+}
+
+impl Searcher {
+    fn run(&mut self, r: &Request) -> Result<Vec<Face>, DetectError> {
+        let (grey, c) = (&r.grey, &mut self.cascade);
+        let (w, h) = (grey.cols().max(1), grey.rows().max(1));
+        let mut found = Vec::new();
+        if r.held.is_empty() {
+            // The cascade sizes its search by the image height.
+            c.min_size_frac = MIN_FACE_FRAC * w.min(h) as f64 / h as f64;
+            let hits = c.detect(grey)?;
+            found.extend(hits.iter().map(|hit| face_of(hit, 0, 0)));
+            return Ok(found);
+        }
+        for f in &r.held {
+            let m = ROI_MARGIN * f.w;
+            let x0 = ((f.x - m).floor() as i32).clamp(0, w);
+            let y0 = ((f.y - m).floor() as i32).clamp(0, h);
+            let x1 = ((f.x + f.w + m).ceil() as i32).clamp(0, w);
+            let y1 = ((f.y + f.h + m).ceil() as i32).clamp(0, h);
+            if x1 - x0 < MIN_WINDOW || y1 - y0 < MIN_WINDOW {
+                continue;
+            }
+            let roi = Rect::new(x0, y0, x1 - x0, y1 - y0);
+            let window = |e| DetectError::OpenCv("face: window", e);
+            Mat::roi(grey, roi)
+                .and_then(|sub| sub.copy_to(&mut self.window))
+                .map_err(window)?;
+            c.min_size_frac = ROI_MIN_SIZE * f.h / roi.height as f64;
+            let hits = c.detect(&self.window)?;
+            found.extend(hits.iter().map(|hit| face_of(hit, roi.x, roi.y)));
+        }
+        Ok(found)
+    }
+}
+
+type Found = Result<Vec<Face>, DetectError>;
+
+/// Where the searches run.
+enum Search {
+    Thread {
+        ask: crossbeam_channel::Sender<Request>,
+        answer: crossbeam_channel::Receiver<Found>,
+    },
+    /// No thread: searched when asked, kept until taken in.
+    InLine(Box<Searcher>, Option<Found>),
+}
+
+impl Search {
+    fn start(searcher: Searcher) -> Self {
+        let (ask, requests) = crossbeam_channel::bounded::<Request>(1);
+        let (answers, answer) = crossbeam_channel::bounded::<Found>(1);
+        // Handed over once the thread runs, so that a thread that cannot be
+        // started leaves the searcher here.
+        let (give, given) = crossbeam_channel::bounded::<Searcher>(1);
+        let started = std::thread::Builder::new()
+            .name("face-search".into())
+            .spawn(move || {
+                let Ok(mut s) = given.recv() else { return };
+                idle_priority();
+                // Ends when the tracker (the sender) is dropped.
+                for r in requests {
+                    if answers.send(s.run(&r)).is_err() {
+                        return;
+                    }
+                }
+            });
+        let back = match started {
+            Ok(_) => match give.send(searcher) {
+                Ok(()) => return Search::Thread { ask, answer },
+                Err(crossbeam_channel::SendError(s)) => s,
+            },
+            Err(e) => {
+                tracing::warn!(error = %e, "no thread for the face search; it runs in line");
+                searcher
+            }
+        };
+        Search::InLine(Box::new(back), None)
+    }
+
+    fn ask(&mut self, r: Request) -> Result<(), DetectError> {
+        match self {
+            Search::Thread { ask, .. } => ask.send(r).map_err(|_| stopped()),
+            Search::InLine(s, slot) => {
+                *slot = Some(s.run(&r));
+                Ok(())
+            }
+        }
+    }
+
+    fn take(&mut self) -> Found {
+        match self {
+            Search::Thread { answer, .. } => answer.recv().map_err(|_| stopped())?,
+            Search::InLine(_, slot) => slot.take().unwrap_or_else(|| Ok(Vec::new())),
+        }
+    }
+}
+
+/// Puts the calling thread in Linux's idle scheduling class: it runs only
+/// on a core nothing else wants, so a search never delays a frame of this
+/// or another stage (on a core shared with the pipeline, a search at normal
+/// priority delayed the stages after detect: end-to-end p99 4.6–5.0 ms
+/// against 2.5 ms idle). Failing that, it stays as it is.
+fn idle_priority() {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: plain system call on the calling thread with a valid argument.
+    let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) };
+    if rc != 0 {
+        tracing::debug!(error = %std::io::Error::last_os_error(), "face search stays at normal priority");
+    }
+}
+
+fn stopped() -> DetectError {
+    DetectError::Thread("the face search thread stopped".into())
 }
 
 impl FaceTracker {
@@ -156,66 +296,73 @@ impl FaceTracker {
             }
         });
         Self {
-            cascade,
+            search: cascade.map(|cascade| {
+                Search::start(Searcher {
+                    cascade,
+                    window: Mat::default(),
+                })
+            }),
             frame: 0,
             faces: Vec::new(),
-            found: Vec::new(),
-            window: Mat::default(),
+            pending: false,
             out: Vec::new(),
         }
     }
 
     /// Whether a cascade is loaded.
     pub fn enabled(&self) -> bool {
-        self.cascade.is_some()
+        self.search.is_some()
     }
 
-    /// Takes the next grey working frame. The whole image is searched every
-    /// [`SEARCH_PERIOD`] frames; held faces are looked for again, in a
-    /// window around each, every [`FACE_PERIOD`] frames.
+    /// Takes the next grey working frame: takes in the search asked for at
+    /// the previous call, then asks for this frame's. The whole image is
+    /// searched every [`SEARCH_PERIOD`] frames; held faces are looked for
+    /// again, in a window around each, every [`FACE_PERIOD`] frames.
     pub fn update(&mut self, grey: &Mat) -> Result<&[Face], DetectError> {
         let frame = self.frame;
         self.frame += 1;
-        let Some(c) = self.cascade.as_mut() else {
+        if self.pending {
+            self.update_taken()?;
+        }
+        let Some(search) = self.search.as_mut() else {
             return Ok(&self.out);
         };
         let full = frame.is_multiple_of(SEARCH_PERIOD);
         let check = frame.is_multiple_of(FACE_PERIOD) && !self.faces.is_empty();
-        if !full && !check {
-            return Ok(&self.out);
-        }
-        let (w, h) = (grey.cols().max(1), grey.rows().max(1));
-        self.found.clear();
-        if full {
-            // The cascade sizes its search by the image height.
-            c.min_size_frac = MIN_FACE_FRAC * w.min(h) as f64 / h as f64;
-            let hits = c.detect(grey)?;
-            self.found.extend(hits.iter().map(|hit| face_of(hit, 0, 0)));
-        } else {
-            for (f, _) in &self.faces {
-                let m = ROI_MARGIN * f.w;
-                let x0 = ((f.x - m).floor() as i32).clamp(0, w);
-                let y0 = ((f.y - m).floor() as i32).clamp(0, h);
-                let x1 = ((f.x + f.w + m).ceil() as i32).clamp(0, w);
-                let y1 = ((f.y + f.h + m).ceil() as i32).clamp(0, h);
-                if x1 - x0 < MIN_WINDOW || y1 - y0 < MIN_WINDOW {
-                    continue;
-                }
-                let roi = Rect::new(x0, y0, x1 - x0, y1 - y0);
-                let window = |e| DetectError::OpenCv("face: window", e);
-                Mat::roi(grey, roi)
-                    .and_then(|sub| sub.copy_to(&mut self.window))
-                    .map_err(window)?;
-                c.min_size_frac = ROI_MIN_SIZE * f.h / roi.height as f64;
-                let hits = c.detect(&self.window)?;
-                self.found
-                    .extend(hits.iter().map(|hit| face_of(hit, roi.x, roi.y)));
+        if full || check {
+            let grey = grey
+                .try_clone()
+                .map_err(|e| DetectError::OpenCv("face: frame copy", e))?;
+            let held = if full {
+                Vec::new()
+            } else {
+                self.faces.iter().map(|&(f, _)| f).collect()
+            };
+            search.ask(Request { grey, held })?;
+            self.pending = true;
+            if !full || frame == 0 {
+                // A look in windows around the held faces costs a fraction
+                // of a millisecond: waited for, as is the first frame's
+                // search (the skin detector's first lock must not fall on a
+                // face).
+                return self.update_taken();
             }
         }
+        Ok(&self.out)
+    }
+
+    /// Takes in the search asked for: the held faces found again are
+    /// renewed, new ones added, and those missed too often dropped.
+    fn update_taken(&mut self) -> Result<&[Face], DetectError> {
+        let Some(search) = self.search.as_mut() else {
+            return Ok(&self.out);
+        };
+        self.pending = false;
+        let found = search.take()?;
         for (_, misses) in self.faces.iter_mut() {
             *misses += 1;
         }
-        for &f in &self.found {
+        for &f in &found {
             self.faces.retain(|(g, _)| !g.overlaps(&f));
             self.faces.push((f, 0));
         }
@@ -355,6 +502,32 @@ mod tests {
         let mut kept = Vec::new();
         suppress(&[shirt, skin_face], &mut mask, w, &[], &mut kept);
         assert_eq!(kept, vec![skin_face]);
+    }
+
+    #[test]
+    fn searches_on_their_own_thread_answer_every_frame_in_turn() {
+        let path = Path::new(DEFAULT_FACE_CASCADE);
+        if !path.exists() {
+            println!("skipped: {} is not installed (opencv-data)", path.display());
+            return;
+        }
+        let mut t = FaceTracker::new(Some(path));
+        assert!(t.enabled());
+        assert!(matches!(t.search, Some(Search::Thread { .. })));
+        let blank = Mat::new_rows_cols_with_default(
+            240,
+            320,
+            opencv::core::CV_8UC1,
+            opencv::core::Scalar::all(128.0),
+        )
+        .unwrap();
+        // Three whole-image searches (frames 0, 60, 120), each taken in at
+        // the next frame: the first at once, the others one frame late.
+        for frame in 0..=2 * SEARCH_PERIOD + 1 {
+            assert!(t.update(&blank).unwrap().is_empty(), "frame {frame}");
+            let late = frame > 0 && frame % SEARCH_PERIOD == 0;
+            assert_eq!(t.pending, late, "frame {frame}");
+        }
     }
 
     #[test]
