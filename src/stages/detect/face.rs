@@ -525,7 +525,7 @@ mod tests {
         // the next frame: the first at once, the others one frame late.
         for frame in 0..=2 * SEARCH_PERIOD + 1 {
             assert!(t.update(&blank).unwrap().is_empty(), "frame {frame}");
-            let late = frame > 0 && frame % SEARCH_PERIOD == 0;
+            let late = frame > 0 && frame.is_multiple_of(SEARCH_PERIOD);
             assert_eq!(t.pending, late, "frame {frame}");
         }
     }

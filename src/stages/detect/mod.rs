@@ -443,7 +443,8 @@ impl HandDetector {
                 // network's palm and their memories current, and after it on
                 // a frame where it loses the hand.
                 let deferred = t.has_crop() && self.since_model_free + 1 < MODEL_FREE_EVERY;
-                let prepared = !deferred || (self.since_model_free + 1) % PREPARE_EVERY == 0;
+                let prepared =
+                    !deferred || (self.since_model_free + 1).is_multiple_of(PREPARE_EVERY);
                 let free = &mut self.free;
                 // Nothing for the model-free side this frame: no thread.
                 let (found, side) = if !prepared {
