@@ -129,25 +129,24 @@ fn face_of(hit: &CascadeHit, x0: i32, y0: i32) -> Face {
 
 /// The faces in view, from a periodically run cascade.
 ///
-/// The cascade runs on a thread of its own, at idle priority: a
-/// whole-image search costs several times the rest of the detector's
-/// frame, and run in line it was the skin path's latency tail (`mimic
-/// bench`, Zen 5: the detect stage's p99 6.7 ms against a p50 of 1.3 ms,
-/// one frame in 60). Such a search, asked for at one
-/// [`update`](Self::update), is taken in at the next, waiting for it if it
-/// is not done (it always is at a camera's rate; a replay at full speed may
-/// wait a little): those faces are one frame old, and a replay's outputs do
-/// not depend on how fast the thread was. The first frame's search and the
-/// cheap looks around held faces are waited for at once, as before. Without
-/// a thread (it could not be started) the searches run in line, taken in
-/// the same way.
+/// The whole-image searches run on a thread of their own, at the lowest
+/// priority: one costs several times the rest of the detector's frame, and
+/// run in line it was the skin path's latency tail (`mimic bench`, Zen 5:
+/// the detect stage's p99 6.7 ms against a p50 of 1.3 ms, one frame in
+/// 60). Such a search, asked for at one [`update`](Self::update), is taken
+/// in at the next: the thread's answer, waited for up to [`WAIT`] (it is
+/// always there at a camera's rate; a replay at full speed may wait a
+/// little), or else this thread's own search of the same image with a
+/// second cascade, which finds the same faces. So those faces are one frame
+/// old, a replay's outputs do not depend on how fast the thread was, and a
+/// busy machine that leaves the thread no time costs at most [`WAIT`] a
+/// search. The first frame's search and the cheap looks around held faces
+/// run here, at once.
 pub struct FaceTracker {
     search: Option<Search>,
     frame: u64,
     /// Held faces with the number of runs since each was last found.
     faces: Vec<(Face, u32)>,
-    /// Whether a search was asked for and not yet taken in.
-    pending: bool,
     out: Vec<Face>,
 }
 
@@ -167,17 +166,22 @@ struct Searcher {
 
 impl Searcher {
     fn run(&mut self, r: &Request) -> Result<Vec<Face>, DetectError> {
-        let (grey, c) = (&r.grey, &mut self.cascade);
+        self.run_on(&r.grey, &r.held)
+    }
+
+    /// Searches `grey` whole (`held` empty) or in windows around `held`.
+    fn run_on(&mut self, grey: &Mat, held: &[Face]) -> Result<Vec<Face>, DetectError> {
+        let c = &mut self.cascade;
         let (w, h) = (grey.cols().max(1), grey.rows().max(1));
         let mut found = Vec::new();
-        if r.held.is_empty() {
+        if held.is_empty() {
             // The cascade sizes its search by the image height.
             c.min_size_frac = MIN_FACE_FRAC * w.min(h) as f64 / h as f64;
             let hits = c.detect(grey)?;
             found.extend(hits.iter().map(|hit| face_of(hit, 0, 0)));
             return Ok(found);
         }
-        for f in &r.held {
+        for f in held {
             let m = ROI_MARGIN * f.w;
             let x0 = ((f.x - m).floor() as i32).clamp(0, w);
             let y0 = ((f.y - m).floor() as i32).clamp(0, h);
@@ -201,110 +205,157 @@ impl Searcher {
 
 type Found = Result<Vec<Face>, DetectError>;
 
-/// Where the searches run.
-enum Search {
-    Thread {
-        ask: crossbeam_channel::Sender<Request>,
-        answer: crossbeam_channel::Receiver<Found>,
-    },
-    /// No thread: searched when asked, kept until taken in.
-    InLine(Box<Searcher>, Option<Found>),
+/// The searcher of this thread, and a second one on a thread of its own
+/// for the whole-image searches.
+struct Search {
+    here: Searcher,
+    worker: Option<Worker>,
+    /// The whole-image search asked for and not yet taken in, and whether
+    /// the worker has it.
+    pending: Option<(Request, bool)>,
 }
 
+/// The thread that runs whole-image searches.
+struct Worker {
+    ask: crossbeam_channel::Sender<Request>,
+    answer: crossbeam_channel::Receiver<Found>,
+    /// Answers still to come to searches it was too late for.
+    stale: usize,
+}
+
+/// How long [`FaceTracker::update`] waits for the worker's answer before
+/// it searches the frame itself (the same search on the same image: the
+/// same faces). A search takes a few milliseconds; the worker only runs in
+/// time the pipeline leaves, which a busy machine may not leave.
+const WAIT: std::time::Duration = std::time::Duration::from_millis(20);
+
 impl Search {
-    fn start(searcher: Searcher) -> Self {
+    /// `worker`: a second cascade for the thread (`None`: all in line).
+    fn new(here: Searcher, worker: Option<Searcher>) -> Self {
+        Self {
+            here,
+            worker: worker.and_then(Worker::start),
+            pending: None,
+        }
+    }
+
+    /// Asks for a whole-image search of `r`, taken in by [`take`](Self::take).
+    fn later(&mut self, r: Request) -> Result<(), DetectError> {
+        let sent = match self.worker.as_mut() {
+            Some(w) => {
+                let copy = Request {
+                    grey: r
+                        .grey
+                        .try_clone()
+                        .map_err(|e| DetectError::OpenCv("face: frame copy", e))?,
+                    held: r.held.clone(),
+                };
+                w.ask.try_send(copy).is_ok()
+            }
+            None => false,
+        };
+        self.pending = Some((r, sent));
+        Ok(())
+    }
+
+    /// The search [`later`](Self::later) asked for: the worker's answer, or
+    /// this thread's own if the worker has none within [`WAIT`].
+    fn take(&mut self) -> Option<Found> {
+        let (r, sent) = self.pending.take()?;
+        if let (true, Some(w)) = (sent, self.worker.as_mut()) {
+            let deadline = std::time::Instant::now() + WAIT;
+            loop {
+                match w.answer.recv_deadline(deadline) {
+                    Ok(_) if w.stale > 0 => w.stale -= 1,
+                    Ok(found) => return Some(found),
+                    Err(crossbeam_channel::RecvTimeoutError::Timeout) => {
+                        w.stale += 1;
+                        break;
+                    }
+                    Err(crossbeam_channel::RecvTimeoutError::Disconnected) => {
+                        self.worker = None;
+                        break;
+                    }
+                }
+            }
+        }
+        Some(self.here.run(&r))
+    }
+}
+
+impl Worker {
+    fn start(mut searcher: Searcher) -> Option<Self> {
         let (ask, requests) = crossbeam_channel::bounded::<Request>(1);
         let (answers, answer) = crossbeam_channel::bounded::<Found>(1);
-        // Handed over once the thread runs, so that a thread that cannot be
-        // started leaves the searcher here.
-        let (give, given) = crossbeam_channel::bounded::<Searcher>(1);
         let started = std::thread::Builder::new()
             .name("face-search".into())
             .spawn(move || {
-                let Ok(mut s) = given.recv() else { return };
-                idle_priority();
+                lower_priority();
                 // Ends when the tracker (the sender) is dropped.
                 for r in requests {
-                    if answers.send(s.run(&r)).is_err() {
+                    if answers.send(searcher.run(&r)).is_err() {
                         return;
                     }
                 }
             });
-        let back = match started {
-            Ok(_) => match give.send(searcher) {
-                Ok(()) => return Search::Thread { ask, answer },
-                Err(crossbeam_channel::SendError(s)) => s,
-            },
+        match started {
+            Ok(_) => Some(Self {
+                ask,
+                answer,
+                stale: 0,
+            }),
             Err(e) => {
                 tracing::warn!(error = %e, "no thread for the face search; it runs in line");
-                searcher
+                None
             }
-        };
-        Search::InLine(Box::new(back), None)
-    }
-
-    fn ask(&mut self, r: Request) -> Result<(), DetectError> {
-        match self {
-            Search::Thread { ask, .. } => ask.send(r).map_err(|_| stopped()),
-            Search::InLine(s, slot) => {
-                *slot = Some(s.run(&r));
-                Ok(())
-            }
-        }
-    }
-
-    fn take(&mut self) -> Found {
-        match self {
-            Search::Thread { answer, .. } => answer.recv().map_err(|_| stopped())?,
-            Search::InLine(_, slot) => slot.take().unwrap_or_else(|| Ok(Vec::new())),
         }
     }
 }
 
-/// Puts the calling thread in Linux's idle scheduling class: it runs only
-/// on a core nothing else wants, so a search never delays a frame of this
-/// or another stage (on a core shared with the pipeline, a search at normal
-/// priority delayed the stages after detect: end-to-end p99 4.6–5.0 ms
-/// against 2.5 ms idle). Failing that, it stays as it is.
-fn idle_priority() {
-    let param = libc::sched_param { sched_priority: 0 };
-    // SAFETY: plain system call on the calling thread with a valid argument.
-    let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) };
+/// Lowers the calling thread's priority to nice [`SEARCH_NICE`], so that a
+/// search runs in the time the pipeline leaves and a stage woken by a frame
+/// has the core first. Failing that, it stays as it is.
+fn lower_priority() {
+    // SAFETY: plain system calls on the calling thread.
+    let rc = unsafe {
+        let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+        libc::setpriority(libc::PRIO_PROCESS, tid, SEARCH_NICE)
+    };
     if rc != 0 {
         tracing::debug!(error = %std::io::Error::last_os_error(), "face search stays at normal priority");
     }
 }
 
-fn stopped() -> DetectError {
-    DetectError::Thread("the face search thread stopped".into())
-}
+/// The face search thread's nice value.
+const SEARCH_NICE: i32 = 19;
 
 impl FaceTracker {
-    /// Loads the cascade at `path`; `None`, or a file that cannot be loaded,
-    /// gives a tracker that never sees a face (the latter with one warning).
+    /// Loads the cascade at `path` (twice: once for the search thread);
+    /// `None`, or a file that cannot be loaded, gives a tracker that never
+    /// sees a face (the latter with one warning).
     pub fn new(path: Option<&Path>) -> Self {
-        let cascade = path.and_then(|p| match CascadeDetector::load(p) {
-            Ok(mut c) => {
+        let load = |p: &Path| {
+            CascadeDetector::load(p).map(|mut c| {
                 // Faces of interest are large; the smallest scales cost most.
                 c.scale_factor = SCALE_STEP;
                 c.min_neighbors = 4;
-                Some(c)
-            }
+                Searcher {
+                    cascade: c,
+                    window: Mat::default(),
+                }
+            })
+        };
+        let search = path.and_then(|p| match load(p) {
+            Ok(here) => Some(Search::new(here, load(p).ok())),
             Err(e) => {
                 tracing::warn!(error = %e, "face cascade not loaded; faces are not masked (install opencv-data or set face_cascade)");
                 None
             }
         });
         Self {
-            search: cascade.map(|cascade| {
-                Search::start(Searcher {
-                    cascade,
-                    window: Mat::default(),
-                })
-            }),
+            search,
             frame: 0,
             faces: Vec::new(),
-            pending: false,
             out: Vec::new(),
         }
     }
@@ -314,62 +365,58 @@ impl FaceTracker {
         self.search.is_some()
     }
 
-    /// Takes the next grey working frame: takes in the search asked for at
-    /// the previous call, then asks for this frame's. The whole image is
-    /// searched every [`SEARCH_PERIOD`] frames; held faces are looked for
-    /// again, in a window around each, every [`FACE_PERIOD`] frames.
+    /// Takes the next grey working frame: takes in the whole-image search
+    /// asked for at the previous call, then searches this one. The whole
+    /// image is searched every [`SEARCH_PERIOD`] frames (on the search
+    /// thread, but the first frame's here); held faces are looked for
+    /// again, here, in a window around each, every [`FACE_PERIOD`] frames.
     pub fn update(&mut self, grey: &Mat) -> Result<&[Face], DetectError> {
         let frame = self.frame;
         self.frame += 1;
-        if self.pending {
-            self.update_taken()?;
-        }
         let Some(search) = self.search.as_mut() else {
             return Ok(&self.out);
         };
+        if let Some(found) = search.take() {
+            Self::take_in(&mut self.faces, &mut self.out, &found?);
+        }
         let full = frame.is_multiple_of(SEARCH_PERIOD);
         let check = frame.is_multiple_of(FACE_PERIOD) && !self.faces.is_empty();
-        if full || check {
+        if full && frame > 0 {
             let grey = grey
                 .try_clone()
                 .map_err(|e| DetectError::OpenCv("face: frame copy", e))?;
+            search.later(Request {
+                grey,
+                held: Vec::new(),
+            })?;
+        } else if full || check {
+            // The first frame's search is waited for (the skin detector's
+            // first lock must not fall on a face); a look in windows around
+            // the held faces costs a fraction of a millisecond.
             let held = if full {
                 Vec::new()
             } else {
                 self.faces.iter().map(|&(f, _)| f).collect()
             };
-            search.ask(Request { grey, held })?;
-            self.pending = true;
-            if !full || frame == 0 {
-                // A look in windows around the held faces costs a fraction
-                // of a millisecond: waited for, as is the first frame's
-                // search (the skin detector's first lock must not fall on a
-                // face).
-                return self.update_taken();
-            }
+            let found = search.here.run_on(grey, &held)?;
+            Self::take_in(&mut self.faces, &mut self.out, &found);
         }
         Ok(&self.out)
     }
 
-    /// Takes in the search asked for: the held faces found again are
-    /// renewed, new ones added, and those missed too often dropped.
-    fn update_taken(&mut self) -> Result<&[Face], DetectError> {
-        let Some(search) = self.search.as_mut() else {
-            return Ok(&self.out);
-        };
-        self.pending = false;
-        let found = search.take()?;
-        for (_, misses) in self.faces.iter_mut() {
+    /// The faces found by a search: the held faces found again are renewed,
+    /// new ones added, and those missed too often dropped.
+    fn take_in(faces: &mut Vec<(Face, u32)>, out: &mut Vec<Face>, found: &[Face]) {
+        for (_, misses) in faces.iter_mut() {
             *misses += 1;
         }
-        for &f in &found {
-            self.faces.retain(|(g, _)| !g.overlaps(&f));
-            self.faces.push((f, 0));
+        for &f in found {
+            faces.retain(|(g, _)| !g.overlaps(&f));
+            faces.push((f, 0));
         }
-        self.faces.retain(|&(_, m)| m <= FACE_HOLD);
-        self.out.clear();
-        self.out.extend(self.faces.iter().map(|&(f, _)| f));
-        Ok(&self.out)
+        faces.retain(|&(_, m)| m <= FACE_HOLD);
+        out.clear();
+        out.extend(faces.iter().map(|&(f, _)| f));
     }
 
     /// The faces held now.
@@ -513,7 +560,7 @@ mod tests {
         }
         let mut t = FaceTracker::new(Some(path));
         assert!(t.enabled());
-        assert!(matches!(t.search, Some(Search::Thread { .. })));
+        assert!(t.search.as_ref().unwrap().worker.is_some());
         let blank = Mat::new_rows_cols_with_default(
             240,
             320,
@@ -526,8 +573,27 @@ mod tests {
         for frame in 0..=2 * SEARCH_PERIOD + 1 {
             assert!(t.update(&blank).unwrap().is_empty(), "frame {frame}");
             let late = frame > 0 && frame.is_multiple_of(SEARCH_PERIOD);
-            assert_eq!(t.pending, late, "frame {frame}");
+            let pending = t.search.as_ref().unwrap().pending.as_ref();
+            assert_eq!(pending.map(|p| p.1), late.then_some(true), "frame {frame}");
         }
+        // A worker that never answers costs a search here, not a stall.
+        let search = t.search.as_mut().unwrap();
+        let (ask, _requests) = crossbeam_channel::bounded(1);
+        let (_answers, answer) = crossbeam_channel::bounded(1);
+        search.worker = Some(Worker {
+            ask,
+            answer,
+            stale: 0,
+        });
+        let request = |grey: &Mat| Request {
+            grey: grey.try_clone().unwrap(),
+            held: Vec::new(),
+        };
+        search.later(request(&blank)).unwrap();
+        let started = std::time::Instant::now();
+        assert!(search.take().unwrap().unwrap().is_empty());
+        assert!(started.elapsed() >= WAIT);
+        assert_eq!(search.worker.as_ref().unwrap().stale, 1);
     }
 
     #[test]
