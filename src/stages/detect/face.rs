@@ -500,6 +500,12 @@ fn clear_still(
 mod tests {
     use super::*;
 
+    /// A uniform grey image.
+    fn grey(width: i32, height: i32, value: f64) -> Mat {
+        let v = opencv::core::Scalar::all(value);
+        Mat::new_rows_cols_with_default(height, width, opencv::core::CV_8UC1, v).unwrap()
+    }
+
     #[test]
     fn still_face_pixels_go_moving_hand_pixels_stay() {
         let (w, h) = (100usize, 80usize);
@@ -561,13 +567,7 @@ mod tests {
         let mut t = FaceTracker::new(Some(path));
         assert!(t.enabled());
         assert!(t.search.as_ref().unwrap().worker.is_some());
-        let blank = Mat::new_rows_cols_with_default(
-            240,
-            320,
-            opencv::core::CV_8UC1,
-            opencv::core::Scalar::all(128.0),
-        )
-        .unwrap();
+        let blank = grey(320, 240, 128.0);
         // Three whole-image searches (frames 0, 60, 120), each taken in at
         // the next frame: the first at once, the others one frame late.
         for frame in 0..=2 * SEARCH_PERIOD + 1 {
@@ -600,13 +600,7 @@ mod tests {
     fn missing_cascade_gives_no_faces() {
         let mut t = FaceTracker::new(Some(Path::new("/nonexistent/face.xml")));
         assert!(!t.enabled());
-        let grey = Mat::new_rows_cols_with_default(
-            60,
-            80,
-            opencv::core::CV_8UC1,
-            opencv::core::Scalar::all(0.0),
-        )
-        .unwrap();
-        assert!(t.update(&grey).unwrap().is_empty());
+        let image = grey(80, 60, 0.0);
+        assert!(t.update(&image).unwrap().is_empty());
     }
 }
