@@ -43,6 +43,8 @@ const ACK_POLL: Duration = Duration::from_millis(50);
 /// Counts ports of one side of a service (publishers or subscribers), read
 /// from the service's dynamic configuration in shared memory.
 type PortCount = Box<dyn Fn() -> usize + Send + Sync>;
+/// A publisher of `P` with the outbox that wakes its subscribers.
+type PublisherWithOutbox<S, P> = (IoxPublisherPort<S, P, <P as Payload>::Header>, Outbox<S>);
 
 /// User header of a typed message: the hop number.
 #[repr(C)]
@@ -419,7 +421,7 @@ fn publisher_port<S: Service, P: Payload + ?Sized>(
     configure: impl for<'f> FnOnce(
         PortFactoryPublisher<'f, S, P, P::Header>,
     ) -> PortFactoryPublisher<'f, S, P, P::Header>,
-) -> Result<(IoxPublisherPort<S, P, P::Header>, Outbox<S>), TransportError>
+) -> Result<PublisherWithOutbox<S, P>, TransportError>
 where
     Listener<S>: Send + Sync + 'static,
     PubSubFactory<S, P, P::Header>: Send + Sync,
