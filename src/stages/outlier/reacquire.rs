@@ -156,7 +156,12 @@ impl Reacquire {
     /// of the frame).
     pub fn reject(&self, seen: &[Seen]) -> Vec<bool> {
         let mut keep = vec![true; seen.len()];
-        let before = |i: usize| i.checked_sub(1).map(|j| &seen[j]);
+        // The detection before `i`, for the forecast through it and `i`,
+        // if it was kept: a rejected one was something else (as live, where
+        // a rejected detection is never used and a restart forgets the run
+        // it contradicted).
+        let before =
+            |i: usize, keep: &[bool]| i.checked_sub(1).filter(|&j| keep[j]).map(|j| &seen[j]);
         // Index of the first detection after the network's last hand.
         let mut run_start = 0;
         // Frame before which a run that set off from the network is rejected.
@@ -164,14 +169,14 @@ impl Reacquire {
         for i in 0..seen.len() {
             let s = &seen[i];
             if s.network {
-                if i > 0 && self.contradicts(before(i - 1), &seen[i - 1], s) {
+                if i > 0 && self.contradicts(before(i - 1, &keep), &seen[i - 1], s) {
                     keep[run_start..i].iter_mut().for_each(|k| *k = false);
                 }
                 run_start = i + 1;
                 departed_until = None;
                 continue;
             }
-            if i > 0 && self.departs(before(i - 1), &seen[i - 1], s) {
+            if i > 0 && self.departs(before(i - 1, &keep), &seen[i - 1], s) {
                 departed_until = Some(s.frame + self.max_frames);
             }
             if departed_until.is_some_and(|until| s.frame < until) {
@@ -229,6 +234,10 @@ impl OnlineReacquire {
         if seen.network {
             self.departed_until = None;
             return if last.as_ref().is_some_and(contradicts) {
+                // That run was something else: the track restarts here, and
+                // no forecast runs through it.
+                self.last = None;
+                self.before = None;
                 Verdict::Restart
             } else {
                 Verdict::Pass
@@ -405,6 +414,32 @@ mod tests {
             ..Reacquire::default()
         };
         assert!(off.reject(&v).iter().all(|&k| k));
+    }
+
+    #[test]
+    fn no_forecast_runs_through_a_run_the_network_contradicted() {
+        // Skin on the forearm, then the network's hand far from it (the run
+        // is rejected), then the hand moving on fast: a skin detection 2
+        // radii along (the network lost it for a frame) and the network
+        // again. A forecast through the forearm's last point and the hand
+        // would put the hand 10 radii a frame further on and take that skin
+        // detection for a departure.
+        let mut v: Vec<Seen> = (0..3).map(|f| seen(f, 200.0, false)).collect();
+        v.extend([
+            seen(3, 400.0, true),
+            seen(4, 360.0, false),
+            seen(5, 330.0, true),
+        ]);
+        assert!(Reacquire::default().contradicts(Some(&v[2]), &v[3], &v[4]));
+        assert!(!Reacquire::default().contradicts(None, &v[3], &v[4]));
+        let keep = Reacquire::default().reject(&v);
+        assert_eq!(keep, [false, false, false, true, true, true]);
+        let verdicts = live(&v);
+        assert_eq!(verdicts[3], Verdict::Restart);
+        assert!(
+            verdicts[4..].iter().all(|&x| x == Verdict::Pass),
+            "{verdicts:?}"
+        );
     }
 
     #[test]
