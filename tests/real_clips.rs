@@ -10,6 +10,8 @@ mod common;
 
 use std::path::{Path, PathBuf};
 
+use opencv::prelude::*;
+
 use common::Scratch;
 use mimic::app::replay::{replay, ReplayJob};
 use mimic::eval::{evaluate, At, Points, Reference, Report, Track};
@@ -247,4 +249,66 @@ fn rotation_flags_and_variable_frame_rates_are_honoured() {
             assert!(hi > 1.5 * lo, "frame times are not variable: {lo}..{hi}");
         }
     }
+}
+
+/// temuge_cam0_test with every third frame: the same movement three times
+/// as fast, at 30 fps, with the reference of those frames. The hand enters
+/// at about 90 px a frame and stops; before the re-acquisition rule stopped
+/// forecasting through a rejected forearm run, the first network hands were
+/// dropped as outliers and the path began 13 % of the diagonal off.
+#[test]
+fn a_hand_three_times_as_fast_is_followed_from_its_first_frame() {
+    let Some(dir) = common::dev_clips() else {
+        println!("skipped: ../shared/data/dev is not present on this machine");
+        return;
+    };
+    if !common::models_installed("the landmark detector") {
+        return;
+    }
+    let clip = dir.join("temuge_cam0_test.mp4");
+    let _one = exclusive();
+    let s = Scratch::new("real-fast");
+    let mut src = mimic::stages::source::file::VideoSource::open(
+        &clip,
+        mimic::stages::source::file::Trim::default(),
+    )
+    .expect("open");
+    let mut frames = Vec::new();
+    let mut frame = opencv::core::Mat::default();
+    let mut k = 0;
+    while src.read(&mut frame).expect("decode").is_some() {
+        if k % 3 == 0 {
+            frames.push(frame.clone());
+        }
+        k += 1;
+    }
+    let (w, h) = (frames[0].cols(), frames[0].rows());
+    let fast = s.path("temuge_x3.mp4");
+    common::write_video(&fast, w, h, frames.len(), |i, m| {
+        frames[i].copy_to(m).unwrap()
+    });
+    let rows: Vec<String> = std::fs::read_to_string(reference(&clip))
+        .expect("reference")
+        .lines()
+        .skip(1)
+        .step_by(3)
+        .enumerate()
+        .map(|(i, line)| {
+            let cells: Vec<&str> = line.split(',').collect();
+            format!("{i},{:.4},{}", i as f64 / 30.0, cells[2..].join(","))
+        })
+        .collect();
+    std::fs::write(
+        reference(&fast),
+        format!("frame,t_s,cx,cy,found\n{}\n", rows.join("\n")),
+    )
+    .unwrap();
+    let (r, _) = replayed(&s, &fast, Detector::Landmarks);
+    println!("{}", line(&fast, "landmarks", &r));
+    let (med, p90) = (r.pct(r.error.median_px), r.pct(r.error.p90_px));
+    assert!(
+        med <= 0.5 && p90 <= 1.0 && r.coverage >= 0.95 && r.error.over_5pct == 0.0,
+        "{}",
+        line(&fast, "landmarks", &r)
+    );
 }
