@@ -14,7 +14,11 @@
 //! [`Reacquire::max_gap`] frames) contradict each other when the later one
 //! lies more than [`Reacquire::radii`] of the network's palm radius from
 //! where the track through the two detections before it was heading (the
-//! forecast spares a fast hand the network loses for one frame). Then:
+//! forecast spares a fast hand the network loses for one frame). Only kept
+//! detections make that track: a rejected run was something else, and a
+//! forecast from it to the network's hand (temuge_cam0_test at three times
+//! the speed: from the forearm to the hand entering, 90 px a frame) would
+//! take the hand's next model-free detection for a departure. Then:
 //!
 //! * batch ([`Reacquire::reject`]): a run the network's next hand
 //!   contradicts is rejected whole, back to the network's previous hand or
