@@ -14,11 +14,12 @@
 //! [`Reacquire::max_gap`] frames) contradict each other when the later one
 //! lies more than [`Reacquire::radii`] of the network's palm radius from
 //! where the track through the two detections before it was heading (the
-//! forecast spares a fast hand the network loses for one frame). Only kept
-//! detections make that track: a rejected run was something else, and a
-//! forecast from it to the network's hand (temuge_cam0_test at three times
-//! the speed: from the forearm to the hand entering, 90 px a frame) would
-//! take the hand's next model-free detection for a departure. Then:
+//! forecast spares a fast hand the network loses for one frame). The
+//! detection that forecast starts from is one this rule kept, and none
+//! after a restart: a rejected run was something else, and a forecast from
+//! it to the network's hand (temuge_cam0_test at three times the speed:
+//! from the forearm to the hand entering, 90 px a frame) would take the
+//! hand's next model-free detection for a departure. Then:
 //!
 //! * batch ([`Reacquire::reject`]): a run the network's next hand
 //!   contradicts is rejected whole, back to the network's previous hand or
@@ -160,27 +161,45 @@ impl Reacquire {
     /// of the frame).
     pub fn reject(&self, seen: &[Seen]) -> Vec<bool> {
         let mut keep = vec![true; seen.len()];
-        // The detection before `i`, for the forecast through it and `i`,
-        // if it was kept: a rejected one was something else (as live, where
-        // a rejected detection is never used and a restart forgets the run
-        // it contradicted).
-        let before =
-            |i: usize, keep: &[bool]| i.checked_sub(1).filter(|&j| keep[j]).map(|j| &seen[j]);
+        // The detection the forecast through `seen[i]` starts from: the
+        // last one kept before it, within `max_gap` frames (a rejected one
+        // was something else; live never uses it), and none when `seen[i]`
+        // is a network hand that just rejected the run it ended (live, that
+        // restart forgets the run).
+        let before = |i: usize, keep: &[bool], restarted: Option<usize>| {
+            let a = &seen[i];
+            (restarted != Some(i))
+                .then(|| {
+                    seen[..i]
+                        .iter()
+                        .zip(&keep[..i])
+                        .rev()
+                        .take_while(|(p, _)| a.frame - p.frame <= self.max_gap)
+                        .find(|(_, &k)| k)
+                        .map(|(p, _)| p)
+                })
+                .flatten()
+        };
         // Index of the first detection after the network's last hand.
         let mut run_start = 0;
         // Frame before which a run that set off from the network is rejected.
         let mut departed_until = None;
+        // The network hand that last rejected a run still in use before it.
+        let mut restarted = None;
         for i in 0..seen.len() {
             let s = &seen[i];
             if s.network {
-                if i > 0 && self.contradicts(before(i - 1, &keep), &seen[i - 1], s) {
+                if i > 0 && self.contradicts(before(i - 1, &keep, restarted), &seen[i - 1], s) {
+                    if keep[i - 1] {
+                        restarted = Some(i);
+                    }
                     keep[run_start..i].iter_mut().for_each(|k| *k = false);
                 }
                 run_start = i + 1;
                 departed_until = None;
                 continue;
             }
-            if i > 0 && self.departs(before(i - 1, &keep), &seen[i - 1], s) {
+            if i > 0 && self.departs(before(i - 1, &keep, restarted), &seen[i - 1], s) {
                 departed_until = Some(s.frame + self.max_frames);
             }
             if departed_until.is_some_and(|until| s.frame < until) {
@@ -212,7 +231,7 @@ pub enum Verdict {
 pub struct OnlineReacquire {
     pub rule: Reacquire,
     /// The last detection the stream used (kept, or the network's), and
-    /// the one before it.
+    /// the one before it, both since the last restart.
     last: Option<Seen>,
     before: Option<Seen>,
     departed_until: Option<u64>,
@@ -264,7 +283,7 @@ impl OnlineReacquire {
 
     /// Records a detection the stream used (the network's hand, or a
     /// model-free one the link filter kept): the next judgement is made
-    /// against it and the one before.
+    /// against it and the one before (since the last restart).
     pub fn used(&mut self, seen: Seen) {
         self.before = self.last.replace(seen);
     }
@@ -443,6 +462,34 @@ mod tests {
         assert!(
             verdicts[4..].iter().all(|&x| x == Verdict::Pass),
             "{verdicts:?}"
+        );
+    }
+
+    #[test]
+    fn after_a_departure_the_forecast_starts_from_the_last_kept_detection() {
+        // A fast hand (40 px a frame, radius 20): the network, a stray skin
+        // blob it contradicts (a departure, rejected), the network on the
+        // track again, and a skin detection 30 px from the track's forecast
+        // through the two network hands. Without a forecast it would lie
+        // 70 px (3.5 radii) from the last hand and count as a departure.
+        let v = [
+            seen(0, 100.0, true),
+            seen(1, 140.0, true),
+            seen(2, 100.0, false),
+            seen(3, 220.0, true),
+            seen(4, 290.0, false),
+        ];
+        let keep = Reacquire::default().reject(&v);
+        assert_eq!(keep, [true, true, false, true, true]);
+        assert_eq!(
+            live(&v),
+            [
+                Verdict::Pass,
+                Verdict::Pass,
+                Verdict::Reject,
+                Verdict::Pass,
+                Verdict::Pass
+            ]
         );
     }
 
