@@ -381,6 +381,12 @@ pub struct Summary {
     pub wall_s: f64,
     /// Decoding and detecting (until the last frame was in).
     pub detect_s: f64,
+    /// The part of `detect_s` before the first frame was read: the stages
+    /// starting (the detector loading its networks).
+    pub start_s: f64,
+    /// From the first frame read to the last detection in: the stream's
+    /// throughput is `frames / stream_s`.
+    pub stream_s: f64,
     /// The batch stages and the figures.
     pub plan_s: f64,
     /// The overlay video, when one was rendered.
@@ -500,13 +506,16 @@ pub fn summary_text(s: &Summary) -> String {
         Some(r) => format!(", render {r:.2} s"),
         None => String::new(),
     };
+    // Throughput is the stream's: frames over the time from the first frame
+    // read to the last detection in, the stages' start-up apart.
     let _ = writeln!(
         t,
-        "wall time        {:.2} s: detect {:.2} s ({:.0} frames/s, {:.1}x real time), plan {:.2} s{render}",
+        "wall time        {:.2} s: start {:.2} s, frames {:.2} s ({:.0} frames/s, {:.1}x real time), plan {:.2} s{render}",
         s.wall_s,
-        s.detect_s,
-        s.frames as f64 / s.detect_s.max(1e-9),
-        s.frames as f64 / s.video.fps / s.detect_s.max(1e-9),
+        s.start_s,
+        s.stream_s,
+        s.frames as f64 / s.stream_s.max(1e-9),
+        s.frames as f64 / s.video.fps / s.stream_s.max(1e-9),
         s.plan_s,
     );
     let _ = writeln!(t, "output           {}", s.out_dir.display());
@@ -644,8 +653,10 @@ mod tests {
             },
             frames: 120,
             plan: q,
-            wall_s: 1.0,
-            detect_s: 1.0,
+            wall_s: 1.5,
+            detect_s: 1.5,
+            start_s: 0.5,
+            stream_s: 1.0,
             plan_s: 0.0,
             render_s: None,
             out_dir: PathBuf::from("out"),
@@ -659,6 +670,11 @@ mod tests {
             "{text}"
         );
         assert!(text.contains("replay --serial needs --force"), "{text}");
+        // Throughput over the stream (120 frames in 1 s), not the start-up.
+        assert!(
+            text.contains("wall time        1.50 s: start 0.50 s, frames 1.00 s (120 frames/s, 4.0x real time)"),
+            "{text}"
+        );
     }
 
     #[test]

@@ -64,6 +64,12 @@ pub struct BatchPlanSink {
     size: (u32, u32),
     detector: u8,
     started: std::time::Instant,
+    /// `started` on the frames' clock (`monotonic_ns`).
+    started_ns: u64,
+    /// The first frame's capture time and when the last detection came in
+    /// (`monotonic_ns`): the stream's span, start-up and planning left out.
+    first_capture_ns: Option<u64>,
+    last_in_ns: u64,
     /// The file source's trim, for the summary and the overlay.
     trim: Trim,
     /// `cfg.video` opened once more, for what the stream does not carry: its
@@ -95,6 +101,9 @@ impl BatchPlanSink {
             size: (0, 0),
             detector: 0,
             started: std::time::Instant::now(),
+            started_ns: crate::msg::monotonic_ns(),
+            first_capture_ns: None,
+            last_in_ns: 0,
             trim,
             reopened: None,
         })
@@ -106,6 +115,8 @@ impl BatchPlanSink {
         }
         self.size = (m.width, m.height);
         self.detector = m.detector;
+        self.first_capture_ns.get_or_insert(m.capture_ns);
+        self.last_in_ns = crate::msg::monotonic_ns();
         let hand = (m.detected != 0).then(|| Detection {
             x: m.x_px,
             y: m.y_px,
@@ -162,6 +173,9 @@ impl BatchPlanSink {
             Some(r) => r?,
         };
         let detect_s = self.started.elapsed().as_secs_f64();
+        let first_ns = self.first_capture_ns.unwrap_or(self.started_ns);
+        let start_s = first_ns.saturating_sub(self.started_ns) as f64 * 1e-9;
+        let stream_s = self.last_in_ns.saturating_sub(first_ns) as f64 * 1e-9;
         let cfg = PlanConfig {
             statistic: self.cfg.outliers,
             k: self.cfg.k,
@@ -233,6 +247,8 @@ impl BatchPlanSink {
             plan,
             wall_s: self.started.elapsed().as_secs_f64(),
             detect_s,
+            start_s,
+            stream_s,
             plan_s,
             render_s,
             out_dir,
