@@ -382,7 +382,8 @@ pub struct Summary {
     /// Decoding and detecting (until the last frame was in).
     pub detect_s: f64,
     /// The part of `detect_s` before the first frame was read: the stages
-    /// starting (the detector loading its networks).
+    /// starting (the detector loading its networks) and, with `--from`,
+    /// decoding the frames before the trim.
     pub start_s: f64,
     /// From the first frame read to the last detection in: the stream's
     /// throughput is `frames / stream_s`.
