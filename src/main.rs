@@ -97,6 +97,11 @@ Examples:
   mimic graph builtin:replay --format mermaid")]
     Graph(cli::pipeline_file::GraphArgs),
     /// Measure latency: per-stage service times and end to end, at one or more frame rates
+    #[command(after_help = "\
+Examples:
+  mimic bench                                    synthetic 640x480 source, 30 fps, 10 s, one process per stage
+  mimic bench --fps 30,60,120 --mode processes --cores 0,1 --baseline --repeat 3 --json bench.json
+  mimic bench --detector skin --source wave.mp4 --plot bench.png")]
     Bench(cli::bench::BenchArgs),
     /// Record a demonstration from the camera (or a file source) to a video file
     #[command(after_help = "\
@@ -109,10 +114,22 @@ Examples:
     #[command(hide = true)]
     Node(cli::engine::NodeArgs),
     /// List serial ports (where the arm's Arduino appears)
+    #[command(after_help = "\
+Examples:
+  mimic ports                                    then: mimic jog --serial /dev/ttyACM0 ...")]
     Ports,
     /// Accuracy of a trajectory against a per-frame reference hand position
+    #[command(after_help = "\
+Examples:
+  mimic eval runs/clip/trajectory.csv clip.hand.csv
+  mimic eval runs/live/trajectory.csv clip.hand.csv --at emit    a live run, at the frame of each command
+  mimic eval runs/clip/trajectory.csv clip.hand.csv --points raw --json")]
     Eval(EvalArgs),
     /// Show the installed hand-landmark models and onnxruntime, and check them
+    #[command(after_help = "\
+Examples:
+  mimic models                                   what is installed, where, and its checksums
+  ./setup.sh                                     installs them (again) when one is missing or damaged")]
     Models,
     /// Play a learned movement (a saved name, or a trajectory.csv) on the arm again
     #[command(after_help = "\
@@ -121,16 +138,31 @@ Examples:
   mimic play runs/wave/trajectory.csv --speed 0.5 --loop 3")]
     Play(cli::arm_link::PlayArgs),
     /// List the movements saved with `replay --name` (name, duration, date, source)
+    #[command(after_help = "\
+Examples:
+  mimic list
+  mimic list --library /media/usb/movements")]
     List {
         /// Movement library (default: $MIMIC_LIBRARY, else ~/.local/share/mimic/movements)
         #[arg(long)]
         library: Option<PathBuf>,
     },
     /// Move the arm to one pose (θ1, θ2 in degrees) at the arm file's approach speed
+    #[command(after_help = "\
+Examples:
+  mimic jog --serial /dev/ttyACM0 --theta1 60 --theta2 0
+  mimic jog --serial /dev/ttyACM0 --theta1 90 --theta2 45 --arm my-calibrated.toml")]
     Jog(cli::arm_link::JogArgs),
     /// Find the servos' calibration by moving each joint from the terminal and marking 0°, 90° and its limits
+    #[command(after_help = "\
+Examples:
+  mimic calibrate --serial /dev/ttyACM0 --arm my.toml --out my-calibrated.toml")]
     Calibrate(cli::calibrate::CalibrateArgs),
     /// Print the effective arm (built-in default or --arm FILE) and its workspace
+    #[command(after_help = "\
+Examples:
+  mimic arm
+  mimic arm --arm arms/my.toml                   check an arm file before using it")]
     Arm {
         /// Arm file (TOML); the built-in default when absent
         #[arg(long, env = "MIMIC_ARM")]

@@ -162,6 +162,30 @@ fn exit_status_is_0_1_or_2() {
     assert!(!s.path("x.mp4").exists());
 }
 
+/// Every command's `--help` ends with examples (the README says so): the
+/// commands are read from `mimic --help`, so a new one is held to it too.
+#[test]
+fn every_command_help_has_examples() {
+    let s = Scratch::new("conv-examples");
+    let o = mimic(&s.0, &["--help"]);
+    assert_eq!(o.status.code(), Some(0));
+    let top = stdout(&o);
+    let commands: Vec<String> = top
+        .lines()
+        .skip_while(|l| !l.starts_with("Commands:"))
+        .skip(1)
+        .take_while(|l| l.starts_with("  "))
+        .filter_map(|l| l.split_whitespace().next().map(str::to_owned))
+        .filter(|c| c != "help")
+        .collect();
+    assert!(commands.len() >= 18, "{commands:?} from\n{top}");
+    let missing: Vec<&String> = commands
+        .iter()
+        .filter(|c| !stdout(&mimic(&s.0, &[c.as_str(), "--help"])).contains("\nExamples:\n"))
+        .collect();
+    assert!(missing.is_empty(), "no examples in the help of {missing:?}");
+}
+
 #[test]
 fn a_closed_stdout_ends_quietly_with_0() {
     let s = Scratch::new("conv-epipe");

@@ -60,7 +60,7 @@ pub struct LiveArgs {
 
 #[derive(Args)]
 pub struct RunArgs {
-    /// Pipeline file (or builtin:mirror, builtin:replay, builtin:bench)
+    /// Pipeline file (or builtin:mirror, builtin:replay, builtin:record, builtin:bench)
     pub pipeline: String,
     /// Print the pipeline file (a built-in one: to copy and edit) instead of running it
     #[arg(long, conflicts_with_all = ["mode", "arm", "sets"])]
