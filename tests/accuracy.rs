@@ -25,8 +25,8 @@ struct Case {
 }
 
 // Measured (landmarks / skin RMSE, % of diagonal; landmarks in bfloat16 on
-// an AVX-512 BF16 machine, and in brackets an f32 run): wave-1 0.588 (0.484)
-// / 0.984, circle-2 0.174 (0.176) / 1.158, figure8-3 0.419 (0.338) / 0.803,
+// an AVX-512 BF16 machine, and in brackets an f32 run): wave-1 0.588 (0.486)
+// / 0.984, circle-2 0.174 (0.176) / 1.158, figure8-3 0.419 (0.363) / 0.803,
 // wave-11-face 0.473 (0.518) / 1.184, circle-12-face 0.154 (0.153) / 1.098,
 // figure8-13-face 0.389 (0.425) / 0.947. The
 // skin detector misses the 1 % target on four of six: its palm point (the

@@ -31,37 +31,31 @@ fn shipped_pipelines_validate() {
 }
 
 /// Every file in `pipelines/`, not only the ones named above, loads and
-/// validates; and the files are the built-ins (`builtin:NAME` is the same
-/// text, so `mimic run builtin:NAME --print` gives it back anywhere).
+/// validates, and each is a built-in: `BUILTIN` embeds the files by name,
+/// so a file added there without its `builtin:NAME` (or a built-in whose
+/// file was renamed) is caught here.
 #[test]
 fn every_file_in_pipelines_loads_and_is_a_builtin() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("pipelines");
-    let mut files: Vec<(String, String)> = std::fs::read_dir(&dir)
+    let mut files: Vec<String> = std::fs::read_dir(&dir)
         .unwrap()
         .map(|e| e.unwrap().path())
         .filter(|p| p.extension().is_some_and(|x| x == "toml"))
-        .map(|p| {
-            let name = p.file_stem().unwrap().to_string_lossy().into_owned();
-            (name, std::fs::read_to_string(&p).unwrap())
-        })
+        .map(|p| p.file_stem().unwrap().to_string_lossy().into_owned())
         .collect();
     files.sort();
-    for (name, _) in &files {
+    for name in &files {
         shipped(&format!("{name}.toml"));
     }
-    let mut builtins: Vec<(String, String)> = mimic::engine::builtin::BUILTIN
+    let mut builtins: Vec<&str> = mimic::engine::builtin::BUILTIN
         .iter()
-        .map(|(n, t)| (n.to_string(), t.to_string()))
+        .map(|(n, _)| *n)
         .collect();
     builtins.sort();
     assert_eq!(
-        files.iter().map(|f| &f.0).collect::<Vec<_>>(),
-        builtins.iter().map(|b| &b.0).collect::<Vec<_>>(),
+        files, builtins,
         "pipelines/ and the built-ins name different pipelines"
     );
-    for ((name, file), (_, text)) in files.iter().zip(&builtins) {
-        assert_eq!(file, text, "pipelines/{name}.toml is not builtin:{name}");
-    }
 }
 
 #[test]

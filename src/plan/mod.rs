@@ -381,12 +381,13 @@ pub struct Summary {
     pub wall_s: f64,
     /// Decoding and detecting (until the last frame was in).
     pub detect_s: f64,
-    /// The part of `detect_s` before the first frame was read: the stages
+    /// The part of `detect_s` until the first frame was decoded: the stages
     /// starting (the detector loading its networks) and, with `--from`,
     /// decoding the frames before the trim.
     pub start_s: f64,
-    /// From the first frame read to the last detection in: the stream's
-    /// throughput is `frames / stream_s`.
+    /// From the first frame decoded to the last detection in: the stream's
+    /// throughput is `frames / stream_s`. With `--from` it also holds the
+    /// sink's own decoding up to the trim (its figures' background).
     pub stream_s: f64,
     /// The batch stages and the figures.
     pub plan_s: f64,
