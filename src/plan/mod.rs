@@ -386,8 +386,7 @@ pub struct Summary {
     /// decoding the frames before the trim.
     pub start_s: f64,
     /// From the first frame decoded to the last detection in: the stream's
-    /// throughput is `frames / stream_s`. With `--from` it also holds the
-    /// sink's own decoding up to the trim (its figures' background).
+    /// throughput is `frames / stream_s`.
     pub stream_s: f64,
     /// The batch stages and the figures.
     pub plan_s: f64,

@@ -75,7 +75,10 @@ pub struct BatchPlanSink {
     /// `cfg.video` opened once more, for what the stream does not carry: its
     /// properties, and its first frame as the figures' background. Done at
     /// the stream's first detection, while the detector works on the next
-    /// frames, instead of after the last one (40-50 ms of a 720p clip).
+    /// frames, instead of after the last one (40-50 ms of a 720p clip); with
+    /// `--from`, by a seek to a second before the trim instead of decoding
+    /// every frame before it a second time (`--from 8` on a 12.6 s 720p
+    /// clip: the stream 0.70-0.72 s against 0.78-0.84 s).
     reopened: Option<Reopened>,
 }
 
@@ -263,7 +266,13 @@ fn reopen(cfg: &BatchPlanConfig, trim: Trim) -> Option<Reopened> {
     Some(
         VideoSource::open(v, trim)
             .map_err(ReplayError::from)
-            .map(|mut src| (src.info().clone(), first_frame(&mut src))),
+            .map(|mut src| {
+                // With `--from`, not every frame before the trim once more.
+                if let Err(e) = src.skip_to_trim() {
+                    tracing::debug!(error = %e, "decoding up to the trim for the background");
+                }
+                (src.info().clone(), first_frame(&mut src))
+            }),
     )
 }
 

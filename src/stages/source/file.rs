@@ -195,6 +195,39 @@ impl VideoSource {
         self.trim
     }
 
+    /// Lets the next [`read`](Self::read) start at the trim's first frame
+    /// (`from_s`) without decoding every frame before it: FFmpeg seeks to
+    /// the keyframe at or before a second earlier and decoding goes on from
+    /// there, the frames before `from_s` dropped by their presentation
+    /// times as always. Seeking lands within a frame or so, not exactly
+    /// (OpenCV 4.6 can land one frame early), hence the second of margin.
+    /// For one picture of the trimmed clip (the figures' background), not
+    /// for the stream, whose frame numbers it does not keep.
+    pub fn skip_to_trim(&mut self) -> Result<(), SourceError> {
+        const MARGIN_S: f64 = 1.0;
+        let Some(from) = self.trim.from_s.filter(|f| *f > MARGIN_S) else {
+            return Ok(());
+        };
+        if self.next_index > 0 {
+            return Ok(());
+        }
+        let at_s = from - MARGIN_S;
+        let ok = self
+            .cap
+            .set(videoio::CAP_PROP_POS_MSEC, at_s * 1000.0)
+            .map_err(|source| SourceError::Decode {
+                path: self.info.path.clone(),
+                index: 0,
+                source,
+            })?;
+        if ok {
+            // Only for the nominal clock, used where the decoder gives no
+            // presentation time.
+            self.next_index = (at_s * self.info.fps).floor() as u64;
+        }
+        Ok(())
+    }
+
     /// Decodes the next frame inside the trim window into `frame` (its buffer is
     /// reused). Returns `None` at the end of the clip or of the window.
     pub fn read(&mut self, frame: &mut Mat) -> Result<Option<FrameMeta>, SourceError> {
@@ -342,6 +375,41 @@ pub fn quiet_opencv_logs() {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The trim's first frame, reached by a seek, is the one decoding from
+    /// the start gives: same pixels, same time (a synthetic clip, 30 fps,
+    /// a keyframe every 12 frames or so, and trims on and off keyframes).
+    #[test]
+    fn skipping_to_the_trim_gives_its_first_frame() {
+        let d = tempfile::tempdir().unwrap();
+        let video = d.path().join("clip.mp4");
+        let cfg = crate::synth::SynthConfig {
+            seconds: 5.0,
+            ..crate::synth::SynthConfig::default()
+        };
+        crate::synth::write_demo(&cfg, &video).unwrap();
+        for from in [0.5, 1.5, 2.0, 2.45, 3.3, 4.9] {
+            let trim = Trim {
+                from_s: Some(from),
+                to_s: None,
+            };
+            let (mut a, mut b) = (Mat::default(), Mat::default());
+            let mut decoded = VideoSource::open(&video, trim).unwrap();
+            let ma = decoded.read(&mut a).unwrap().unwrap();
+            let mut skipped = VideoSource::open(&video, trim).unwrap();
+            skipped.skip_to_trim().unwrap();
+            let mb = skipped.read(&mut b).unwrap().unwrap();
+            assert!(
+                (ma.t_s - mb.t_s).abs() < 1e-9,
+                "from {from}: {ma:?} against {mb:?}"
+            );
+            assert_eq!(
+                a.data_bytes().unwrap(),
+                b.data_bytes().unwrap(),
+                "from {from}"
+            );
+        }
+    }
 
     fn info(frames: u64) -> VideoInfo {
         VideoInfo {
