@@ -153,18 +153,26 @@ impl View {
     }
 }
 
-/// How `overlay.mp4` is encoded.
+/// How `overlay.mp4` is encoded, in the order they are tried
+/// ([`Encoder::PREFERENCE`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Encoder {
-    /// H.264 through OpenCV's FFmpeg back end.
-    OpenCvH264,
-    /// H.264 by an `ffmpeg` binary fed raw frames on a pipe.
+    /// H.264 by an `ffmpeg` binary with libx264, fed raw frames on a pipe,
+    /// at x264's `veryfast` preset. Tried first: OpenCV 4.6 opens libx264
+    /// at its default (`medium`) preset with no way to change it, and on
+    /// two cores that encoding is most of a render (`veryfast` halves it).
     FfmpegPipe,
+    /// H.264 through OpenCV's FFmpeg back end (Debian's libavcodec links
+    /// libx264): where there is no `ffmpeg` binary.
+    OpenCvH264,
     /// MPEG-4 part 2 through OpenCV (no H.264 encoder found).
     Mpeg4,
 }
 
 impl Encoder {
+    /// The order in which a render tries them.
+    pub const PREFERENCE: [Encoder; 3] = [Encoder::FfmpegPipe, Encoder::OpenCvH264, Encoder::Mpeg4];
+
     pub fn name(self) -> &'static str {
         match self {
             Encoder::OpenCvH264 => "H.264 (OpenCV/FFmpeg)",
@@ -179,7 +187,7 @@ enum Sink {
     Pipe(Child),
 }
 
-/// The video writer: the first of [`Encoder`]'s ways that opens.
+/// The video writer: the first of [`Encoder::PREFERENCE`] that opens.
 struct Out {
     sink: Sink,
     encoder: Encoder,
@@ -187,7 +195,29 @@ struct Out {
 
 impl Out {
     fn open(path: &Path, fps: f64, size: Size) -> Result<Self, RenderError> {
-        let writer = |c: [char; 4]| -> Result<Option<VideoWriter>, RenderError> {
+        for encoder in Encoder::PREFERENCE {
+            if let Some(out) = Self::open_as(encoder, path, fps, size)? {
+                if encoder == Encoder::Mpeg4 {
+                    tracing::warn!(
+                        file = %path.display(),
+                        "overlay: no H.264 encoder (neither an ffmpeg binary nor OpenCV's FFmpeg has one); writing MPEG-4 part 2, which browsers do not play"
+                    );
+                }
+                return Ok(out);
+            }
+            let _ = std::fs::remove_file(path);
+        }
+        Err(RenderError::Writer(path.display().to_string()))
+    }
+
+    /// A writer by `encoder`, or `None` where this machine has none.
+    fn open_as(
+        encoder: Encoder,
+        path: &Path,
+        fps: f64,
+        size: Size,
+    ) -> Result<Option<Self>, RenderError> {
+        let writer = |c: [char; 4]| -> Result<Option<Sink>, RenderError> {
             let fourcc = VideoWriter::fourcc(c[0], c[1], c[2], c[3])?;
             let w = VideoWriter::new_with_backend(
                 path.as_os_str(),
@@ -197,33 +227,14 @@ impl Out {
                 size,
                 true,
             )?;
-            Ok(w.is_opened()?.then_some(w))
+            Ok(w.is_opened()?.then_some(Sink::OpenCv(w)))
         };
-        if let Some(w) = writer(['a', 'v', 'c', '1'])? {
-            return Ok(Out {
-                sink: Sink::OpenCv(w),
-                encoder: Encoder::OpenCvH264,
-            });
-        }
-        let _ = std::fs::remove_file(path);
-        if let Some(child) = ffmpeg(path, fps, size) {
-            return Ok(Out {
-                sink: Sink::Pipe(child),
-                encoder: Encoder::FfmpegPipe,
-            });
-        }
-        let _ = std::fs::remove_file(path);
-        if let Some(w) = writer(['m', 'p', '4', 'v'])? {
-            tracing::warn!(
-                file = %path.display(),
-                "overlay: no H.264 encoder (neither OpenCV's FFmpeg nor an ffmpeg binary has one); writing MPEG-4 part 2, which browsers do not play"
-            );
-            return Ok(Out {
-                sink: Sink::OpenCv(w),
-                encoder: Encoder::Mpeg4,
-            });
-        }
-        Err(RenderError::Writer(path.display().to_string()))
+        let sink = match encoder {
+            Encoder::FfmpegPipe => ffmpeg(path, fps, size).map(Sink::Pipe),
+            Encoder::OpenCvH264 => writer(['a', 'v', 'c', '1'])?,
+            Encoder::Mpeg4 => writer(['m', 'p', '4', 'v'])?,
+        };
+        Ok(sink.map(|sink| Out { sink, encoder }))
     }
 
     fn write(&mut self, frame: &Mat, path: &Path) -> Result<(), RenderError> {
@@ -231,34 +242,26 @@ impl Out {
             Sink::OpenCv(w) => Ok(w.write(frame)?),
             Sink::Pipe(child) => {
                 let bytes = frame.data_bytes()?;
-                let stdin = child.stdin.as_mut().ok_or_else(|| {
-                    RenderError::Written(
-                        path.display().to_string(),
-                        "ffmpeg closed its input".into(),
-                    )
-                })?;
-                stdin.write_all(bytes).map_err(|e| {
-                    RenderError::Written(path.display().to_string(), format!("ffmpeg: {e}"))
+                let written = match child.stdin.as_mut() {
+                    Some(stdin) => stdin.write_all(bytes),
+                    None => Err(std::io::ErrorKind::BrokenPipe.into()),
+                };
+                // ffmpeg stopped reading: what it said is the reason (a
+                // full disk, say), not the broken pipe.
+                written.map_err(|e| {
+                    let why = ffmpeg_failure(child).unwrap_or_else(|| format!("ffmpeg: {e}"));
+                    RenderError::Written(path.display().to_string(), why)
                 })
             }
         }
     }
 
-    fn finish(self, path: &Path) -> Result<Encoder, RenderError> {
-        match self.sink {
-            Sink::OpenCv(mut w) => w.release()?,
-            Sink::Pipe(mut child) => {
-                drop(child.stdin.take());
-                let out = child.wait_with_output().map_err(|e| {
-                    RenderError::Written(path.display().to_string(), format!("ffmpeg: {e}"))
-                })?;
-                if !out.status.success() {
-                    let err = String::from_utf8_lossy(&out.stderr);
-                    let last = err.lines().last().unwrap_or("").trim().to_string();
-                    return Err(RenderError::Written(
-                        path.display().to_string(),
-                        format!("ffmpeg failed ({}): {last}", out.status),
-                    ));
+    fn finish(mut self, path: &Path) -> Result<Encoder, RenderError> {
+        match &mut self.sink {
+            Sink::OpenCv(w) => w.release()?,
+            Sink::Pipe(child) => {
+                if let Some(why) = ffmpeg_failure(child) {
+                    return Err(RenderError::Written(path.display().to_string(), why));
                 }
             }
         }
@@ -266,22 +269,76 @@ impl Out {
     }
 }
 
+impl Drop for Out {
+    /// A render that stops early leaves no ffmpeg behind still writing
+    /// (after [`Out::finish`] there is none left to stop).
+    fn drop(&mut self) {
+        if let Sink::Pipe(child) = &mut self.sink {
+            if matches!(child.try_wait(), Ok(None)) {
+                let _ = child.kill();
+                let _ = child.wait();
+            }
+        }
+    }
+}
+
+/// Closes ffmpeg's input, waits for it, and says why it failed (its last
+/// line on stderr); `None` when it finished well.
+fn ffmpeg_failure(child: &mut Child) -> Option<String> {
+    use std::io::Read as _;
+    drop(child.stdin.take());
+    let mut err = String::new();
+    if let Some(mut e) = child.stderr.take() {
+        let _ = e.read_to_string(&mut err);
+    }
+    match child.wait() {
+        Ok(status) if status.success() => None,
+        Ok(status) => {
+            // Its first complaint is the cause, its last what it gave up
+            // on; what lies between repeats them.
+            let said: Vec<&str> = err
+                .lines()
+                .map(str::trim)
+                .filter(|l| !l.is_empty() && !l.starts_with("Last message repeated"))
+                .collect();
+            let why = match said.as_slice() {
+                [] => String::new(),
+                [one] => format!(": {one}"),
+                [first, .., last] => format!(": {first} … {last}"),
+            };
+            Some(format!("ffmpeg failed ({status}){why}"))
+        }
+        Err(e) => Some(format!("ffmpeg: {e}")),
+    }
+}
+
 /// An `ffmpeg` binary encoding raw BGR frames from its input to H.264, if
-/// there is one on `PATH` that starts.
+/// there is one on `PATH` that has libx264.
 fn ffmpeg(path: &Path, fps: f64, size: Size) -> Option<Child> {
-    Command::new("ffmpeg")
-        .args(["-hide_banner", "-loglevel", "error", "-y", "-f", "rawvideo"])
-        .args(["-pix_fmt", "bgr24", "-s"])
-        .arg(format!("{}x{}", size.width, size.height))
-        .args(["-r", &format!("{fps}"), "-i", "-"])
+    let probe = Command::new("ffmpeg")
         .args([
-            "-c:v",
-            "libx264",
-            "-pix_fmt",
-            "yuv420p",
-            "-movflags",
-            "+faststart",
+            "-hide_banner",
+            "-loglevel",
+            "error",
+            "-h",
+            "encoder=libx264",
         ])
+        .stdin(Stdio::null())
+        .stderr(Stdio::null())
+        .output()
+        .ok()?;
+    if !String::from_utf8_lossy(&probe.stdout).contains("Encoder libx264") {
+        return None;
+    }
+    Command::new("ffmpeg")
+        .args(["-hide_banner", "-loglevel", "error", "-y"])
+        .args(["-f", "rawvideo", "-pix_fmt", "bgr24", "-s"])
+        .arg(format!("{}x{}", size.width, size.height))
+        .args(["-r", &format!("{fps}"), "-i", "pipe:0"])
+        .args([
+            "-c:v", "libx264", "-preset", "veryfast", "-pix_fmt", "yuv420p",
+        ])
+        .args(["-movflags", "+faststart", "-f", "mp4"])
         .arg(path)
         .stdin(Stdio::piped())
         .stdout(Stdio::null())
@@ -322,6 +379,12 @@ fn label(canvas: &mut Mat, s: &str, at: Point, scale: f64, colour: Scalar) -> op
 
 /// Draws the points of a trail in four age bands, each blended more
 /// faintly the older it is: a fading trail rather than a growing scribble.
+///
+/// Each band is drawn on a copy of the part of the canvas its strokes can
+/// touch and blended back there: outside the strokes the copy equals the
+/// canvas, and `alpha·c + (1 − alpha)·c` is `c` exactly for these alphas, so
+/// blending only that box gives the pixels a whole-canvas blend gives (a
+/// unit test holds it to that) at a fraction of the cost.
 fn trail(
     canvas: &mut Mat,
     pts: &[(f64, Point)],
@@ -331,7 +394,9 @@ fn trail(
     fixed: Option<Scalar>,
 ) -> opencv::Result<()> {
     const BANDS: usize = 4;
+    let bounds = Rect::new(0, 0, canvas.cols(), canvas.rows());
     let mut layer = Mat::default();
+    let mut mixed = Mat::default();
     for band in 0..BANDS {
         // Oldest band first: [TRAIL_S·(1 - (band+1)/BANDS), ...] seconds ago.
         let (age_hi, age_lo) = (
@@ -345,17 +410,21 @@ fn trail(
                 age <= age_hi && age >= age_lo
             })
             .collect();
-        if seg.is_empty() {
+        let Some(area) = stroke_box(&seg, thick, bounds) else {
             continue;
-        }
-        canvas.copy_to(&mut layer)?;
+        };
+        // The strokes in the box's coordinates (points carry 4 fraction
+        // bits; a whole-pixel shift leaves their rasterisation unchanged).
+        let origin = Point::new(area.x * 16, area.y * 16);
+        let mut roi = Mat::roi_mut(canvas, area)?;
+        roi.copy_to(&mut layer)?;
         for w in seg {
             let f = ((w[0].0 + w[1].0) / 2.0 - span.0) / (span.1 - span.0).max(1e-9);
             let colour = fixed.unwrap_or_else(|| sc(style::time_colour(f)));
             imgproc::line(
                 &mut layer,
-                w[0].1,
-                w[1].1,
+                w[0].1 - origin,
+                w[1].1 - origin,
                 colour,
                 thick,
                 imgproc::LINE_AA,
@@ -363,11 +432,30 @@ fn trail(
             )?;
         }
         let alpha = (band + 1) as f64 / BANDS as f64;
-        let mut mixed = Mat::default();
-        core::add_weighted(&layer, alpha, &*canvas, 1.0 - alpha, 0.0, &mut mixed, -1)?;
-        mixed.copy_to(canvas)?;
+        core::add_weighted(&layer, alpha, &roi, 1.0 - alpha, 0.0, &mut mixed, -1)?;
+        mixed.copy_to(&mut roi)?;
     }
     Ok(())
+}
+
+/// The pixels the segments can touch, drawn `thick` wide with anti-aliased
+/// ends, clipped to `bounds`; `None` for no segment or none inside.
+fn stroke_box(seg: &[&[(f64, Point)]], thick: i32, bounds: Rect) -> Option<Rect> {
+    let mut ends = seg.iter().flat_map(|w| [w[0].1, w[1].1]);
+    let first = ends.next()?;
+    let (lo, hi) = ends.fold((first, first), |(lo, hi), q| {
+        (
+            Point::new(lo.x.min(q.x), lo.y.min(q.y)),
+            Point::new(hi.x.max(q.x), hi.y.max(q.y)),
+        )
+    });
+    // Half the width, the anti-aliasing fringe and the rounding of the
+    // fixed-point ends, with room to spare.
+    let pad = thick / 2 + 3;
+    let (x0, y0) = (lo.x.div_euclid(16) - pad, lo.y.div_euclid(16) - pad);
+    let (x1, y1) = (hi.x.div_euclid(16) + pad + 1, hi.y.div_euclid(16) + pad + 1);
+    let area = Rect::new(x0, y0, x1 - x0, y1 - y0) & bounds;
+    (area.width > 0 && area.height > 0).then_some(area)
 }
 
 /// A kept detection's o or a rejected one's ×.
@@ -727,5 +815,141 @@ mod tests {
         let dx = (v.px([1.0, 0.0]).x - v.px([0.0, 0.0]).x).abs();
         let dy = (v.px([0.0, 1.0]).y - v.px([0.0, 0.0]).y).abs();
         assert!((dx - dy).abs() <= 16, "{dx} vs {dy}");
+    }
+
+    /// 12 frames of a moving square, written by `encoder`; `None` where this
+    /// machine has no such encoder.
+    fn write_square(encoder: Encoder, path: &Path) -> Option<Result<Encoder, RenderError>> {
+        let size = Size::new(96, 64);
+        let mut out = Out::open_as(encoder, path, 30.0, size).unwrap()?;
+        Some((|| {
+            for k in 0..12 {
+                let mut f =
+                    Mat::new_rows_cols_with_default(64, 96, core::CV_8UC3, Scalar::all(40.0))?;
+                imgproc::rectangle(
+                    &mut f,
+                    Rect::new(4 * k, 20, 16, 16),
+                    Scalar::new(30.0, 200.0, 90.0, 0.0),
+                    -1,
+                    imgproc::LINE_8,
+                    0,
+                )?;
+                out.write(&f, path)?;
+            }
+            out.finish(path)
+        })())
+    }
+
+    #[test]
+    fn each_encoder_writes_a_video_that_reads_back_whole() {
+        let d = tempfile::tempdir().unwrap();
+        for encoder in Encoder::PREFERENCE {
+            let path = d.path().join(format!("{encoder:?}.mp4"));
+            match write_square(encoder, &path) {
+                Some(written) => {
+                    assert_eq!(written.unwrap(), encoder);
+                    crate::stages::source::file::check_written(&path, 12)
+                        .unwrap_or_else(|e| panic!("{}: {e}", encoder.name()));
+                }
+                // Debian's OpenCV has both of its own; ffmpeg is a binary
+                // the machine may lack.
+                None if encoder == Encoder::FfmpegPipe => {
+                    eprintln!("skipped {}: no ffmpeg with libx264 on PATH", encoder.name())
+                }
+                None => panic!("{} does not open here", encoder.name()),
+            }
+        }
+    }
+
+    #[test]
+    fn ffmpeg_that_cannot_write_says_why() {
+        let d = tempfile::tempdir().unwrap();
+        let path = d.path().join("no/such/dir/o.mp4");
+        let Some(written) = write_square(Encoder::FfmpegPipe, &path) else {
+            eprintln!("skipped: no ffmpeg with libx264 on PATH");
+            return;
+        };
+        let e = written.unwrap_err().to_string();
+        assert!(
+            e.contains("ffmpeg failed") && e.contains("No such file or directory"),
+            "{e}"
+        );
+    }
+
+    /// The trail as first written: every band drawn on a copy of the whole
+    /// canvas and blended over all of it.
+    fn whole_canvas_trail(
+        canvas: &mut Mat,
+        pts: &[(f64, Point)],
+        now: f64,
+        span: (f64, f64),
+        thick: i32,
+    ) -> opencv::Result<()> {
+        for band in 0..4 {
+            let (age_hi, age_lo) = (
+                TRAIL_S * (1.0 - band as f64 / 4.0),
+                TRAIL_S * (1.0 - (band + 1) as f64 / 4.0),
+            );
+            let mut layer = Mat::default();
+            canvas.copy_to(&mut layer)?;
+            let mut any = false;
+            for w in pts.windows(2) {
+                let age = now - w[1].0;
+                if age <= age_hi && age >= age_lo {
+                    any = true;
+                    let f = ((w[0].0 + w[1].0) / 2.0 - span.0) / (span.1 - span.0);
+                    let colour = sc(style::time_colour(f));
+                    imgproc::line(
+                        &mut layer,
+                        w[0].1,
+                        w[1].1,
+                        colour,
+                        thick,
+                        imgproc::LINE_AA,
+                        4,
+                    )?;
+                }
+            }
+            if any {
+                let alpha = (band + 1) as f64 / 4.0;
+                let mut mixed = Mat::default();
+                core::add_weighted(&layer, alpha, &*canvas, 1.0 - alpha, 0.0, &mut mixed, -1)?;
+                mixed.copy_to(canvas)?;
+            }
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn the_trail_blended_in_its_box_is_the_whole_canvas_blend() {
+        // A textured frame, and a path that wanders off two edges and back,
+        // at fractional positions, over more than the trail's 2 s.
+        let (w, h) = (160, 120);
+        let mut frame =
+            Mat::new_rows_cols_with_default(h, w, core::CV_8UC3, Scalar::all(0.0)).unwrap();
+        for (i, b) in frame.data_bytes_mut().unwrap().iter_mut().enumerate() {
+            *b = (i * 7 % 251) as u8;
+        }
+        let pts: Vec<(f64, Point)> = (0..90)
+            .map(|k| {
+                let t = k as f64 / 30.0;
+                let x = 80.0 + 95.0 * (1.3 * t).sin() + 0.37 * k as f64;
+                let y = 60.0 + 70.0 * (2.1 * t).cos();
+                (t, p(x, y))
+            })
+            .collect();
+        for thick in [1, 2, 3, 6] {
+            for now in [0.5, 1.4, 2.9] {
+                let upto: Vec<_> = pts.iter().copied().filter(|q| q.0 <= now).collect();
+                let mut a = frame.clone();
+                let mut b = frame.clone();
+                trail(&mut a, &upto, now, (0.0, 3.0), thick, None).unwrap();
+                whole_canvas_trail(&mut b, &upto, now, (0.0, 3.0), thick).unwrap();
+                let (a, b) = (a.data_bytes().unwrap(), b.data_bytes().unwrap());
+                let differ = a.iter().zip(b).filter(|(x, y)| x != y).count();
+                assert_eq!(differ, 0, "thick {thick}, now {now}: {differ} bytes differ");
+                assert_ne!(a, frame.data_bytes().unwrap(), "nothing was drawn");
+            }
+        }
     }
 }
