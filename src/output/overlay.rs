@@ -10,9 +10,9 @@
 //! [`crate::output::style`]'s, shared with the figures.
 //!
 //! The video is H.264 (what browsers, notebooks and code-hosting previews
-//! play): through OpenCV's FFmpeg back end when its libavcodec has an H.264
-//! encoder (Debian's links libx264), else piped to an `ffmpeg` binary, else
-//! MPEG-4 part 2 with a warning ([`Encoder`]). It is decoded a second time
+//! play): piped to an `ffmpeg` binary that has libx264, else through
+//! OpenCV's FFmpeg back end when its libavcodec has an H.264 encoder
+//! (Debian's links libx264), else MPEG-4 part 2 with a warning ([`Encoder`]). It is decoded a second time
 //! rather than kept in memory: a minute of 720p is gigabytes of pixels.
 
 use std::io::Write as _;
@@ -163,7 +163,7 @@ pub enum Encoder {
     /// two cores that encoding is most of a render (`veryfast` halves it).
     FfmpegPipe,
     /// H.264 through OpenCV's FFmpeg back end (Debian's libavcodec links
-    /// libx264): where there is no `ffmpeg` binary.
+    /// libx264): where there is no `ffmpeg` binary with libx264.
     OpenCvH264,
     /// MPEG-4 part 2 through OpenCV (no H.264 encoder found).
     Mpeg4,
@@ -282,14 +282,16 @@ impl Drop for Out {
     }
 }
 
-/// Closes ffmpeg's input, waits for it, and says why it failed (its last
-/// line on stderr); `None` when it finished well.
+/// Closes ffmpeg's input, waits for it, and says why it failed (the first
+/// and the last of its lines on stderr); `None` when it finished well.
 fn ffmpeg_failure(child: &mut Child) -> Option<String> {
     use std::io::Read as _;
     drop(child.stdin.take());
     let mut err = String::new();
     if let Some(mut e) = child.stderr.take() {
-        let _ = e.read_to_string(&mut err);
+        let mut bytes = Vec::new();
+        let _ = e.read_to_end(&mut bytes);
+        err = String::from_utf8_lossy(&bytes).into_owned();
     }
     match child.wait() {
         Ok(status) if status.success() => None,
@@ -331,7 +333,9 @@ fn ffmpeg(path: &Path, fps: f64, size: Size) -> Option<Child> {
         return None;
     }
     Command::new("ffmpeg")
-        .args(["-hide_banner", "-loglevel", "error", "-y"])
+        // -xerror: a write that fails only at the end (the trailer, on a
+        // full disk) is an exit status too, not just a line on stderr.
+        .args(["-hide_banner", "-loglevel", "error", "-xerror", "-y"])
         .args(["-f", "rawvideo", "-pix_fmt", "bgr24", "-s"])
         .arg(format!("{}x{}", size.width, size.height))
         .args(["-r", &format!("{fps}"), "-i", "pipe:0"])
@@ -339,7 +343,12 @@ fn ffmpeg(path: &Path, fps: f64, size: Size) -> Option<Child> {
             "-c:v", "libx264", "-preset", "veryfast", "-pix_fmt", "yuv420p",
         ])
         .args(["-movflags", "+faststart", "-f", "mp4"])
-        .arg(path)
+        // As a file, even where the path reads like a protocol ("a:b/…").
+        .arg({
+            let mut f = std::ffi::OsString::from("file:");
+            f.push(path);
+            f
+        })
         .stdin(Stdio::piped())
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
@@ -450,8 +459,8 @@ fn stroke_box(seg: &[&[(f64, Point)]], thick: i32, bounds: Rect) -> Option<Rect>
         )
     });
     // Half the width, the anti-aliasing fringe and the rounding of the
-    // fixed-point ends, with room to spare.
-    let pad = thick / 2 + 3;
+    // fixed-point ends (about 3 px together), and 2 px to spare.
+    let pad = (thick + 1) / 2 + 4;
     let (x0, y0) = (lo.x.div_euclid(16) - pad, lo.y.div_euclid(16) - pad);
     let (x1, y1) = (hi.x.div_euclid(16) + pad + 1, hi.y.div_euclid(16) + pad + 1);
     let area = Rect::new(x0, y0, x1 - x0, y1 - y0) & bounds;
@@ -840,6 +849,15 @@ mod tests {
         })())
     }
 
+    /// Whether this machine has an `ffmpeg` with libx264, asked directly
+    /// (not through the probe under test).
+    fn has_ffmpeg_x264() -> bool {
+        Command::new("ffmpeg")
+            .args(["-hide_banner", "-encoders"])
+            .output()
+            .is_ok_and(|o| String::from_utf8_lossy(&o.stdout).contains(" libx264 "))
+    }
+
     #[test]
     fn each_encoder_writes_a_video_that_reads_back_whole() {
         let d = tempfile::tempdir().unwrap();
@@ -847,13 +865,13 @@ mod tests {
             let path = d.path().join(format!("{encoder:?}.mp4"));
             match write_square(encoder, &path) {
                 Some(written) => {
-                    assert_eq!(written.unwrap(), encoder);
+                    written.unwrap_or_else(|e| panic!("{}: {e}", encoder.name()));
                     crate::stages::source::file::check_written(&path, 12)
                         .unwrap_or_else(|e| panic!("{}: {e}", encoder.name()));
                 }
                 // Debian's OpenCV has both of its own; ffmpeg is a binary
                 // the machine may lack.
-                None if encoder == Encoder::FfmpegPipe => {
+                None if encoder == Encoder::FfmpegPipe && !has_ffmpeg_x264() => {
                     eprintln!("skipped {}: no ffmpeg with libx264 on PATH", encoder.name())
                 }
                 None => panic!("{} does not open here", encoder.name()),
@@ -866,6 +884,7 @@ mod tests {
         let d = tempfile::tempdir().unwrap();
         let path = d.path().join("no/such/dir/o.mp4");
         let Some(written) = write_square(Encoder::FfmpegPipe, &path) else {
+            assert!(!has_ffmpeg_x264(), "ffmpeg has libx264 but did not open");
             eprintln!("skipped: no ffmpeg with libx264 on PATH");
             return;
         };
@@ -930,7 +949,8 @@ mod tests {
         for (i, b) in frame.data_bytes_mut().unwrap().iter_mut().enumerate() {
             *b = (i * 7 % 251) as u8;
         }
-        let pts: Vec<(f64, Point)> = (0..90)
+        // Then 45° zig-zags whose ends sit 15/16 of a pixel past a whole one.
+        let mut pts: Vec<(f64, Point)> = (0..90)
             .map(|k| {
                 let t = k as f64 / 30.0;
                 let x = 80.0 + 95.0 * (1.3 * t).sin() + 0.37 * k as f64;
@@ -938,13 +958,18 @@ mod tests {
                 (t, p(x, y))
             })
             .collect();
-        for thick in [1, 2, 3, 6] {
-            for now in [0.5, 1.4, 2.9] {
+        pts.extend((0..30).map(|k| {
+            let t = 3.0 + k as f64 / 30.0;
+            let (x, y) = (20.9375 + 4.0 * k as f64, 30.9375 + 4.0 * (k % 2) as f64);
+            (t, p(x, y))
+        }));
+        for thick in [1, 2, 3, 4, 5, 6, 9] {
+            for now in [0.5, 1.4, 2.9, 4.0] {
                 let upto: Vec<_> = pts.iter().copied().filter(|q| q.0 <= now).collect();
                 let mut a = frame.clone();
                 let mut b = frame.clone();
-                trail(&mut a, &upto, now, (0.0, 3.0), thick, None).unwrap();
-                whole_canvas_trail(&mut b, &upto, now, (0.0, 3.0), thick).unwrap();
+                trail(&mut a, &upto, now, (0.0, 4.0), thick, None).unwrap();
+                whole_canvas_trail(&mut b, &upto, now, (0.0, 4.0), thick).unwrap();
                 let (a, b) = (a.data_bytes().unwrap(), b.data_bytes().unwrap());
                 let differ = a.iter().zip(b).filter(|(x, y)| x != y).count();
                 assert_eq!(differ, 0, "thick {thick}, now {now}: {differ} bytes differ");
