@@ -165,6 +165,12 @@ pub fn cleanup_stale(domain: &str) -> Result<CleanupReport, TransportError> {
         dead: dead.len(),
         ..CleanupReport::default()
     };
+    // Two runs starting at once both clean up: removing a dead node whose
+    // service the other has just removed makes iceoryx2 warn on stderr that
+    // the service does not exist, which is the state the cleanup is after.
+    // At the default level only its errors show while it runs; each node
+    // it cannot remove is logged below.
+    let _quiet = (!dead.is_empty()).then(QuietIceoryx2::new);
     for view in dead {
         let pid = view.details().as_ref().map(|d| d.process_id().value());
         let name = view
@@ -194,6 +200,29 @@ pub fn cleanup_stale(domain: &str) -> Result<CleanupReport, TransportError> {
         }
     }
     Ok(report)
+}
+
+/// Raises iceoryx2's log level from mimic's default (warnings, see
+/// [`init_iceoryx2_logging`]) to errors while it lives, and puts it back;
+/// a level the user asked for through `IOX2_LOG_LEVEL` is left alone.
+struct QuietIceoryx2(bool);
+
+impl QuietIceoryx2 {
+    fn new() -> Self {
+        let default = std::env::var_os("IOX2_LOG_LEVEL").is_none();
+        if default {
+            set_log_level(LogLevel::Error);
+        }
+        Self(default)
+    }
+}
+
+impl Drop for QuietIceoryx2 {
+    fn drop(&mut self) {
+        if self.0 {
+            set_log_level(LogLevel::Warn);
+        }
+    }
 }
 
 /// Removes what is left of a domain nobody uses any more: iceoryx2's
