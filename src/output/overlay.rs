@@ -12,8 +12,9 @@
 //! The video is H.264 (what browsers, notebooks and code-hosting previews
 //! play): piped to an `ffmpeg` binary that has libx264, else through
 //! OpenCV's FFmpeg back end when its libavcodec has an H.264 encoder
-//! (Debian's links libx264), else MPEG-4 part 2 with a warning ([`Encoder`]). It is decoded a second time
-//! rather than kept in memory: a minute of 720p is gigabytes of pixels.
+//! (Debian's links libx264), else MPEG-4 part 2 with a warning
+//! ([`Encoder`]). It is decoded a second time rather than kept in memory: a
+//! minute of 720p is gigabytes of pixels.
 
 use std::io::Write as _;
 use std::path::Path;

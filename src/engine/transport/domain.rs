@@ -79,6 +79,9 @@ pub fn iceoryx2_config(domain: &str) -> Result<Config, TransportError> {
     Ok(config)
 }
 
+/// iceoryx2's log level unless `IOX2_LOG_LEVEL` says otherwise.
+const IOX2_DEFAULT_LEVEL: LogLevel = LogLevel::Warn;
+
 /// Sets iceoryx2's own log level once per process: `IOX2_LOG_LEVEL` if set,
 /// else warnings and errors only (iceoryx2 prints to stderr; its info output
 /// is not useful to mimic's users).
@@ -90,7 +93,7 @@ pub(crate) fn init_iceoryx2_logging() {
         // which is what mimic intends. Load it once quietly.
         iceoryx2::prelude::set_log_level(LogLevel::Error);
         let _ = Config::global_config();
-        set_log_level_from_env_or(LogLevel::Warn);
+        set_log_level_from_env_or(IOX2_DEFAULT_LEVEL);
     });
 }
 
@@ -202,8 +205,8 @@ pub fn cleanup_stale(domain: &str) -> Result<CleanupReport, TransportError> {
     Ok(report)
 }
 
-/// Raises iceoryx2's log level from mimic's default (warnings, see
-/// [`init_iceoryx2_logging`]) to errors while it lives, and puts it back;
+/// Raises iceoryx2's log level from mimic's default
+/// ([`IOX2_DEFAULT_LEVEL`]) to errors while it lives, and puts it back;
 /// a level the user asked for through `IOX2_LOG_LEVEL` is left alone.
 struct QuietIceoryx2(bool);
 
@@ -220,7 +223,7 @@ impl QuietIceoryx2 {
 impl Drop for QuietIceoryx2 {
     fn drop(&mut self) {
         if self.0 {
-            set_log_level(LogLevel::Warn);
+            set_log_level(IOX2_DEFAULT_LEVEL);
         }
     }
 }
