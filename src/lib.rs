@@ -30,3 +30,4 @@ pub mod plan;
 pub mod rng;
 pub mod stages;
 pub mod synth;
+pub mod video;

@@ -220,13 +220,8 @@ fn threads_run_with_baselines_reports_consistent_json_and_a_figure() {
         let expect = u(&r["e2e_us"]["p50"]) as f64 / u(&b[0]["e2e_us"]["p50"]) as f64;
         assert!((ratio - expect).abs() < 1e-9);
     }
-    let png = opencv::imgcodecs::imread(
-        s.path("out/bench.png").to_str().unwrap(),
-        opencv::imgcodecs::IMREAD_COLOR,
-    )
-    .unwrap();
-    use opencv::prelude::*;
-    assert_eq!((png.cols(), png.rows()), (1600, 700));
+    let png = image::open(s.path("out/bench.png")).unwrap().to_rgb8();
+    assert_eq!(png.dimensions(), (1600, 700));
     // The same figure as SVG, and the series drawn, beside it.
     let svg = std::fs::read_to_string(s.path("out/bench.svg")).unwrap();
     assert!(svg.contains("<svg") && svg.contains("budget"), "bench.svg");

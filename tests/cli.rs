@@ -53,15 +53,11 @@ fn every_subcommand_runs() {
         let png = s.path(&format!("r/{fig}"));
         let bytes = std::fs::read(&png).unwrap_or_else(|e| panic!("{fig}: {e}"));
         assert_eq!(&bytes[1..4], b"PNG", "{fig}");
-        let img = opencv::imgcodecs::imread(png.to_str().unwrap(), opencv::imgcodecs::IMREAD_COLOR)
-            .unwrap();
-        use opencv::prelude::*;
-        assert!(
-            img.cols() > 600 && img.rows() > 500,
-            "{fig}: {}x{}",
-            img.cols(),
-            img.rows()
-        );
+        let (w, h) = image::load_from_memory(&bytes)
+            .unwrap_or_else(|e| panic!("{fig}: {e}"))
+            .to_rgb8()
+            .dimensions();
+        assert!(w > 600 && h > 500, "{fig}: {w}x{h}");
         let svg = std::fs::read_to_string(png.with_extension("svg")).unwrap();
         assert!(svg.contains("<svg") && svg.len() > 1000, "{fig}.svg");
         let csv = std::fs::read_to_string(png.with_extension("csv")).unwrap();

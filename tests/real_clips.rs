@@ -246,7 +246,8 @@ fn rotation_flags_and_variable_frame_rates_are_honoured() {
             let (lo, hi) = gaps
                 .iter()
                 .fold((f64::MAX, 0.0f64), |(a, b), g| (a.min(*g), b.max(*g)));
-            assert!(hi > 1.5 * lo, "frame times are not variable: {lo}..{hi}");
+            // Its frames are 64 ms apart, every sixth or seventh 80 ms.
+            assert!(hi > 1.2 * lo, "frame times are not variable: {lo}..{hi}");
         }
     }
 }

@@ -516,17 +516,16 @@ fn shots_dir() -> PathBuf {
     d
 }
 
-fn decode(png: &[u8]) -> opencv::core::Mat {
-    let buf = opencv::core::Vector::<u8>::from_slice(png);
-    opencv::imgcodecs::imdecode(&buf, opencv::imgcodecs::IMREAD_COLOR).expect("a PNG")
+/// A PNG's pixels (RGB order).
+fn decode(png: &[u8]) -> image::RgbImage {
+    image::load_from_memory(png).expect("a PNG").to_rgb8()
 }
 
 /// Share of pixels that changed by more than 40 (of 255) in any channel.
 fn changed_share(a: &[u8], b: &[u8]) -> f64 {
-    use opencv::prelude::*;
     let (a, b) = (decode(a), decode(b));
-    assert_eq!((a.cols(), a.rows()), (b.cols(), b.rows()));
-    let (pa, pb) = (a.data_bytes().unwrap(), b.data_bytes().unwrap());
+    assert_eq!(a.dimensions(), b.dimensions());
+    let (pa, pb) = (a.as_raw(), b.as_raw());
     let changed = pa
         .chunks(3)
         .zip(pb.chunks(3))
@@ -740,21 +739,12 @@ fn latency_websocket_against_mjpeg() {
 
 /// Every frame of a video, decoded.
 fn frames_of(video: &Path) -> Vec<opencv::core::Mat> {
-    use opencv::prelude::*;
-    let mut cap = opencv::videoio::VideoCapture::from_file(
-        video.to_str().unwrap(),
-        opencv::videoio::CAP_FFMPEG,
-    )
-    .unwrap();
-    assert!(
-        cap.is_opened().unwrap(),
-        "{} does not open",
-        video.display()
-    );
+    let mut cap = mimic::video::Decoder::open(video)
+        .unwrap_or_else(|e| panic!("{} does not open: {e}", video.display()));
     let mut out = Vec::new();
     loop {
         let mut m = opencv::core::Mat::default();
-        if !cap.read(&mut m).unwrap_or(false) || m.empty() {
+        if !cap.read(&mut m).unwrap_or(false) {
             break;
         }
         out.push(m);

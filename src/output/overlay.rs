@@ -10,20 +10,16 @@
 //! [`crate::output::style`]'s, shared with the figures.
 //!
 //! The video is H.264 (what browsers, notebooks and code-hosting previews
-//! play): piped to an `ffmpeg` binary that has libx264, else through
-//! OpenCV's FFmpeg back end when its libavcodec has an H.264 encoder
-//! (Debian's links libx264), else MPEG-4 part 2 with a warning
-//! ([`Encoder`]). It is decoded a second time rather than kept in memory: a
-//! minute of 720p is gigabytes of pixels.
+//! play) through libx264 at its `veryfast` preset, else MPEG-4 part 2 with
+//! a warning where FFmpeg has no libx264 ([`Encoder`]). It is decoded a
+//! second time rather than kept in memory: a minute of 720p is gigabytes of
+//! pixels.
 
-use std::io::Write as _;
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
 
 use opencv::core::{self, Mat, Point, Rect, Scalar, Size};
 use opencv::imgproc;
 use opencv::prelude::*;
-use opencv::videoio::{VideoWriter, VideoWriterTrait, CAP_FFMPEG};
 
 use crate::arm::kinematics::Joints;
 use crate::arm::Arm;
@@ -158,39 +154,37 @@ impl View {
 /// ([`Encoder::PREFERENCE`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Encoder {
-    /// H.264 by an `ffmpeg` binary with libx264, fed raw frames on a pipe,
-    /// at x264's `veryfast` preset. Tried first: OpenCV 4.6 opens libx264
-    /// at its default (`medium`) preset with no way to change it, and on
-    /// two cores that encoding is most of a render (`veryfast` halves it).
-    FfmpegPipe,
-    /// H.264 through OpenCV's FFmpeg back end (Debian's libavcodec links
-    /// libx264): where there is no `ffmpeg` binary with libx264.
-    OpenCvH264,
-    /// MPEG-4 part 2 through OpenCV (no H.264 encoder found).
+    /// H.264 by libx264 at its `veryfast` preset and its default quality
+    /// (CRF 23). On two cores encoding is much of a render; `veryfast`
+    /// takes about half the time of x264's default `medium` preset, which
+    /// OpenCV 4.6's writer was fixed to (PSNR 46.5 dB between the two).
+    H264,
+    /// MPEG-4 part 2, where FFmpeg has no libx264 (browsers do not play it).
     Mpeg4,
 }
 
 impl Encoder {
     /// The order in which a render tries them.
-    pub const PREFERENCE: [Encoder; 3] = [Encoder::FfmpegPipe, Encoder::OpenCvH264, Encoder::Mpeg4];
+    pub const PREFERENCE: [Encoder; 2] = [Encoder::H264, Encoder::Mpeg4];
 
     pub fn name(self) -> &'static str {
+        self.codec().name()
+    }
+
+    fn codec(self) -> crate::video::Codec {
         match self {
-            Encoder::OpenCvH264 => "H.264 (OpenCV/FFmpeg)",
-            Encoder::FfmpegPipe => "H.264 (ffmpeg)",
-            Encoder::Mpeg4 => "MPEG-4 part 2",
+            Encoder::H264 => crate::video::Codec::H264 {
+                preset: "veryfast",
+                crf: 23,
+            },
+            Encoder::Mpeg4 => crate::video::Codec::Mpeg4,
         }
     }
 }
 
-enum Sink {
-    OpenCv(VideoWriter),
-    Pipe(Child),
-}
-
-/// The video writer: the first of [`Encoder::PREFERENCE`] that opens.
+/// The video writer: the first of [`Encoder::PREFERENCE`] this FFmpeg has.
 struct Out {
-    sink: Sink,
+    video: crate::video::Encoder,
     encoder: Encoder,
 }
 
@@ -201,160 +195,43 @@ impl Out {
                 if encoder == Encoder::Mpeg4 {
                     tracing::warn!(
                         file = %path.display(),
-                        "overlay: no H.264 encoder (neither an ffmpeg binary nor OpenCV's FFmpeg has one); writing MPEG-4 part 2, which browsers do not play"
+                        "overlay: this FFmpeg has no H.264 encoder (libx264); writing MPEG-4 part 2, which browsers do not play"
                     );
                 }
                 return Ok(out);
             }
-            let _ = std::fs::remove_file(path);
         }
         Err(RenderError::Writer(path.display().to_string()))
     }
 
-    /// A writer by `encoder`, or `None` where this machine has none.
+    /// A writer by `encoder`, or `None` where this FFmpeg has no such codec.
     fn open_as(
         encoder: Encoder,
         path: &Path,
         fps: f64,
         size: Size,
     ) -> Result<Option<Self>, RenderError> {
-        let writer = |c: [char; 4]| -> Result<Option<Sink>, RenderError> {
-            let fourcc = VideoWriter::fourcc(c[0], c[1], c[2], c[3])?;
-            let w = VideoWriter::new_with_backend(
-                path.as_os_str(),
-                CAP_FFMPEG,
-                fourcc,
-                fps,
-                size,
-                true,
-            )?;
-            Ok(w.is_opened()?.then_some(Sink::OpenCv(w)))
-        };
-        let sink = match encoder {
-            Encoder::FfmpegPipe => ffmpeg(path, fps, size).map(Sink::Pipe),
-            Encoder::OpenCvH264 => writer(['a', 'v', 'c', '1'])?,
-            Encoder::Mpeg4 => writer(['m', 'p', '4', 'v'])?,
-        };
-        Ok(sink.map(|sink| Out { sink, encoder }))
+        if !encoder.codec().available() {
+            return Ok(None);
+        }
+        let video =
+            crate::video::Encoder::create(path, size.width, size.height, fps, encoder.codec())
+                .map_err(|e| RenderError::Written(path.display().to_string(), e.to_string()))?;
+        Ok(Some(Out { video, encoder }))
     }
 
     fn write(&mut self, frame: &Mat, path: &Path) -> Result<(), RenderError> {
-        match &mut self.sink {
-            Sink::OpenCv(w) => Ok(w.write(frame)?),
-            Sink::Pipe(child) => {
-                let bytes = frame.data_bytes()?;
-                let written = match child.stdin.as_mut() {
-                    Some(stdin) => stdin.write_all(bytes),
-                    None => Err(std::io::ErrorKind::BrokenPipe.into()),
-                };
-                // ffmpeg stopped reading: what it said is the reason (a
-                // full disk, say), not the broken pipe.
-                written.map_err(|e| {
-                    let why = ffmpeg_failure(child).unwrap_or_else(|| format!("ffmpeg: {e}"));
-                    RenderError::Written(path.display().to_string(), why)
-                })
-            }
-        }
+        self.video
+            .write(frame)
+            .map_err(|e| RenderError::Written(path.display().to_string(), e.to_string()))
     }
 
-    fn finish(mut self, path: &Path) -> Result<Encoder, RenderError> {
-        match &mut self.sink {
-            Sink::OpenCv(w) => w.release()?,
-            Sink::Pipe(child) => {
-                if let Some(why) = ffmpeg_failure(child) {
-                    return Err(RenderError::Written(path.display().to_string(), why));
-                }
-            }
-        }
+    fn finish(self, path: &Path) -> Result<Encoder, RenderError> {
+        self.video
+            .finish()
+            .map_err(|e| RenderError::Written(path.display().to_string(), e.to_string()))?;
         Ok(self.encoder)
     }
-}
-
-impl Drop for Out {
-    /// A render that stops early leaves no ffmpeg behind still writing
-    /// (after [`Out::finish`] there is none left to stop).
-    fn drop(&mut self) {
-        if let Sink::Pipe(child) = &mut self.sink {
-            if matches!(child.try_wait(), Ok(None)) {
-                let _ = child.kill();
-                let _ = child.wait();
-            }
-        }
-    }
-}
-
-/// Closes ffmpeg's input, waits for it, and says why it failed (the first
-/// and the last of its lines on stderr); `None` when it finished well.
-fn ffmpeg_failure(child: &mut Child) -> Option<String> {
-    use std::io::Read as _;
-    drop(child.stdin.take());
-    let mut err = String::new();
-    if let Some(mut e) = child.stderr.take() {
-        let mut bytes = Vec::new();
-        let _ = e.read_to_end(&mut bytes);
-        err = String::from_utf8_lossy(&bytes).into_owned();
-    }
-    match child.wait() {
-        Ok(status) if status.success() => None,
-        Ok(status) => {
-            // Its first complaint is the cause, its last what it gave up
-            // on; what lies between repeats them.
-            let said: Vec<&str> = err
-                .lines()
-                .map(str::trim)
-                .filter(|l| !l.is_empty() && !l.starts_with("Last message repeated"))
-                .collect();
-            let why = match said.as_slice() {
-                [] => String::new(),
-                [one] => format!(": {one}"),
-                [first, .., last] => format!(": {first} … {last}"),
-            };
-            Some(format!("ffmpeg failed ({status}){why}"))
-        }
-        Err(e) => Some(format!("ffmpeg: {e}")),
-    }
-}
-
-/// An `ffmpeg` binary encoding raw BGR frames from its input to H.264, if
-/// there is one on `PATH` that has libx264.
-fn ffmpeg(path: &Path, fps: f64, size: Size) -> Option<Child> {
-    let probe = Command::new("ffmpeg")
-        .args([
-            "-hide_banner",
-            "-loglevel",
-            "error",
-            "-h",
-            "encoder=libx264",
-        ])
-        .stdin(Stdio::null())
-        .stderr(Stdio::null())
-        .output()
-        .ok()?;
-    if !String::from_utf8_lossy(&probe.stdout).contains("Encoder libx264") {
-        return None;
-    }
-    Command::new("ffmpeg")
-        // -xerror: a write that fails only at the end (the trailer, on a
-        // full disk) is an exit status too, not just a line on stderr.
-        .args(["-hide_banner", "-loglevel", "error", "-xerror", "-y"])
-        .args(["-f", "rawvideo", "-pix_fmt", "bgr24", "-s"])
-        .arg(format!("{}x{}", size.width, size.height))
-        .args(["-r", &format!("{fps}"), "-i", "pipe:0"])
-        .args([
-            "-c:v", "libx264", "-preset", "veryfast", "-pix_fmt", "yuv420p",
-        ])
-        .args(["-movflags", "+faststart", "-f", "mp4"])
-        // As a file, even where the path reads like a protocol ("a:b/…").
-        .arg({
-            let mut f = std::ffi::OsString::from("file:");
-            f.push(path);
-            f
-        })
-        .stdin(Stdio::piped())
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .ok()
 }
 
 /// Text with a light box behind it, so it reads over any frame.
@@ -850,15 +727,6 @@ mod tests {
         })())
     }
 
-    /// Whether this machine has an `ffmpeg` with libx264, asked directly
-    /// (not through the probe under test).
-    fn has_ffmpeg_x264() -> bool {
-        Command::new("ffmpeg")
-            .args(["-hide_banner", "-encoders"])
-            .output()
-            .is_ok_and(|o| String::from_utf8_lossy(&o.stdout).contains(" libx264 "))
-    }
-
     #[test]
     fn each_encoder_writes_a_video_that_reads_back_whole() {
         let d = tempfile::tempdir().unwrap();
@@ -869,11 +737,24 @@ mod tests {
                     written.unwrap_or_else(|e| panic!("{}: {e}", encoder.name()));
                     crate::stages::source::file::check_written(&path, 12)
                         .unwrap_or_else(|e| panic!("{}: {e}", encoder.name()));
+                    let mut dec = crate::video::Decoder::open(&path).unwrap();
+                    let mut f = Mat::default();
+                    let mut n = 0;
+                    while dec.read(&mut f).unwrap() {
+                        // The square is where it was drawn, in its colour.
+                        let px = *f.at_2d::<core::Vec3b>(28, 4 * n + 8).unwrap();
+                        assert!(
+                            (px[1] as i32 - 200).abs() < 25 && (px[0] as i32 - 30).abs() < 25,
+                            "{}: frame {n}: {px:?}",
+                            encoder.name()
+                        );
+                        n += 1;
+                    }
+                    assert_eq!(n, 12, "{}", encoder.name());
                 }
-                // Debian's OpenCV has both of its own; ffmpeg is a binary
-                // the machine may lack.
-                None if encoder == Encoder::FfmpegPipe && !has_ffmpeg_x264() => {
-                    eprintln!("skipped {}: no ffmpeg with libx264 on PATH", encoder.name())
+                // Debian's FFmpeg has both; other builds may lack libx264.
+                None if encoder == Encoder::H264 => {
+                    eprintln!("skipped {}: this FFmpeg has no libx264", encoder.name())
                 }
                 None => panic!("{} does not open here", encoder.name()),
             }
@@ -881,19 +762,14 @@ mod tests {
     }
 
     #[test]
-    fn ffmpeg_that_cannot_write_says_why() {
+    fn a_video_that_cannot_be_written_says_why() {
         let d = tempfile::tempdir().unwrap();
         let path = d.path().join("no/such/dir/o.mp4");
-        let Some(written) = write_square(Encoder::FfmpegPipe, &path) else {
-            assert!(!has_ffmpeg_x264(), "ffmpeg has libx264 but did not open");
-            eprintln!("skipped: no ffmpeg with libx264 on PATH");
-            return;
-        };
-        let e = written.unwrap_err().to_string();
-        assert!(
-            e.contains("ffmpeg failed") && e.contains("No such file or directory"),
-            "{e}"
-        );
+        let e = Out::open(&path, 30.0, Size::new(96, 64))
+            .err()
+            .map(|e| e.to_string());
+        let e = e.unwrap_or_default();
+        assert!(e.contains("No such file or directory"), "{e}");
     }
 
     /// The trail as first written: every band drawn on a copy of the whole

@@ -1,4 +1,4 @@
-//! Writing a clip: the video (MP4, `mp4v`) and its truth CSV beside it,
+//! Writing a clip: the video (MP4, MPEG-4 part 2) and its truth CSV beside it,
 //! both under temporary names renamed at the end; reading the CSV back.
 
 use std::fs;
@@ -6,24 +6,22 @@ use std::io::{self, BufRead, BufReader, BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use opencv::core::{Mat, Size};
-use opencv::prelude::*;
-use opencv::videoio;
+use opencv::core::Mat;
 
 use super::render::SynthRenderer;
-use super::{io_err, CvContext, SynthConfig, SynthError, TruthRow};
+use super::{io_err, SynthConfig, SynthError, TruthRow};
 
 /// Header line of the truth CSV written next to every demo video.
 pub const TRUTH_CSV_HEADER: &str = "frame,t_s,x_px,y_px";
 
-/// FourCC of the written videos: MPEG-4 Part 2 in an MP4 container.
+/// Codec of the written videos: MPEG-4 part 2 (in the container the name's
+/// extension asks for, MP4 by default).
 ///
-/// Chosen because Debian's OpenCV 4.6 FFmpeg backend both writes it (the
-/// built-in `mpeg4` encoder, no external library) and reads it back with the
-/// exact frame count, size and frame rate. `avc1` also works where libx264 is
-/// present, but it is an optional, GPL-licensed encoder and OpenCV picks it up
-/// only if FFmpeg was built with it, so it is the less reliable choice.
-const VIDEO_FOURCC: [char; 4] = ['m', 'p', '4', 'v'];
+/// FFmpeg's own encoder, in every build (libx264 is optional and GPL), and
+/// read back with the exact frame count, size and frame rate. Its settings
+/// are those of OpenCV's `mp4v` writer, which wrote these clips before, so
+/// the built-in demo's figures still hold.
+const VIDEO_CODEC: crate::video::Codec = crate::video::Codec::Mpeg4;
 
 /// `dir/F.mp4` → `dir/F.truth.csv`.
 pub fn truth_csv_path(video_path: &Path) -> PathBuf {
@@ -99,38 +97,24 @@ pub fn write_demo(cfg: &SynthConfig, video_path: &Path) -> Result<Vec<TruthRow>,
         .collect();
     write_truth_csv(&tmp_truth, &rows)?;
 
-    let fourcc = videoio::VideoWriter::fourcc(
-        VIDEO_FOURCC[0],
-        VIDEO_FOURCC[1],
-        VIDEO_FOURCC[2],
-        VIDEO_FOURCC[3],
-    )
-    .ctx("computing the fourcc")?;
-    let size = Size::new(cfg.width, cfg.height);
-    let mut writer = videoio::VideoWriter::new_with_backend(
-        &tmp_video,
-        videoio::CAP_FFMPEG,
-        fourcc,
-        cfg.fps,
-        size,
-        true,
-    )
-    .ctx("creating the video writer")?;
-    if !writer.is_opened().ctx("opening the video writer")? {
-        return Err(SynthError::VideoWriter {
-            path: video_path.to_path_buf(),
-            reason: format!(
-                "OpenCV's FFmpeg backend cannot open it with fourcc {} (unknown extension .{ext}?)",
-                VIDEO_FOURCC.iter().collect::<String>()
-            ),
-        });
-    }
+    let writer_err = |e: crate::video::VideoError| SynthError::VideoWriter {
+        path: video_path.to_path_buf(),
+        reason: match e {
+            crate::video::VideoError::Open { reason, .. } => {
+                format!("{reason} (is .{ext} a video container?)")
+            }
+            other => other.to_string(),
+        },
+    };
+    let mut writer =
+        crate::video::Encoder::create(&tmp_video, cfg.width, cfg.height, cfg.fps, VIDEO_CODEC)
+            .map_err(writer_err)?;
     let mut frame = Mat::default();
     for k in 0..renderer.frame_count() {
         renderer.render(k, &mut frame)?;
-        writer.write(&frame).ctx("writing a video frame")?;
+        writer.write(&frame).map_err(writer_err)?;
     }
-    writer.release().ctx("finishing the video")?;
+    writer.finish().map_err(writer_err)?;
     crate::stages::source::file::check_written(&tmp_video, renderer.frame_count()).map_err(
         |reason| SynthError::VideoWriter {
             path: video_path.to_path_buf(),
@@ -242,6 +226,7 @@ pub fn read_truth_csv(path: &Path) -> Result<Vec<TruthRow>, SynthError> {
 #[cfg(test)]
 mod tests {
     use opencv::core::{self, CV_8UC3};
+    use opencv::prelude::*;
 
     use super::*;
     use crate::synth::testing::*;
@@ -310,16 +295,14 @@ mod tests {
             assert_eq!(*row, r.truth(k as u64));
         }
 
-        let mut cap =
-            videoio::VideoCapture::from_file(video.to_str().unwrap(), videoio::CAP_ANY).unwrap();
-        assert!(cap.is_opened().unwrap());
-        assert_eq!(cap.get(videoio::CAP_PROP_FRAME_WIDTH).unwrap(), 640.0);
-        assert_eq!(cap.get(videoio::CAP_PROP_FRAME_HEIGHT).unwrap(), 480.0);
-        assert!((cap.get(videoio::CAP_PROP_FPS).unwrap() - 30.0).abs() < 1e-6);
-        assert_eq!(cap.get(videoio::CAP_PROP_FRAME_COUNT).unwrap(), 30.0);
+        let mut cap = crate::video::Decoder::open(&video).unwrap();
+        let p = cap.probe();
+        assert_eq!((p.width, p.height), (640, 480));
+        assert!((p.fps - 30.0).abs() < 1e-6);
+        assert_eq!(p.frame_count, 30);
         let mut m = Mat::default();
         let mut n = 0u64;
-        while cap.read(&mut m).unwrap() && !m.empty() {
+        while cap.read(&mut m).unwrap() {
             assert_eq!((m.cols(), m.rows(), m.typ()), (640, 480, CV_8UC3));
             // Lossy, but the same picture (and not, say, channel-swapped).
             let psnr = core::psnr(&m, &rendered(&r, n), 255.0).unwrap();

@@ -73,7 +73,7 @@ pub enum SynthError {
         #[source]
         source: io::Error,
     },
-    /// OpenCV could not open or finish the video file.
+    /// The video file could not be opened, written or finished.
     #[error("cannot write video {}: {reason}", path.display())]
     VideoWriter { path: PathBuf, reason: String },
     /// A truth CSV line is malformed.

@@ -196,7 +196,7 @@ pub fn dev_clips() -> Option<PathBuf> {
     d.is_dir().then_some(d)
 }
 
-/// Writes a video of `n` frames drawn by `draw` (BGR 8-bit) with OpenCV.
+/// Writes a 30 fps MPEG-4 video of `n` frames drawn by `draw` (BGR 8-bit).
 pub fn write_video(
     path: &Path,
     w: i32,
@@ -204,18 +204,8 @@ pub fn write_video(
     n: usize,
     draw: impl Fn(usize, &mut opencv::core::Mat),
 ) {
-    use opencv::prelude::*;
-    use opencv::videoio::{VideoWriter, VideoWriterTrait};
-    let fourcc = VideoWriter::fourcc('m', 'p', '4', 'v').unwrap();
-    let mut wr = VideoWriter::new(
-        path.as_os_str(),
-        fourcc,
-        30.0,
-        opencv::core::Size::new(w, h),
-        true,
-    )
-    .unwrap();
-    assert!(wr.is_opened().unwrap());
+    let mut wr =
+        mimic::video::Encoder::create(path, w, h, 30.0, mimic::video::Codec::Mpeg4).unwrap();
     for k in 0..n {
         let mut m = opencv::core::Mat::new_rows_cols_with_default(
             h,
@@ -227,7 +217,7 @@ pub fn write_video(
         draw(k, &mut m);
         wr.write(&m).unwrap();
     }
-    wr.release().unwrap();
+    wr.finish().unwrap();
 }
 
 /// Whether the hand-landmark models are installed and intact. When they are

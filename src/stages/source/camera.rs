@@ -168,6 +168,8 @@ pub struct Camera {
     delivered: u64,
     last_sequence: Option<u64>,
     skipped: Skipped,
+    /// MJPEG's decoder, made at the first JPEG frame.
+    jpeg: Option<crate::video::jpeg::JpegDecoder>,
 }
 
 fn classify(path: &Path, what: &'static str, e: io::Error) -> CameraError {
@@ -364,6 +366,7 @@ impl Camera {
             delivered: 0,
             last_sequence: None,
             skipped: Skipped::default(),
+            jpeg: None,
         };
         // Starts streaming and keeps the first frame for the first read: a
         // busy or mute device fails here, and no frame is lost to the check.
@@ -430,12 +433,19 @@ impl Camera {
             } else if self.last_sequence.is_some_and(|last| sequence <= last) {
                 Some(Bad::Stale)
             } else {
-                convert(self.pixels, &self.negotiated, buf, meta.bytesused, bgr)
-                    .map_err(|source| CameraError::Convert {
-                        path: self.path.clone(),
-                        source,
-                    })?
-                    .map(Bad::Broken)
+                convert(
+                    self.pixels,
+                    &self.negotiated,
+                    buf,
+                    meta.bytesused,
+                    bgr,
+                    &mut self.jpeg,
+                )
+                .map_err(|source| CameraError::Convert {
+                    path: self.path.clone(),
+                    source,
+                })?
+                .map(Bad::Broken)
             };
             let Some(bad) = bad else {
                 self.last_sequence = Some(sequence);
@@ -483,6 +493,7 @@ fn convert(
     buf: &[u8],
     used: u32,
     bgr: &mut Mat,
+    jpeg: &mut Option<crate::video::jpeg::JpegDecoder>,
 ) -> Result<Option<String>, opencv::Error> {
     let used = (used as usize).min(buf.len());
     let (w, h) = (neg.width as i32, neg.height as i32);
@@ -521,14 +532,17 @@ fn convert(
                     size.0, size.1
                 )));
             }
-            let data = Mat::from_slice(&buf[..used])?;
-            let decoded =
-                opencv::imgcodecs::imdecode_to(&data, opencv::imgcodecs::IMREAD_COLOR, bgr)?;
-            if decoded.empty() {
-                return Ok(Some("undecodable MJPEG frame".into()));
-            }
-            if decoded.data() != bgr.data() {
-                decoded.copy_to(bgr)?;
+            let decoder = match jpeg {
+                Some(d) => d,
+                None => match crate::video::jpeg::JpegDecoder::new() {
+                    Ok(d) => jpeg.insert(d),
+                    Err(e) => return Ok(Some(e.to_string())),
+                },
+            };
+            match decoder.decode(&buf[..used], bgr) {
+                Ok(true) => {}
+                Ok(false) => return Ok(Some("undecodable MJPEG frame".into())),
+                Err(e) => return Ok(Some(e.to_string())),
             }
         }
     }
@@ -614,9 +628,10 @@ mod tests {
             opencv::core::Scalar::all(90.0),
         )
         .unwrap();
-        let mut jpeg = opencv::core::Vector::<u8>::new();
-        opencv::imgcodecs::imencode(".jpg", &img, &mut jpeg, &opencv::core::Vector::new()).unwrap();
-        let mut bytes = jpeg.to_vec();
+        let mut bytes = Vec::new();
+        crate::video::jpeg::JpegEncoder::new(90)
+            .encode(&img, &mut bytes)
+            .unwrap();
         assert_eq!(jpeg_size(&bytes), Some((64, 48)));
         bytes.push(0xa5); // trailing garbage changes nothing
         assert_eq!(jpeg_size(&bytes), Some((64, 48)));

@@ -1,7 +1,7 @@
 //! Stage 1 — the recorded demonstration as a stream of frames.
 //!
-//! A video file is opened through OpenCV's FFmpeg back end (other back ends such
-//! as GStreamer only add noise on stderr for files). Frame rate and frame count
+//! A video file is decoded with FFmpeg's libraries ([`crate::video`], which
+//! gives the frames OpenCV's FFmpeg back end gave). Frame rate and frame count
 //! come from the container; every frame gets a timestamp, taken from the
 //! decoder's presentation time when the file has one that increases, else
 //! `index / fps` (variable-rate phone clips need the former, some raw streams
@@ -9,18 +9,18 @@
 //! leading frames instead of seeking, because seeking in long-GOP H.264 is only
 //! keyframe-accurate and would silently shift the demonstration.
 //!
-//! Rotation flags are honoured. OpenCV 4.6 applies a file's rotation flag by
-//! default, but turns a clip tagged 90° the wrong way (clockwise; players and
-//! FFmpeg turn it counter-clockwise), so a phone selfie would decode upside
-//! down and every path would come out mirrored. mimic therefore reads the flag
-//! itself (`CAP_PROP_ORIENTATION_META`), switches OpenCV's own rotation off and
-//! turns the frame as FFmpeg does; `width`/`height` are the upright ones.
+//! Rotation flags are honoured: the decoder reports the display matrix's
+//! angle and the frame is turned as FFmpeg and players turn it (OpenCV 4.6,
+//! which mimic read files with before, turned a clip tagged 90° the wrong
+//! way, so a phone selfie decoded upside down); `width`/`height` are the
+//! upright ones.
 
 use std::path::{Path, PathBuf};
 
 use opencv::core::{self, Mat};
 use opencv::prelude::*;
-use opencv::videoio::{self, VideoCapture};
+
+use crate::video::Decoder;
 
 /// Why a video could not be used.
 #[derive(Debug, thiserror::Error)]
@@ -44,11 +44,11 @@ pub enum SourceError {
         value_s: f64,
         duration_s: f64,
     },
-    #[error("{path}: decoding frame {index} failed: {source}")]
+    #[error("{path}: decoding frame {index} failed: {reason}")]
     Decode {
         path: PathBuf,
         index: u64,
-        source: opencv::Error,
+        reason: String,
     },
 }
 
@@ -88,7 +88,7 @@ pub struct FrameMeta {
 
 /// A video file read frame by frame.
 pub struct VideoSource {
-    cap: VideoCapture,
+    dec: Decoder,
     /// `core::rotate` code that makes decoded frames upright, if any.
     rotate: Option<i32>,
     raw: Mat,
@@ -109,7 +109,7 @@ fn device_hint(path: &Path) -> &'static str {
     }
 }
 
-/// Fallback rate for containers that report none (OpenCV returns 0 or NaN).
+/// Fallback rate for containers that report none.
 const FALLBACK_FPS: f64 = 30.0;
 
 impl VideoSource {
@@ -131,42 +131,27 @@ impl VideoSource {
                 other => other.to_string(),
             }));
         }
-        let cap = VideoCapture::from_file(path.as_os_str(), videoio::CAP_FFMPEG)
-            .map_err(|e| not_video(e.message))?;
-        if !cap.is_opened().unwrap_or(false) {
-            return Err(not_video("no decoder could open it".into()));
-        }
-        let mut cap = cap;
-        let rotation = cap.get(videoio::CAP_PROP_ORIENTATION_META).unwrap_or(0.0);
-        let rotate = rotation_code(rotation);
-        // mimic turns right-angle rotations itself (OpenCV 4.6 turns them the
-        // wrong way) and, like FFmpeg, ignores any other angle: OpenCV would
-        // report the size turned but deliver the frames as stored.
-        let _ = cap.set(videoio::CAP_PROP_ORIENTATION_AUTO, 0.0);
-        let get = |prop| cap.get(prop).unwrap_or(0.0);
-        let (mut width, mut height) = (
-            get(videoio::CAP_PROP_FRAME_WIDTH) as i32,
-            get(videoio::CAP_PROP_FRAME_HEIGHT) as i32,
-        );
+        let dec = Decoder::open(path).map_err(|e| {
+            not_video(match e {
+                crate::video::VideoError::Open { reason, .. } => reason,
+                other => other.to_string(),
+            })
+        })?;
+        let probe = dec.probe().clone();
+        // Right angles are turned; like FFmpeg, any other angle is ignored.
+        let rotate = rotation_code(probe.rotation_deg as f64);
+        let (mut width, mut height) = (probe.width, probe.height);
         if matches!(
             rotate,
             Some(core::ROTATE_90_CLOCKWISE | core::ROTATE_90_COUNTERCLOCKWISE)
         ) {
             std::mem::swap(&mut width, &mut height);
         }
-        let mut fps = get(videoio::CAP_PROP_FPS);
+        let mut fps = probe.fps;
         if !(fps.is_finite() && fps > 0.0 && fps < 1000.0) {
             fps = FALLBACK_FPS;
         }
-        let count = get(videoio::CAP_PROP_FRAME_COUNT);
-        let frame_count = if count.is_finite() && count > 0.0 {
-            count.round() as u64
-        } else {
-            0
-        };
-        if width <= 0 || height <= 0 {
-            return Err(not_video("it has no video stream".into()));
-        }
+        let frame_count = probe.frame_count;
         let info = VideoInfo {
             path: path.to_path_buf(),
             width,
@@ -176,7 +161,7 @@ impl VideoSource {
         };
         check_trim(&info, trim)?;
         Ok(Self {
-            cap,
+            dec,
             rotate,
             raw: Mat::default(),
             info,
@@ -199,8 +184,8 @@ impl VideoSource {
     /// (`from_s`) without decoding every frame before it: FFmpeg seeks to
     /// the keyframe at or before a second earlier and decoding goes on from
     /// there, the frames before `from_s` dropped by their presentation
-    /// times as always. Seeking lands within a frame or so, not exactly
-    /// (OpenCV 4.6 can land one frame early), hence the second of margin.
+    /// times as always. The second of margin keeps clear of containers
+    /// whose index is off by a frame or so.
     /// For one picture of the trimmed clip (the figures' background), not
     /// for the stream, whose frame numbers it does not keep.
     pub fn skip_to_trim(&mut self) -> Result<(), SourceError> {
@@ -212,14 +197,11 @@ impl VideoSource {
             return Ok(());
         }
         let at_s = from - MARGIN_S;
-        let ok = self
-            .cap
-            .set(videoio::CAP_PROP_POS_MSEC, at_s * 1000.0)
-            .map_err(|source| SourceError::Decode {
-                path: self.info.path.clone(),
-                index: 0,
-                source,
-            })?;
+        let ok = self.dec.seek(at_s).map_err(|e| SourceError::Decode {
+            path: self.info.path.clone(),
+            index: 0,
+            reason: e.to_string(),
+        })?;
         if ok {
             // Only for the nominal clock, used where the decoder gives no
             // presentation time.
@@ -236,17 +218,23 @@ impl VideoSource {
                 return Ok(None);
             }
             let index = self.next_index;
-            let decode_err = |source| SourceError::Decode {
+            let decode_err = |reason: String| SourceError::Decode {
                 path: self.info.path.clone(),
                 index,
-                source,
+                reason,
             };
             let ok = match self.rotate {
-                None => self.cap.read(frame).map_err(decode_err)?,
+                None => self
+                    .dec
+                    .read(frame)
+                    .map_err(|e| decode_err(e.to_string()))?,
                 Some(code) => {
-                    let ok = self.cap.read(&mut self.raw).map_err(decode_err)?;
+                    let ok = self
+                        .dec
+                        .read(&mut self.raw)
+                        .map_err(|e| decode_err(e.to_string()))?;
                     if ok && !self.raw.empty() {
-                        core::rotate(&self.raw, frame, code).map_err(decode_err)?;
+                        core::rotate(&self.raw, frame, code).map_err(|e| decode_err(e.message))?;
                     }
                     ok
                 }
@@ -277,8 +265,7 @@ impl VideoSource {
     /// The decoder's presentation time when it increases, else the nominal time.
     fn timestamp(&self, index: u64) -> f64 {
         let nominal = index as f64 / self.info.fps;
-        let pos_ms = self.cap.get(videoio::CAP_PROP_POS_MSEC).unwrap_or(f64::NAN);
-        let t = pos_ms / 1000.0;
+        let t = self.dec.position_s().unwrap_or(f64::NAN);
         // A presentation time is trusted only if it is finite, increases, and
         // stays near the nominal clock (broken containers report 0 or jumps).
         if t.is_finite() && t > self.last_t && (index == 0 || t > 0.0) {
@@ -328,43 +315,32 @@ fn check_trim(info: &VideoInfo, trim: Trim) -> Result<(), SourceError> {
     Ok(())
 }
 
-/// Quiets OpenCV's own logging (FFmpeg probing chatter on bad files); our
-/// errors say what went wrong.
 /// Checks that a video file just written can be read back with `frames`
-/// frames: OpenCV's writer reports no error when the disk fills up or the
-/// final flush fails, it leaves a file without its index ("moov atom not
-/// found"), so the only trustworthy check is to open what was written.
+/// frames: a writer that fails at the end (a full disk, the trailer) can
+/// leave a file without its index, so the only trustworthy check is to open
+/// what was written.
 pub fn check_written(path: &Path, frames: u64) -> Result<(), String> {
-    use opencv::videoio::{VideoCapture, CAP_FFMPEG, CAP_PROP_FRAME_COUNT};
     let len = std::fs::metadata(path)
         .map(|m| m.len())
         .map_err(|e| e.to_string())?;
     if len == 0 {
         return Err("the encoder wrote nothing (disk full?)".into());
     }
-    let cap = VideoCapture::from_file(path.as_os_str(), CAP_FFMPEG).map_err(|e| e.message)?;
-    if !cap.is_opened().unwrap_or(false) {
-        return Err(
-            "the written file cannot be read back (disk full, or the encoder failed)".into(),
-        );
-    }
-    let n = cap.get(CAP_PROP_FRAME_COUNT).unwrap_or(0.0);
-    if (n.round() as u64) < frames {
+    let dec = Decoder::open(path).map_err(|_| {
+        String::from("the written file cannot be read back (disk full, or the encoder failed)")
+    })?;
+    let n = dec.probe().frame_count;
+    if n < frames {
         return Err(format!(
-            "the written file holds {n:.0} of {frames} frames (disk full, or the encoder failed)"
+            "the written file holds {n} of {frames} frames (disk full, or the encoder failed)"
         ));
     }
     Ok(())
 }
 
+/// Quiets OpenCV's own logging; our errors say what went wrong. (FFmpeg's
+/// is quiet already, see [`crate::video`].)
 pub fn quiet_opencv_logs() {
-    // FFmpeg logs through its own channel ("moov atom not found" and the
-    // like); OpenCV's FFmpeg back end reads its level from this variable when
-    // the first capture opens, so it must be set before that.
-    if std::env::var_os("OPENCV_FFMPEG_LOGLEVEL").is_none() {
-        // AV_LOG_QUIET
-        std::env::set_var("OPENCV_FFMPEG_LOGLEVEL", "-8");
-    }
     let _ = opencv::core::set_log_level(opencv::core::LogLevel::LOG_LEVEL_SILENT);
     // mimic parallelises by stage (decoder thread, detector thread, ...); OpenCV's
     // own thread pool on the small working images costs more in wake-ups than

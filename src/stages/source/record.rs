@@ -1,8 +1,8 @@
 //! Stage 1 of the paper: record a demonstration.
 //!
 //! Frames come from a live source (the camera, or a file played as if it were
-//! the camera) and are written with OpenCV's `VideoWriter` at the source's
-//! rate, ready for `mimic replay` (trim with `--from/--to`). A frame the
+//! the camera) and are written as MPEG-4 part 2 ([`crate::video::Encoder`])
+//! at the source's rate, ready for `mimic replay` (trim with `--from/--to`). A frame the
 //! camera lost (a gap in its sequence numbers) is filled with the one before,
 //! so the video keeps the camera's timing. The video is written under a
 //! temporary name and renamed when complete, so a failed recording never
@@ -13,9 +13,9 @@
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 
-use opencv::core::{Mat, Size};
-use opencv::prelude::*;
-use opencv::videoio::{VideoWriter, VideoWriterTrait};
+use opencv::core::Mat;
+
+use crate::video::{Codec, Encoder};
 
 use crate::stages::source::paced::{self, LiveError, SourceSpec};
 
@@ -70,7 +70,8 @@ pub struct Progress {
 /// frame before, up to the limit. Shared by [`record`] and the `record`
 /// pipeline stage (`record --view`).
 pub struct Recorder {
-    writer: VideoWriter,
+    /// `None` once finished.
+    writer: Option<Encoder>,
     tmp: PathBuf,
     out: PathBuf,
     prev: Mat,
@@ -104,16 +105,15 @@ impl Recorder {
         }
         let ext = out.extension().and_then(|e| e.to_str()).unwrap_or("mp4");
         let tmp = out.with_extension(format!("partial-{}.{ext}", std::process::id()));
-        let cv_err = |e: opencv::Error| write_err(e.message);
-        let fourcc = VideoWriter::fourcc('m', 'p', '4', 'v').map_err(cv_err)?;
-        let writer = VideoWriter::new(tmp.as_os_str(), fourcc, fps, Size::new(width, height), true)
-            .map_err(cv_err)?;
-        if !writer.is_opened().unwrap_or(false) {
+        let writer = Encoder::create(&tmp, width, height, fps, Codec::Mpeg4).map_err(|e| {
             let _ = std::fs::remove_file(&tmp);
-            return Err(write_err("no video writer for this file name".into()));
-        }
+            write_err(match e {
+                crate::video::VideoError::Open { reason, .. } => reason,
+                other => other.to_string(),
+            })
+        })?;
         Ok(Self {
-            writer,
+            writer: Some(writer),
             tmp,
             out: out.to_path_buf(),
             prev: Mat::default(),
@@ -164,21 +164,28 @@ impl Recorder {
         let lost = self.last.map_or(0, |l| index.saturating_sub(l + 1));
         let mut stop = false;
         for _ in 0..lost.min(self.limit - self.written - 1) {
-            self.writer
-                .write(&self.prev)
-                .map_err(|e| self.write_err(e.message))?;
+            let prev = std::mem::take(&mut self.prev);
+            let r = self.write(&prev);
+            self.prev = prev;
+            r?;
             self.written += 1;
             self.repeated += 1;
             stop |= on_write(self.written, self.repeated);
         }
-        self.writer
-            .write(&frame)
-            .map_err(|e| self.write_err(e.message))?;
+        self.write(&frame)?;
         self.written += 1;
         stop |= on_write(self.written, self.repeated);
         self.last = Some(index);
         self.spare = std::mem::replace(&mut self.prev, frame);
         Ok(stop)
+    }
+
+    fn write(&mut self, frame: &Mat) -> Result<(), RecordError> {
+        let r = match self.writer.as_mut() {
+            Some(w) => w.write(frame).map_err(|e| e.to_string()),
+            None => Err("the recording is already finished".into()),
+        };
+        r.map_err(|e| self.write_err(e))
     }
 
     /// A frame buffer no longer needed (the one before the last written),
@@ -192,9 +199,9 @@ impl Recorder {
     pub fn finish(mut self) -> Result<(u64, u64), RecordError> {
         self.finished = true;
         let r = (|| {
-            self.writer
-                .release()
-                .map_err(|e| self.write_err(e.message))?;
+            if let Some(w) = self.writer.take() {
+                w.finish().map_err(|e| self.write_err(e.to_string()))?;
+            }
             if self.written == 0 {
                 return Err(RecordError::NoFrames);
             }
@@ -212,7 +219,7 @@ impl Recorder {
 impl Drop for Recorder {
     fn drop(&mut self) {
         if !self.finished {
-            let _ = self.writer.release();
+            self.writer = None;
             let _ = std::fs::remove_file(&self.tmp);
         }
     }

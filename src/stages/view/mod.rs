@@ -606,17 +606,21 @@ fn trim_front<T>(q: &mut VecDeque<T>, now: u64, keep_s: f64, t: impl Fn(&T) -> u
 }
 
 fn encode_loop(slot: &Slot, board: &Board, quality: i32, max_width: i32, stamp: bool) {
-    let params = opencv::core::Vector::<i32>::from_slice(&[
-        opencv::imgcodecs::IMWRITE_JPEG_QUALITY,
-        quality,
-    ]);
+    let mut encoder = crate::video::jpeg::JpegEncoder::new(quality);
     let mut small = Mat::default();
-    let mut jpeg = opencv::core::Vector::<u8>::new();
+    let mut jpeg = Vec::new();
     while let Some(mut job) = slot.take() {
-        let r = encode(&mut job, &mut small, &mut jpeg, &params, max_width, stamp);
+        let r = encode(
+            &mut job,
+            &mut small,
+            &mut jpeg,
+            &mut encoder,
+            max_width,
+            stamp,
+        );
         match r {
             Ok(()) => board.publish(Post {
-                jpeg: Arc::new(jpeg.to_vec()),
+                jpeg: Arc::new(std::mem::take(&mut jpeg)),
                 state: Arc::new(job.state),
             }),
             Err(e) => tracing::warn!(error = %e, seq = job.seq, "view: cannot encode a frame"),
@@ -627,8 +631,8 @@ fn encode_loop(slot: &Slot, board: &Board, quality: i32, max_width: i32, stamp: 
 fn encode(
     job: &mut Job,
     small: &mut Mat,
-    jpeg: &mut opencv::core::Vector<u8>,
-    params: &opencv::core::Vector<i32>,
+    jpeg: &mut Vec<u8>,
+    encoder: &mut crate::video::jpeg::JpegEncoder,
     max_width: i32,
     stamp: bool,
 ) -> opencv::Result<()> {
@@ -658,8 +662,9 @@ fn encode(
     if stamp {
         stamp_seq(out, job.seq)?;
     }
-    opencv::imgcodecs::imencode(".jpg", out, jpeg, params)?;
-    Ok(())
+    encoder
+        .encode(out, jpeg)
+        .map_err(|e| opencv::Error::new(opencv::core::StsError, e.to_string()))
 }
 
 /// Side of one block of the seq stamp, pixels.
@@ -784,11 +789,15 @@ mod tests {
             Mat::new_rows_cols_with_default(48, 200, opencv::core::CV_8UC3, Scalar::all(120.0))
                 .unwrap();
         stamp_seq(&mut m, 0xA5C3).unwrap();
-        let mut buf = opencv::core::Vector::<u8>::new();
-        let params =
-            opencv::core::Vector::<i32>::from_slice(&[opencv::imgcodecs::IMWRITE_JPEG_QUALITY, 50]);
-        opencv::imgcodecs::imencode(".jpg", &m, &mut buf, &params).unwrap();
-        let back = opencv::imgcodecs::imdecode(&buf, opencv::imgcodecs::IMREAD_COLOR).unwrap();
+        let mut buf = Vec::new();
+        crate::video::jpeg::JpegEncoder::new(50)
+            .encode(&m, &mut buf)
+            .unwrap();
+        let mut back = Mat::default();
+        assert!(crate::video::jpeg::JpegDecoder::new()
+            .unwrap()
+            .decode(&buf, &mut back)
+            .unwrap());
         let mut seq = 0u64;
         for bit in 0..STAMP_BITS {
             let px = back

@@ -1,0 +1,291 @@
+//! Video files and JPEG, through FFmpeg's own libraries (libavformat,
+//! libavcodec, libswscale), with frames as OpenCV `Mat`s in BGR order.
+//!
+//! mimic used OpenCV's `videoio` and `imgcodecs` for this. Those two modules
+//! bring GDAL, GStreamer and about 220 other shared libraries into every
+//! process, and loading them was most of a command's start (0.12 s of a
+//! `mimic --version`, and again in every `mimic node` child of processes
+//! mode). FFmpeg's libraries are what OpenCV decoded and encoded with
+//! anyway; called directly they load in a few milliseconds, and they let
+//! mimic set what OpenCV 4.6 could not: the x264 preset, the decoder's
+//! threads, the seek.
+//!
+//! - [`Decoder`]: a video file frame by frame, with the container's frame
+//!   rate, frame count, rotation flag and each frame's presentation time.
+//!   Frames are converted as OpenCV's FFmpeg back end converted them
+//!   (bicubic swscale to BGR over the coded size, the stream's colour
+//!   space), so every figure measured before the change still holds.
+//! - [`Encoder`]: BGR frames to a video file (H.264 through libx264, or
+//!   MPEG-4 part 2).
+//! - [`jpeg`]: MJPEG camera frames in, the live view's JPEGs out.
+
+mod decode;
+mod encode;
+pub mod jpeg;
+
+pub use decode::{Decoder, Probe};
+pub use encode::{Codec, Encoder};
+
+use std::path::{Path, PathBuf};
+use std::ptr;
+use std::sync::Once;
+
+use ff::ffi;
+use ffmpeg_next as ff;
+
+/// Why a video (or a JPEG) could not be read or written.
+#[derive(Debug, thiserror::Error)]
+pub enum VideoError {
+    #[error("{path}: {reason}")]
+    Open { path: PathBuf, reason: String },
+    #[error("{path}: decoding failed: {reason}")]
+    Decode { path: PathBuf, reason: String },
+    #[error("{path}: encoding failed: {reason}")]
+    Encode { path: PathBuf, reason: String },
+    #[error("{0}")]
+    Image(String),
+}
+
+/// FFmpeg's registration and log level, once per process. FFmpeg logs on
+/// stderr by itself ("moov atom not found" and the like); mimic's errors
+/// say what went wrong, so it stays quiet unless `MIMIC_FFMPEG_LOG` names a
+/// level (`error`, `warning`, `info`, `debug`).
+pub(crate) fn init() {
+    static ONCE: Once = Once::new();
+    ONCE.call_once(|| {
+        let _ = ff::init();
+        let level = match std::env::var("MIMIC_FFMPEG_LOG").as_deref() {
+            Ok("error") => ff::util::log::Level::Error,
+            Ok("warning") => ff::util::log::Level::Warning,
+            Ok("info") => ff::util::log::Level::Info,
+            Ok("debug") => ff::util::log::Level::Debug,
+            _ => ff::util::log::Level::Quiet,
+        };
+        ff::util::log::set_level(level);
+    });
+}
+
+/// FFmpeg's text for an error code.
+pub(crate) fn av_error(code: i32) -> String {
+    ff::Error::from(code).to_string()
+}
+
+/// A path as FFmpeg's `file:` protocol URL, so that a name with a colon
+/// (`a:b/clip.mp4`) is not read as another protocol.
+pub(crate) fn file_url(path: &Path) -> std::ffi::CString {
+    use std::os::unix::ffi::OsStrExt;
+    let mut bytes = b"file:".to_vec();
+    bytes.extend_from_slice(path.as_os_str().as_bytes());
+    // A path cannot hold a NUL byte on Unix; an empty URL fails to open.
+    std::ffi::CString::new(bytes).unwrap_or_default()
+}
+
+/// Decoder and encoder threads as OpenCV set them: one per CPU, at most 16.
+pub(crate) fn codec_threads() -> i32 {
+    std::thread::available_parallelism()
+        .map(|n| n.get().min(16) as i32)
+        .unwrap_or(1)
+}
+
+/// A swscale context that converts frames of one size and format to
+/// another, made once and kept while the input stays the same.
+pub(crate) struct Scaler {
+    ctx: *mut ffi::SwsContext,
+    key: (i32, i32, i32, i32, i32, i32),
+}
+
+// The context is only used by the thread that owns the decoder or encoder.
+unsafe impl Send for Scaler {}
+
+impl Scaler {
+    pub(crate) fn new() -> Self {
+        Self {
+            ctx: std::ptr::null_mut(),
+            key: (0, 0, -1, 0, 0, -1),
+        }
+    }
+
+    /// The context for `src` → `dst` (sizes and `AVPixelFormat`s), bicubic
+    /// as OpenCV asked for, made anew only when one of them changes.
+    pub(crate) fn get(
+        &mut self,
+        (sw, sh, sf): (i32, i32, i32),
+        (dw, dh, df): (i32, i32, i32),
+    ) -> Result<*mut ffi::SwsContext, String> {
+        let key = (sw, sh, sf, dw, dh, df);
+        if self.ctx.is_null() || key != self.key {
+            // SAFETY: sws_getCachedContext frees or reuses the old context
+            // and returns a new one (or null, then nothing is kept).
+            self.ctx = unsafe {
+                ffi::sws_getCachedContext(
+                    self.ctx,
+                    sw,
+                    sh,
+                    std::mem::transmute::<i32, ffi::AVPixelFormat>(sf),
+                    dw,
+                    dh,
+                    std::mem::transmute::<i32, ffi::AVPixelFormat>(df),
+                    ffi::SWS_BICUBIC,
+                    std::ptr::null_mut(),
+                    std::ptr::null_mut(),
+                    std::ptr::null(),
+                )
+            };
+            if self.ctx.is_null() {
+                return Err(format!(
+                    "no pixel conversion from format {sf} at {sw}x{sh} to format {df} at {dw}x{dh}"
+                ));
+            }
+            self.key = key;
+        }
+        Ok(self.ctx)
+    }
+}
+
+impl Drop for Scaler {
+    fn drop(&mut self) {
+        if !self.ctx.is_null() {
+            // SAFETY: the context was made by swscale and is freed once.
+            unsafe { ffi::sws_freeContext(self.ctx) };
+        }
+    }
+}
+
+/// Converts `rows` rows of the decoded frame `f` with `sws` (made for
+/// frames `sws_w` pixels wide, to BGR24) into `out`, an allocated
+/// continuous `CV_8UC3` Mat of at least `rows` rows. swscale's vector code
+/// writes whole blocks of pixels, past the end of a row that is not a
+/// multiple of them: straight into the Mat only when its rows are
+/// `sws_w` pixels and a multiple of 32 of them, else through `staging`
+/// (rows padded to 64 bytes, 4 KiB to spare at the end), copied from there.
+///
+/// # Safety
+/// `f` is a frame of the format and size `sws` was made for.
+pub(crate) unsafe fn scale_to_bgr(
+    sws: *mut ffi::SwsContext,
+    f: *const ffi::AVFrame,
+    rows: i32,
+    sws_w: i32,
+    out: &mut opencv::core::Mat,
+    staging: &mut Vec<u8>,
+) -> Result<(), String> {
+    use opencv::prelude::*;
+    let (w, h) = (out.cols(), out.rows());
+    let rows = rows.min(h).max(0);
+    let row = (w * 3) as usize;
+    let direct = sws_w == w && w % 32 == 0;
+    let stride = if direct {
+        row
+    } else {
+        ((sws_w.max(w) * 3) as usize + 63) & !63
+    };
+    if !direct {
+        staging.resize(stride * rows as usize + 4096, 0);
+    }
+    let dst = if direct {
+        out.data_mut()
+    } else {
+        staging.as_mut_ptr()
+    };
+    let planes = [dst, ptr::null_mut(), ptr::null_mut(), ptr::null_mut()];
+    let strides = [stride as i32, 0, 0, 0];
+    let r = ffi::sws_scale(
+        sws,
+        (*f).data.as_ptr() as *const *const u8,
+        (*f).linesize.as_ptr(),
+        0,
+        rows,
+        planes.as_ptr(),
+        strides.as_ptr(),
+    );
+    if r < 0 {
+        return Err(av_error(r));
+    }
+    if !direct {
+        let bytes = out.data_bytes_mut().map_err(|e| e.message)?;
+        for (y, dst) in bytes.chunks_exact_mut(row).take(rows as usize).enumerate() {
+            dst.copy_from_slice(&staging[y * stride..y * stride + row]);
+        }
+    }
+    Ok(())
+}
+
+/// An `AVFrame` owned here.
+pub(crate) struct Frame(*mut ffi::AVFrame);
+
+unsafe impl Send for Frame {}
+
+impl Frame {
+    pub(crate) fn new() -> Self {
+        // SAFETY: av_frame_alloc returns a blank frame (or null on OOM,
+        // which every use checks through `ptr`).
+        Self(unsafe { ffi::av_frame_alloc() })
+    }
+
+    pub(crate) fn ptr(&self) -> *mut ffi::AVFrame {
+        self.0
+    }
+}
+
+impl Drop for Frame {
+    fn drop(&mut self) {
+        // SAFETY: frees the frame and its buffers once.
+        unsafe { ffi::av_frame_free(&mut self.0) };
+    }
+}
+
+/// An `AVPacket` owned here.
+pub(crate) struct Packet(*mut ffi::AVPacket);
+
+unsafe impl Send for Packet {}
+
+impl Packet {
+    pub(crate) fn new() -> Self {
+        // SAFETY: as for frames.
+        Self(unsafe { ffi::av_packet_alloc() })
+    }
+
+    pub(crate) fn ptr(&self) -> *mut ffi::AVPacket {
+        self.0
+    }
+}
+
+impl Drop for Packet {
+    fn drop(&mut self) {
+        // SAFETY: frees the packet and its data once.
+        unsafe { ffi::av_packet_free(&mut self.0) };
+    }
+}
+
+/// An opened `AVCodecContext` owned here.
+pub(crate) struct CodecContext(*mut ffi::AVCodecContext);
+
+unsafe impl Send for CodecContext {}
+
+impl CodecContext {
+    pub(crate) fn alloc(codec: *const ffi::AVCodec) -> Result<Self, String> {
+        // SAFETY: a context for `codec` (non-null, checked by callers).
+        let c = unsafe { ffi::avcodec_alloc_context3(codec) };
+        if c.is_null() {
+            Err("out of memory".into())
+        } else {
+            Ok(Self(c))
+        }
+    }
+
+    pub(crate) fn ptr(&self) -> *mut ffi::AVCodecContext {
+        self.0
+    }
+}
+
+impl Drop for CodecContext {
+    fn drop(&mut self) {
+        // SAFETY: closes and frees the context once.
+        unsafe { ffi::avcodec_free_context(&mut self.0) };
+    }
+}
+
+/// `AVERROR(EAGAIN)`.
+pub(crate) const EAGAIN: i32 = -(libc::EAGAIN);
+/// `AVERROR_EOF`.
+pub(crate) const EOF: i32 = ffi::AVERROR_EOF;
