@@ -470,8 +470,8 @@ fn frames_of_one_pixel_and_of_eight_thousand_are_handled() {
     write_video(&s.path("tiny.mp4"), 2, 2, 10, |_, _| {});
     let o = replay(&s, "tiny.mp4", "o1", &[]);
     assert_clear_failure(&o, "");
-    // OpenCV's MPEG-4 encoder tops out below 8000 px; a large frame is the
-    // largest it writes.
+    // FFmpeg's MPEG-4 encoder tops out below 8000 px; a large frame is the
+    // largest it writes. (The smallest frame it writes is 2x2.)
     let big = s.path("big.mp4");
     write_video(&big, 4000, 3000, 3, |_, _| {});
     let o = replay(&s, "big.mp4", "o2", &[]);

@@ -189,19 +189,34 @@ struct Out {
 }
 
 impl Out {
+    /// A writer that cannot open (libx264 present but refusing) gives way
+    /// to the next; when none opens, the last one's reason is the error.
     fn open(path: &Path, fps: f64, size: Size) -> Result<Self, RenderError> {
+        let mut failed = None;
         for encoder in Encoder::PREFERENCE {
-            if let Some(out) = Self::open_as(encoder, path, fps, size)? {
-                if encoder == Encoder::Mpeg4 {
-                    tracing::warn!(
-                        file = %path.display(),
-                        "overlay: this FFmpeg has no H.264 encoder (libx264); writing MPEG-4 part 2, which browsers do not play"
-                    );
+            match Self::open_as(encoder, path, fps, size) {
+                Ok(Some(out)) => {
+                    if encoder == Encoder::Mpeg4 {
+                        let why = failed.as_ref().map_or_else(
+                            || "this FFmpeg has no H.264 encoder (libx264)".to_string(),
+                            |e: &RenderError| e.to_string(),
+                        );
+                        tracing::warn!(
+                            file = %path.display(),
+                            reason = %why,
+                            "overlay: writing MPEG-4 part 2, which browsers do not play"
+                        );
+                    }
+                    return Ok(out);
                 }
-                return Ok(out);
+                Ok(None) => {}
+                Err(e) => {
+                    let _ = std::fs::remove_file(path);
+                    failed = Some(e);
+                }
             }
         }
-        Err(RenderError::Writer(path.display().to_string()))
+        Err(failed.unwrap_or_else(|| RenderError::Writer(path.display().to_string())))
     }
 
     /// A writer by `encoder`, or `None` where this FFmpeg has no such codec.
@@ -216,20 +231,22 @@ impl Out {
         }
         let video =
             crate::video::Encoder::create(path, size.width, size.height, fps, encoder.codec())
-                .map_err(|e| RenderError::Written(path.display().to_string(), e.to_string()))?;
+                .map_err(|e| {
+                    RenderError::Written(path.display().to_string(), e.reason().to_string())
+                })?;
         Ok(Some(Out { video, encoder }))
     }
 
     fn write(&mut self, frame: &Mat, path: &Path) -> Result<(), RenderError> {
         self.video
             .write(frame)
-            .map_err(|e| RenderError::Written(path.display().to_string(), e.to_string()))
+            .map_err(|e| RenderError::Written(path.display().to_string(), e.reason().to_string()))
     }
 
     fn finish(self, path: &Path) -> Result<Encoder, RenderError> {
-        self.video
-            .finish()
-            .map_err(|e| RenderError::Written(path.display().to_string(), e.to_string()))?;
+        self.video.finish().map_err(|e| {
+            RenderError::Written(path.display().to_string(), e.reason().to_string())
+        })?;
         Ok(self.encoder)
     }
 }

@@ -50,7 +50,7 @@ impl Drop for TempFiles {
 
 static TEMP_COUNTER: AtomicU64 = AtomicU64::new(0);
 
-/// Writes the clip to `video_path` (MP4, fourcc `mp4v`) and its ground truth
+/// Writes the clip to `video_path` (MPEG-4 part 2, MP4 by default) and its ground truth
 /// to [`truth_csv_path`]`(video_path)`, returning the truth rows.
 ///
 /// Both files are written under temporary names in the target directory and
@@ -103,7 +103,7 @@ pub fn write_demo(cfg: &SynthConfig, video_path: &Path) -> Result<Vec<TruthRow>,
             crate::video::VideoError::Open { reason, .. } => {
                 format!("{reason} (is .{ext} a video container?)")
             }
-            other => other.to_string(),
+            other => other.reason().to_string(),
         },
     };
     let mut writer =

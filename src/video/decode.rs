@@ -2,7 +2,7 @@
 //!
 //! The choices follow OpenCV's FFmpeg back end, which mimic used before
 //! (its figures were measured on frames decoded that way): the first video
-//! stream; one decoder thread per CPU (at most 16); a frame's time is its
+//! stream (not a cover picture); one decoder thread per CPU (at most 16); a frame's time is its
 //! `pts` (its `pkt_dts` where that is missing or 0) less the stream's start;
 //! the frame rate is the stream's average rate, else FFmpeg's guess, else
 //! its time base; the frame count is the container's, else duration × rate;
@@ -106,11 +106,10 @@ impl Decoder {
         // SAFETY: `streams` holds `nb_streams` valid pointers.
         let streams =
             unsafe { std::slice::from_raw_parts((*ic).streams, (*ic).nb_streams as usize) };
-        let Some((index, st)) = streams
-            .iter()
-            .enumerate()
-            .find(|(_, s)| unsafe { (*(***s).codecpar).codec_type } == ffi::AVMediaType::AVMEDIA_TYPE_VIDEO)
-        else {
+        let Some((index, st)) = streams.iter().enumerate().find(|(_, s)| unsafe {
+            (*(***s).codecpar).codec_type == ffi::AVMediaType::AVMEDIA_TYPE_VIDEO
+                && (***s).disposition & ffi::AV_DISPOSITION_ATTACHED_PIC as i32 == 0
+        }) else {
             return Err(err("it has no video stream".into()));
         };
         let st = *st;
@@ -265,8 +264,17 @@ impl Decoder {
             // The decoder wants input: the next packet of our stream.
             // SAFETY: `p` is ours; av_read_frame fills it, we unref it.
             let r = unsafe { ffi::av_read_frame(self.input.0, p) };
+            if r == EAGAIN {
+                continue;
+            }
             if r < 0 {
-                // The end (or an unreadable tail): drain the decoder.
+                if r != EOF {
+                    // An unreadable tail: what was read is kept, as a
+                    // player keeps it, and the reason is said.
+                    let reason = av_error(r);
+                    tracing::warn!(file = %self.path.display(), %reason, "video: the file cannot be read further; the clip ends here");
+                }
+                // Drain the decoder.
                 unsafe { ffi::avcodec_send_packet(c, ptr::null()) };
                 self.eof_sent = true;
                 continue;
@@ -299,17 +307,30 @@ impl Decoder {
         let c = self.codec.ptr();
         let (w, h) = (self.probe.width, self.probe.height);
         // SAFETY: `f` holds a decoded frame; `c` the decoder that made it.
-        let (fmt, fh, coded_w, coded_h) = unsafe {
+        let (fmt, fw, fh, cw, ch) = unsafe {
             (
                 (*f).format,
+                (*f).width,
                 (*f).height,
-                (*c).coded_width.max(w),
-                (*c).coded_height.max(h),
+                (*c).coded_width,
+                (*c).coded_height,
             )
         };
         if unsafe { (*f).data[0].is_null() } {
             return Err("the decoder gave an empty frame".into());
         }
+        if (fw, fh) != (w, h) {
+            return Err(format!(
+                "the frame size changed in the stream, from {w}x{h} to {fw}x{fh}"
+            ));
+        }
+        // The decoder's buffers hold its coded size (OpenCV converted over
+        // it); a decoder that reports none has buffers of the frame's.
+        let (coded_w, coded_h) = if cw >= fw && ch >= fh {
+            (cw, ch)
+        } else {
+            (fw, fh)
+        };
         let bgr = ffi::AVPixelFormat::AV_PIX_FMT_BGR24 as i32;
         let sws = self
             .scaler

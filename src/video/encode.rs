@@ -125,10 +125,12 @@ impl Encoder {
             path: path.to_path_buf(),
             reason,
         };
-        let (width, height) = (width & !1, height & !1);
-        if width <= 0 || height <= 0 || !(fps.is_finite() && fps > 0.0) {
-            return Err(err(format!("no video of {width}x{height} at {fps} fps")));
+        if width < 2 || height < 2 || !(fps.is_finite() && fps > 0.0) {
+            return Err(err(format!(
+                "cannot write a video of {width}x{height} at {fps} fps (at least 2x2, a positive rate)"
+            )));
         }
+        let (width, height) = (width & !1, height & !1);
         let encoder = codec.find();
         if encoder.is_null() {
             return Err(err(format!("this FFmpeg has no {} encoder", codec.name())));
@@ -168,7 +170,9 @@ impl Encoder {
                         num: tb.den,
                         den: tb.num,
                     };
-                    (*c).thread_count = super::codec_threads();
+                    // x264 picks its own (1.5 per core, as ffmpeg's command line leaves it):
+                    // on two cores a render took 6.25 s against 7.03 s with 2.
+                    (*c).thread_count = 0;
                     let preset = std::ffi::CString::new(preset).unwrap_or_default();
                     let crf = std::ffi::CString::new(crf.to_string()).unwrap_or_default();
                     ffi::av_dict_set(&mut opts, c"preset".as_ptr(), preset.as_ptr(), 0);

@@ -164,6 +164,9 @@ impl JpegEncoder {
                 )));
             }
             let f = self.frame.ptr();
+            if f.is_null() {
+                return Err(err("out of memory".into()));
+            }
             ffi::av_frame_unref(f);
             (*f).format = ffi::AVPixelFormat::AV_PIX_FMT_YUVJ420P as i32;
             (*f).width = w;
@@ -191,6 +194,9 @@ impl JpegEncoder {
         let c = self.context(w, h)?;
         let f = self.frame.ptr();
         let p = self.packet.ptr();
+        if f.is_null() || p.is_null() {
+            return Err(err("out of memory".into()));
+        }
         let row = (w * 3) as usize;
         // A spare pixel at the end of each row, a copy of the last one:
         // swscale reads it for the last chroma sample of an odd width (a
@@ -268,7 +274,9 @@ mod tests {
     fn jpeg_round_trip_keeps_the_picture() {
         let mut enc = JpegEncoder::new(90);
         let mut dec = JpegDecoder::new().unwrap();
-        for (w, h) in [(64, 48), (65, 49), (320, 240)] {
+        // 106 and 170: rows whose last pixels swscale would leave unwritten
+        // in a stride without room for its last 8-pixel block.
+        for (w, h) in [(64, 48), (65, 49), (320, 240), (106, 80), (170, 120)] {
             let mut img = Mat::new_rows_cols_with_default(
                 h,
                 w,
@@ -307,6 +315,33 @@ mod tests {
                 edge[0] < 6.0 && edge[1] < 6.0 && edge[2] < 6.0,
                 "{w}x{h} right edge: {edge:?}"
             );
+        }
+    }
+
+    /// Every pixel of a flat picture comes back, the last columns too.
+    #[test]
+    fn a_flat_picture_comes_back_to_its_last_column() {
+        let mut enc = JpegEncoder::new(90);
+        let mut dec = JpegDecoder::new().unwrap();
+        for w in [21, 42, 106, 107] {
+            let img = Mat::new_rows_cols_with_default(
+                30,
+                w,
+                CV_8UC3,
+                Scalar::new(40.0, 120.0, 200.0, 0.0),
+            )
+            .unwrap();
+            let mut bytes = Vec::new();
+            enc.encode(&img, &mut bytes).unwrap();
+            let mut back = Mat::default();
+            assert!(dec.decode(&bytes, &mut back).unwrap());
+            for x in [0, w / 2, w - 2, w - 1] {
+                let p = *back.at_2d::<opencv::core::Vec3b>(15, x).unwrap();
+                let d = (p[0] as i32 - 40).abs()
+                    + (p[1] as i32 - 120).abs()
+                    + (p[2] as i32 - 200).abs();
+                assert!(d <= 6, "{w}: column {x} is {p:?}");
+            }
         }
     }
 

@@ -46,6 +46,18 @@ pub enum VideoError {
     Image(String),
 }
 
+impl VideoError {
+    /// What went wrong, without the file's name (for callers that name it).
+    pub fn reason(&self) -> &str {
+        match self {
+            VideoError::Open { reason, .. }
+            | VideoError::Decode { reason, .. }
+            | VideoError::Encode { reason, .. }
+            | VideoError::Image(reason) => reason,
+        }
+    }
+}
+
 /// FFmpeg's registration and log level, once per process. FFmpeg logs on
 /// stderr by itself ("moov atom not found" and the like); mimic's errors
 /// say what went wrong, so it stays quiet unless `MIMIC_FFMPEG_LOG` names a
@@ -113,9 +125,16 @@ impl Scaler {
         (dw, dh, df): (i32, i32, i32),
     ) -> Result<*mut ffi::SwsContext, String> {
         let key = (sw, sh, sf, dw, dh, df);
+        let known = 0..ffi::AVPixelFormat::AV_PIX_FMT_NB as i32;
+        if !known.contains(&sf) || !known.contains(&df) {
+            return Err(format!(
+                "pixel format {sf} or {df} is unknown to this FFmpeg"
+            ));
+        }
         if self.ctx.is_null() || key != self.key {
-            // SAFETY: sws_getCachedContext frees or reuses the old context
-            // and returns a new one (or null, then nothing is kept).
+            // SAFETY: both formats are values of the enum (checked above);
+            // sws_getCachedContext frees or reuses the old context and
+            // returns a new one (or null, then nothing is kept).
             self.ctx = unsafe {
                 ffi::sws_getCachedContext(
                     self.ctx,
@@ -154,10 +173,12 @@ impl Drop for Scaler {
 /// Converts `rows` rows of the decoded frame `f` with `sws` (made for
 /// frames `sws_w` pixels wide, to BGR24) into `out`, an allocated
 /// continuous `CV_8UC3` Mat of at least `rows` rows. swscale's vector code
-/// writes whole blocks of pixels, past the end of a row that is not a
-/// multiple of them: straight into the Mat only when its rows are
-/// `sws_w` pixels and a multiple of 32 of them, else through `staging`
-/// (rows padded to 64 bytes, 4 KiB to spare at the end), copied from there.
+/// works in blocks of 8 pixels: it writes past a row's end when the row is
+/// not a whole number of them, and where the stride cannot hold the block
+/// it leaves the row's last pixels unwritten. So the conversion goes
+/// straight into the Mat only when its rows are `sws_w` pixels and a
+/// multiple of 32 of them, else through `staging` (rows of whole 8-pixel
+/// blocks padded to 64 bytes, 4 KiB to spare at the end), copied from there.
 ///
 /// # Safety
 /// `f` is a frame of the format and size `sws` was made for.
@@ -177,7 +198,8 @@ pub(crate) unsafe fn scale_to_bgr(
     let stride = if direct {
         row
     } else {
-        ((sws_w.max(w) * 3) as usize + 63) & !63
+        let blocks = (sws_w.max(w) as usize).div_ceil(8) * 8;
+        (blocks * 3 + 63) & !63
     };
     if !direct {
         staging.resize(stride * rows as usize + 4096, 0);

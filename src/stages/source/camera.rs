@@ -4,8 +4,8 @@
 //! the driver grants is what is used and reported (drivers round to what the
 //! sensor supports, and some change the size they were asked for). YUYV
 //! frames are converted to BGR with one OpenCV call, honouring the driver's
-//! line length; MJPEG frames are decoded with OpenCV's JPEG decoder straight
-//! into the caller's buffer. Frames are memory-mapped from the driver.
+//! line length; MJPEG frames are decoded with libavcodec's JPEG decoder
+//! ([`crate::video::jpeg`]) into the caller's buffer. Frames are memory-mapped from the driver.
 //!
 //! Each frame keeps the driver's identity: its sequence number (a gap is a
 //! frame the driver lost) and its timestamp, taken by the driver on
@@ -540,6 +540,14 @@ fn convert(
                 },
             };
             match decoder.decode(&buf[..used], bgr) {
+                // Interlaced MJPEG decodes to another height than its header says.
+                Ok(true) if (bgr.cols(), bgr.rows()) != (w, h) => {
+                    return Ok(Some(format!(
+                        "MJPEG frame decoded to {}x{}, not the negotiated {w}x{h}",
+                        bgr.cols(),
+                        bgr.rows()
+                    )));
+                }
                 Ok(true) => {}
                 Ok(false) => return Ok(Some("undecodable MJPEG frame".into())),
                 Err(e) => return Ok(Some(e.to_string())),

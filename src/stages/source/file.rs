@@ -131,12 +131,7 @@ impl VideoSource {
                 other => other.to_string(),
             }));
         }
-        let dec = Decoder::open(path).map_err(|e| {
-            not_video(match e {
-                crate::video::VideoError::Open { reason, .. } => reason,
-                other => other.to_string(),
-            })
-        })?;
+        let dec = Decoder::open(path).map_err(|e| not_video(e.reason().to_string()))?;
         let probe = dec.probe().clone();
         // Right angles are turned; like FFmpeg, any other angle is ignored.
         let rotate = rotation_code(probe.rotation_deg as f64);
@@ -200,7 +195,7 @@ impl VideoSource {
         let ok = self.dec.seek(at_s).map_err(|e| SourceError::Decode {
             path: self.info.path.clone(),
             index: 0,
-            reason: e.to_string(),
+            reason: e.reason().to_string(),
         })?;
         if ok {
             // Only for the nominal clock, used where the decoder gives no
@@ -227,12 +222,12 @@ impl VideoSource {
                 None => self
                     .dec
                     .read(frame)
-                    .map_err(|e| decode_err(e.to_string()))?,
+                    .map_err(|e| decode_err(e.reason().to_string()))?,
                 Some(code) => {
                     let ok = self
                         .dec
                         .read(&mut self.raw)
-                        .map_err(|e| decode_err(e.to_string()))?;
+                        .map_err(|e| decode_err(e.reason().to_string()))?;
                     if ok && !self.raw.empty() {
                         core::rotate(&self.raw, frame, code).map_err(|e| decode_err(e.message))?;
                     }

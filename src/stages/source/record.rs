@@ -107,10 +107,7 @@ impl Recorder {
         let tmp = out.with_extension(format!("partial-{}.{ext}", std::process::id()));
         let writer = Encoder::create(&tmp, width, height, fps, Codec::Mpeg4).map_err(|e| {
             let _ = std::fs::remove_file(&tmp);
-            write_err(match e {
-                crate::video::VideoError::Open { reason, .. } => reason,
-                other => other.to_string(),
-            })
+            write_err(e.reason().to_string())
         })?;
         Ok(Self {
             writer: Some(writer),
@@ -182,7 +179,7 @@ impl Recorder {
 
     fn write(&mut self, frame: &Mat) -> Result<(), RecordError> {
         let r = match self.writer.as_mut() {
-            Some(w) => w.write(frame).map_err(|e| e.to_string()),
+            Some(w) => w.write(frame).map_err(|e| e.reason().to_string()),
             None => Err("the recording is already finished".into()),
         };
         r.map_err(|e| self.write_err(e))
@@ -200,7 +197,8 @@ impl Recorder {
         self.finished = true;
         let r = (|| {
             if let Some(w) = self.writer.take() {
-                w.finish().map_err(|e| self.write_err(e.to_string()))?;
+                w.finish()
+                    .map_err(|e| self.write_err(e.reason().to_string()))?;
             }
             if self.written == 0 {
                 return Err(RecordError::NoFrames);
