@@ -108,7 +108,7 @@ impl Decoder {
             unsafe { std::slice::from_raw_parts((*ic).streams, (*ic).nb_streams as usize) };
         let Some((index, st)) = streams.iter().enumerate().find(|(_, s)| unsafe {
             (*(***s).codecpar).codec_type == ffi::AVMediaType::AVMEDIA_TYPE_VIDEO
-                && (***s).disposition & ffi::AV_DISPOSITION_ATTACHED_PIC as i32 == 0
+                && (***s).disposition & ffi::AV_DISPOSITION_ATTACHED_PIC == 0
         }) else {
             return Err(err("it has no video stream".into()));
         };
