@@ -84,8 +84,7 @@ pub struct Encoder {
     frame: Frame,
     packet: Packet,
     scaler: Scaler,
-    /// The input copied to rows aligned to 32 bytes, 4 KiB spare at the
-    /// end (swscale's vector code reads past what it is given).
+    /// The input's rows on their way to the frame ([`super::bgr_to_frame`]).
     staging: Vec<u8>,
     width: i32,
     height: i32,
@@ -283,22 +282,6 @@ impl Encoder {
             )));
         }
         let (w, h) = (self.width, self.height);
-        let src_step = bgr.mat_step().first().copied().unwrap_or(0);
-        let row = (w * 3) as usize;
-        let step = (row + 31) & !31;
-        self.staging.resize(step * h as usize + 4096, 0);
-        // SAFETY: the Mat holds `rows` rows of `src_step` bytes, each at
-        // least `row` long.
-        unsafe {
-            let base = bgr.data();
-            for y in 0..h as usize {
-                ptr::copy_nonoverlapping(
-                    base.add(y * src_step),
-                    self.staging.as_mut_ptr().add(y * step),
-                    row,
-                );
-            }
-        }
         let bgr24 = ffi::AVPixelFormat::AV_PIX_FMT_BGR24 as i32;
         let yuv = ffi::AVPixelFormat::AV_PIX_FMT_YUV420P as i32;
         let sws = self
@@ -306,28 +289,11 @@ impl Encoder {
             .get((w, h, bgr24), (w, h, yuv))
             .map_err(|e| self.fail(e))?;
         let f = self.frame.ptr();
-        // SAFETY: the encoder may still hold the frame's buffers from the
-        // last picture; make_writable gives fresh ones if so. The source is
-        // our staging buffer, the destination the frame's planes.
+        // SAFETY: the frame holds the encoder's size in YUV 4:2:0, which
+        // `sws` writes; the Mat was checked to be BGR and large enough.
         unsafe {
-            let r = ffi::av_frame_make_writable(f);
-            if r < 0 {
-                return Err(self.fail(av_error(r)));
-            }
-            let src = [self.staging.as_ptr(), ptr::null(), ptr::null(), ptr::null()];
-            let stride = [step as i32, 0, 0, 0];
-            let r = ffi::sws_scale(
-                sws,
-                src.as_ptr(),
-                stride.as_ptr(),
-                0,
-                h,
-                (*f).data.as_ptr(),
-                (*f).linesize.as_ptr(),
-            );
-            if r < 0 {
-                return Err(self.fail(av_error(r)));
-            }
+            super::bgr_to_frame(sws, bgr, (w, h), &mut self.staging, f)
+                .map_err(|e| self.fail(e))?;
             (*f).pts = self.written as i64;
         }
         self.send(f)?;

@@ -197,43 +197,13 @@ impl JpegEncoder {
         if f.is_null() || p.is_null() {
             return Err(err("out of memory".into()));
         }
-        let row = (w * 3) as usize;
-        // A spare pixel at the end of each row, a copy of the last one:
-        // swscale reads it for the last chroma sample of an odd width (a
-        // zero there darkened the right edge).
-        let step = (row + 3 + 31) & !31;
-        self.staging.resize(step * h as usize + 4096, 0);
-        let src_step = bgr.mat_step().first().copied().unwrap_or(0);
         let bgr24 = ffi::AVPixelFormat::AV_PIX_FMT_BGR24 as i32;
         let yuvj = ffi::AVPixelFormat::AV_PIX_FMT_YUVJ420P as i32;
         let sws = self.scaler.get((w, h, bgr24), (w, h, yuvj)).map_err(err)?;
-        // SAFETY: rows of the Mat copied to our aligned buffer, converted
-        // into the frame's planes, and one picture through the encoder.
+        // SAFETY: the frame holds the context's size in YUVJ 4:2:0, which
+        // `sws` writes; then one picture through the encoder.
         unsafe {
-            let base = bgr.data();
-            for y in 0..h as usize {
-                let dst = self.staging.as_mut_ptr().add(y * step);
-                ptr::copy_nonoverlapping(base.add(y * src_step), dst, row);
-                ptr::copy_nonoverlapping(dst.add(row - 3), dst.add(row), 3);
-            }
-            let r = ffi::av_frame_make_writable(f);
-            if r < 0 {
-                return Err(err(av_error(r)));
-            }
-            let src = [self.staging.as_ptr(), ptr::null(), ptr::null(), ptr::null()];
-            let stride = [step as i32, 0, 0, 0];
-            let r = ffi::sws_scale(
-                sws,
-                src.as_ptr(),
-                stride.as_ptr(),
-                0,
-                h,
-                (*f).data.as_ptr(),
-                (*f).linesize.as_ptr(),
-            );
-            if r < 0 {
-                return Err(err(av_error(r)));
-            }
+            super::bgr_to_frame(sws, bgr, (w, h), &mut self.staging, f).map_err(err)?;
             (*f).quality = (*c).global_quality;
             // Increasing, as every encoder wants its frames' times.
             (*f).pts = self.pictures;

@@ -232,6 +232,56 @@ pub(crate) unsafe fn scale_to_bgr(
     Ok(())
 }
 
+/// Converts the top-left `w`×`h` of the BGR Mat `bgr` with `sws` (made for
+/// BGR24 at `w`×`h` to the frame's format) into the planes of `f`, made
+/// writable first (an encoder may still hold the last picture's buffers).
+/// The rows go through `staging`: aligned to 32 bytes, each followed by a
+/// copy of its last pixel (swscale reads one past an odd width for the last
+/// chroma sample; a zero there darkened the right edge), 4 KiB to spare at
+/// the end (its vector code reads past what it is given).
+///
+/// # Safety
+/// `f` has buffers of the size and format `sws` writes; `bgr` is a
+/// `CV_8UC3` Mat of at least `w`×`h`.
+pub(crate) unsafe fn bgr_to_frame(
+    sws: *mut ffi::SwsContext,
+    bgr: &opencv::core::Mat,
+    (w, h): (i32, i32),
+    staging: &mut Vec<u8>,
+    f: *mut ffi::AVFrame,
+) -> Result<(), String> {
+    use opencv::prelude::*;
+    let row = (w * 3) as usize;
+    let step = (row + 3 + 31) & !31;
+    staging.resize(step * h as usize + 4096, 0);
+    let src_step = bgr.mat_step().first().copied().unwrap_or(row);
+    let base = bgr.data();
+    for y in 0..h as usize {
+        let dst = staging.as_mut_ptr().add(y * step);
+        ptr::copy_nonoverlapping(base.add(y * src_step), dst, row);
+        ptr::copy_nonoverlapping(dst.add(row - 3), dst.add(row), 3);
+    }
+    let r = ffi::av_frame_make_writable(f);
+    if r < 0 {
+        return Err(av_error(r));
+    }
+    let src = [staging.as_ptr(), ptr::null(), ptr::null(), ptr::null()];
+    let stride = [step as i32, 0, 0, 0];
+    let r = ffi::sws_scale(
+        sws,
+        src.as_ptr(),
+        stride.as_ptr(),
+        0,
+        h,
+        (*f).data.as_ptr(),
+        (*f).linesize.as_ptr(),
+    );
+    if r < 0 {
+        return Err(av_error(r));
+    }
+    Ok(())
+}
+
 /// An `AVFrame` owned here.
 pub(crate) struct Frame(*mut ffi::AVFrame);
 
