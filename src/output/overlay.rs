@@ -182,6 +182,11 @@ impl Encoder {
     }
 }
 
+/// A video error while writing `path`, as a render error naming it once.
+fn written(path: &Path) -> impl Fn(crate::video::VideoError) -> RenderError + '_ {
+    move |e| RenderError::Written(path.display().to_string(), e.reason().to_string())
+}
+
 /// The video writer: the first of [`Encoder::PREFERENCE`] this FFmpeg has.
 struct Out {
     video: crate::video::Encoder,
@@ -231,22 +236,16 @@ impl Out {
         }
         let video =
             crate::video::Encoder::create(path, size.width, size.height, fps, encoder.codec())
-                .map_err(|e| {
-                    RenderError::Written(path.display().to_string(), e.reason().to_string())
-                })?;
+                .map_err(written(path))?;
         Ok(Some(Out { video, encoder }))
     }
 
     fn write(&mut self, frame: &Mat, path: &Path) -> Result<(), RenderError> {
-        self.video
-            .write(frame)
-            .map_err(|e| RenderError::Written(path.display().to_string(), e.reason().to_string()))
+        self.video.write(frame).map_err(written(path))
     }
 
     fn finish(self, path: &Path) -> Result<Encoder, RenderError> {
-        self.video.finish().map_err(|e| {
-            RenderError::Written(path.display().to_string(), e.reason().to_string())
-        })?;
+        self.video.finish().map_err(written(path))?;
         Ok(self.encoder)
     }
 }

@@ -227,21 +227,8 @@ impl Encoder {
                 return Err(err(format!("cannot write the header ({})", av_error(r))));
             }
         }
-        let frame = Frame::new();
-        let f = frame.ptr();
-        if f.is_null() {
-            return Err(err("out of memory".into()));
-        }
-        // SAFETY: buffers for one YUV 4:2:0 picture of the encoder's size.
-        unsafe {
-            (*f).format = ffi::AVPixelFormat::AV_PIX_FMT_YUV420P as i32;
-            (*f).width = width;
-            (*f).height = height;
-            let r = ffi::av_frame_get_buffer(f, 32);
-            if r < 0 {
-                return Err(err(av_error(r)));
-            }
-        }
+        let frame =
+            Frame::picture(ffi::AVPixelFormat::AV_PIX_FMT_YUV420P, width, height).map_err(err)?;
         Ok(Self {
             out,
             codec: ctx,

@@ -163,18 +163,8 @@ impl JpegEncoder {
                     av_error(r)
                 )));
             }
-            let f = self.frame.ptr();
-            if f.is_null() {
-                return Err(err("out of memory".into()));
-            }
-            ffi::av_frame_unref(f);
-            (*f).format = ffi::AVPixelFormat::AV_PIX_FMT_YUVJ420P as i32;
-            (*f).width = w;
-            (*f).height = h;
-            let r = ffi::av_frame_get_buffer(f, 32);
-            if r < 0 {
-                return Err(err(av_error(r)));
-            }
+            self.frame =
+                Frame::picture(ffi::AVPixelFormat::AV_PIX_FMT_YUVJ420P, w, h).map_err(err)?;
             self.codec = Some((ctx, w, h));
             self.pictures = 0;
             Ok(c)

@@ -294,6 +294,27 @@ impl Frame {
         Self(unsafe { ffi::av_frame_alloc() })
     }
 
+    /// A frame with buffers for one `w`×`h` picture in `format`, as the
+    /// encoders take them.
+    pub(crate) fn picture(format: ffi::AVPixelFormat, w: i32, h: i32) -> Result<Self, String> {
+        let frame = Self::new();
+        let f = frame.ptr();
+        if f.is_null() {
+            return Err("out of memory".into());
+        }
+        // SAFETY: a blank frame of ours, given its size, format and buffers.
+        unsafe {
+            (*f).format = format as i32;
+            (*f).width = w;
+            (*f).height = h;
+            let r = ffi::av_frame_get_buffer(f, 32);
+            if r < 0 {
+                return Err(av_error(r));
+            }
+        }
+        Ok(frame)
+    }
+
     pub(crate) fn ptr(&self) -> *mut ffi::AVFrame {
         self.0
     }
