@@ -62,6 +62,9 @@ pub struct Decoder {
     /// BGR rows on their way to the Mat (see [`super::scale_to_bgr`]).
     coded: Vec<u8>,
     scaler: Scaler,
+    /// Convert over the frame's own rows, not the coded height: set once
+    /// swscale, made for the coded height, held rows back (see `convert`).
+    exact_rows: bool,
     /// The last frame's presentation time, stream ticks from the start.
     pts: Option<i64>,
     eof_sent: bool,
@@ -195,6 +198,7 @@ impl Decoder {
             frame: Frame::new(),
             coded: Vec::new(),
             scaler: Scaler::new(),
+            exact_rows: false,
             pts: None,
             eof_sent: false,
             path: path.to_path_buf(),
@@ -331,18 +335,43 @@ impl Decoder {
         } else {
             (fw, fh)
         };
-        let bgr = ffi::AVPixelFormat::AV_PIX_FMT_BGR24 as i32;
-        let sws = self
-            .scaler
-            .get((coded_w, coded_h, fmt), (coded_w, coded_h, bgr))?;
         if out.rows() != h || out.cols() != w || out.typ() != CV_8UC3 || !out.is_continuous() {
             *out = Mat::new_rows_cols_with_default(h, w, CV_8UC3, opencv::core::Scalar::all(0.0))
                 .map_err(|e| e.message)?;
         }
         let rows = fh.min(h);
-        // SAFETY: `f` is the frame `sws` was made for (its format, the
-        // decoder's coded size).
-        unsafe { super::scale_to_bgr(sws, f, rows, coded_w, out, &mut self.coded) }
+        let bgr = ffi::AVPixelFormat::AV_PIX_FMT_BGR24 as i32;
+        loop {
+            let sws_h = if self.exact_rows { rows } else { coded_h };
+            let sws = self
+                .scaler
+                .get((coded_w, sws_h, fmt), (coded_w, sws_h, bgr))?;
+            // SAFETY: `f` is a frame of the format `sws` was made for, with
+            // at least `sws_h` rows in its buffers (the coded height, or the
+            // frame's) and the coded width.
+            let written =
+                unsafe { super::scale_to_bgr(sws, f, rows, coded_w, out, &mut self.coded) }?;
+            if written == rows {
+                return Ok(());
+            }
+            // Made for the coded height and given the frame's rows, swscale
+            // keeps the last ones back for a slice that never comes where it
+            // filters across rows (10-bit HEVC whose 270 rows are coded as
+            // 272 lost its last 3). A converter made for exactly the frame's
+            // rows converts them all; this and every later frame use one.
+            if self.exact_rows {
+                return Err(format!(
+                    "only {written} of the frame's {rows} rows converted"
+                ));
+            }
+            tracing::debug!(
+                written,
+                rows,
+                coded_h,
+                "video: swscale held rows back; converting over the frame's own rows"
+            );
+            self.exact_rows = true;
+        }
     }
 
     /// Moves to the keyframe at or before `t_s` seconds; the next
@@ -383,5 +412,40 @@ unsafe fn rotation(st: *mut ffi::AVStream) -> i32 {
         (angle.round() as i32).rem_euclid(360)
     } else {
         0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `tests/data/hevc10_64x38.mp4`: two flat frames of BGR (64, 128, 192)
+    /// in 10-bit HEVC, 38 rows coded as 40 (made with `ffmpeg -f lavfi -i
+    /// color=c=0xC08040:s=64x38:d=0.1:r=30 -pix_fmt yuv420p10le -c:v libx265
+    /// -frames:v 2`). swscale made for the coded height left its last 3 rows
+    /// black.
+    #[test]
+    fn every_row_of_a_padded_10_bit_frame_is_converted() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/hevc10_64x38.mp4");
+        let mut d = Decoder::open(&path).unwrap();
+        assert_eq!((d.probe().width, d.probe().height), (64, 38));
+        let mut m = Mat::default();
+        let mut frames = 0;
+        while d.read(&mut m).unwrap() {
+            frames += 1;
+            assert_eq!((m.cols(), m.rows()), (64, 38));
+            let b = m.data_bytes().unwrap();
+            for (i, px) in b.chunks_exact(3).enumerate() {
+                let (x, y) = (i % 64, i / 64);
+                for (k, want) in [64, 128, 192].into_iter().enumerate() {
+                    let got = px[k] as i32;
+                    assert!(
+                        (got - want).abs() <= 4,
+                        "frame {frames}, pixel ({x}, {y}), channel {k}: {got}, not ~{want}"
+                    );
+                }
+            }
+        }
+        assert_eq!(frames, 2);
     }
 }
