@@ -7,7 +7,8 @@
 //! the frame rate is the stream's average rate, else FFmpeg's guess, else
 //! its time base; the frame count is the container's, else duration × rate;
 //! the rotation is the display matrix's angle, 0–359. Pixels go to BGR
-//! through swscale, bicubic, over the coded size, with swscale's default
+//! through swscale, bicubic, over the coded width and the frame's rows
+//! (OpenCV's coded height lost rows of padded 10-bit frames), with swscale's default
 //! (BT.601) matrix whatever the stream names: OpenCV 4.6 did not pass the
 //! colour space on, and with it the phone clips' pixels would change. On
 //! the five dev clips every frame is byte-identical to OpenCV 4.6's.
@@ -62,9 +63,6 @@ pub struct Decoder {
     /// BGR rows on their way to the Mat (see [`super::scale_to_bgr`]).
     coded: Vec<u8>,
     scaler: Scaler,
-    /// Convert over the frame's own rows, not the coded height: set once
-    /// swscale, made for the coded height, held rows back (see `convert`).
-    exact_rows: bool,
     /// The last frame's presentation time, stream ticks from the start.
     pts: Option<i64>,
     eof_sent: bool,
@@ -198,7 +196,6 @@ impl Decoder {
             frame: Frame::new(),
             coded: Vec::new(),
             scaler: Scaler::new(),
-            exact_rows: false,
             pts: None,
             eof_sent: false,
             path: path.to_path_buf(),
@@ -328,50 +325,28 @@ impl Decoder {
                 "the frame size changed in the stream, from {w}x{h} to {fw}x{fh}"
             ));
         }
-        // The decoder's buffers hold its coded size (OpenCV converted over
+        // The decoder's buffers hold its coded width (OpenCV converted over
         // it); a decoder that reports none has buffers of the frame's.
-        let (coded_w, coded_h) = if cw >= fw && ch >= fh {
-            (cw, ch)
-        } else {
-            (fw, fh)
-        };
+        let coded_w = if cw >= fw && ch >= fh { cw } else { fw };
         if out.rows() != h || out.cols() != w || out.typ() != CV_8UC3 || !out.is_continuous() {
             *out = Mat::new_rows_cols_with_default(h, w, CV_8UC3, opencv::core::Scalar::all(0.0))
                 .map_err(|e| e.message)?;
         }
-        let rows = fh.min(h);
+        // Over the frame's own rows: OpenCV made the converter for the coded
+        // height and gave it the frame's rows, and where swscale filters
+        // across rows it keeps the last ones back for a slice that never
+        // comes (10-bit HEVC whose 270 rows are coded as 272 lost its last 3
+        // to black). Where the two heights agree, as on every dev clip, the
+        // frames are OpenCV's.
         let bgr = ffi::AVPixelFormat::AV_PIX_FMT_BGR24 as i32;
-        loop {
-            let sws_h = if self.exact_rows { rows } else { coded_h };
-            let sws = self
-                .scaler
-                .get((coded_w, sws_h, fmt), (coded_w, sws_h, bgr))?;
-            // SAFETY: `f` is a frame of the format `sws` was made for, with
-            // at least `sws_h` rows in its buffers (the coded height, or the
-            // frame's) and the coded width.
-            let written =
-                unsafe { super::scale_to_bgr(sws, f, rows, coded_w, out, &mut self.coded) }?;
-            if written == rows {
-                return Ok(());
-            }
-            // Made for the coded height and given the frame's rows, swscale
-            // keeps the last ones back for a slice that never comes where it
-            // filters across rows (10-bit HEVC whose 270 rows are coded as
-            // 272 lost its last 3). A converter made for exactly the frame's
-            // rows converts them all; this and every later frame use one.
-            if self.exact_rows {
-                return Err(format!(
-                    "only {written} of the frame's {rows} rows converted"
-                ));
-            }
-            tracing::debug!(
-                written,
-                rows,
-                coded_h,
-                "video: swscale held rows back; converting over the frame's own rows"
-            );
-            self.exact_rows = true;
+        let sws = self.scaler.get((coded_w, h, fmt), (coded_w, h, bgr))?;
+        // SAFETY: `f` is a frame of the format `sws` was made for, with `h`
+        // rows (checked above) and buffers of the coded width.
+        let written = unsafe { super::scale_to_bgr(sws, f, h, coded_w, out, &mut self.coded) }?;
+        if written < h {
+            return Err(format!("only {written} of the frame's {h} rows converted"));
         }
+        Ok(())
     }
 
     /// Moves to the keyframe at or before `t_s` seconds; the next
