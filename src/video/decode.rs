@@ -342,11 +342,7 @@ impl Decoder {
         let sws = self.scaler.get((coded_w, h, fmt), (coded_w, h, bgr))?;
         // SAFETY: `f` is a frame of the format `sws` was made for, with `h`
         // rows (checked above) and buffers of the coded width.
-        let written = unsafe { super::scale_to_bgr(sws, f, h, coded_w, out, &mut self.coded) }?;
-        if written < h {
-            return Err(format!("only {written} of the frame's {h} rows converted"));
-        }
-        Ok(())
+        unsafe { super::scale_to_bgr(sws, f, h, coded_w, out, &mut self.coded) }
     }
 
     /// Moves to the keyframe at or before `t_s` seconds; the next

@@ -100,10 +100,7 @@ impl JpegDecoder {
             let sws = self.scaler.get((w, h, fmt), (w, h, bgr24)).map_err(err)?;
             let r = super::scale_to_bgr(sws, f, h, w, bgr, &mut self.staging);
             ffi::av_frame_unref(f);
-            let rows = r.map_err(err)?;
-            if rows < h {
-                return Err(err(format!("only {rows} of its {h} rows converted")));
-            }
+            r.map_err(err)?;
         }
         Ok(true)
     }

@@ -179,9 +179,9 @@ impl Drop for Scaler {
 /// straight into the Mat only when its rows are `sws_w` pixels and a
 /// multiple of 32 of them, else through `staging` (rows of whole 8-pixel
 /// blocks padded to 64 bytes, 4 KiB to spare at the end), copied from there.
-/// Returns the rows swscale wrote: fewer than `rows` where its converter is
-/// made for more rows than it was given and it holds the last back for the
-/// next slice (10-bit HEVC with a padded coded height).
+/// Fewer rows written than given is an error (swscale holds the last rows
+/// back for a next slice when its converter is made for more rows than it
+/// gets, as a padded 10-bit HEVC frame showed).
 ///
 /// # Safety
 /// `f` is a frame of the format and size `sws` was made for.
@@ -192,7 +192,7 @@ pub(crate) unsafe fn scale_to_bgr(
     sws_w: i32,
     out: &mut opencv::core::Mat,
     staging: &mut Vec<u8>,
-) -> Result<i32, String> {
+) -> Result<(), String> {
     use opencv::prelude::*;
     let (w, h) = (out.cols(), out.rows());
     let rows = rows.min(h).max(0);
@@ -226,18 +226,16 @@ pub(crate) unsafe fn scale_to_bgr(
     if r < 0 {
         return Err(av_error(r));
     }
-    let written = r.min(rows);
+    if r < rows {
+        return Err(format!("only {r} of the picture's {rows} rows converted"));
+    }
     if !direct {
         let bytes = out.data_bytes_mut().map_err(|e| e.message)?;
-        for (y, dst) in bytes
-            .chunks_exact_mut(row)
-            .take(written as usize)
-            .enumerate()
-        {
+        for (y, dst) in bytes.chunks_exact_mut(row).take(rows as usize).enumerate() {
             dst.copy_from_slice(&staging[y * stride..y * stride + row]);
         }
     }
-    Ok(written)
+    Ok(())
 }
 
 /// Converts the top-left `w`×`h` of the BGR Mat `bgr` with `sws` (made for
